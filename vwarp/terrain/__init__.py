@@ -1,0 +1,30 @@
+"""Terrain: elevation maps (numpy), interpolated level sets on a Warp device, and device functions.
+
+See :mod:`vwarp.terrain.elevation_map` for the coordinate convention shared by all of vwarp.
+"""
+
+from .device import TerrainData, terrain_friction, terrain_height, terrain_height_grad, terrain_normal
+from .elevation_map import ElevationMap
+from .generate import ROCK_PRESETS, RockTestbedParams, flat, flat_like, plane, rock_testbed
+from .named import NAMED_TERRAINS, named_terrain
+from .terrain_set import DEFAULT_FRICTION, DEFAULT_RESTITUTION, TerrainSet
+
+__all__ = [
+    "DEFAULT_FRICTION",
+    "DEFAULT_RESTITUTION",
+    "ElevationMap",
+    "NAMED_TERRAINS",
+    "ROCK_PRESETS",
+    "RockTestbedParams",
+    "TerrainData",
+    "TerrainSet",
+    "flat",
+    "flat_like",
+    "named_terrain",
+    "plane",
+    "rock_testbed",
+    "terrain_friction",
+    "terrain_height",
+    "terrain_height_grad",
+    "terrain_normal",
+]

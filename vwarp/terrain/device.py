@@ -1,0 +1,127 @@
+"""Device-side terrain: a Warp struct holding the two base maps of Eq. 1 and ``@wp.func``s on it.
+
+Level ``i`` of ``N + 1`` is never stored: kernels receive a per-env *level weight* ``w = i / N`` and
+evaluate ``h_w(x, y) = (1 - w) * h_flat(x, y) + w * h_rugged(x, y)`` (paper Eq. 1) on the fly.
+All functions follow the convention of :mod:`vwarp.terrain.elevation_map` (origin at the map centre,
+x forward, y left, z up, bilinear between vertices, clamped to the edge outside the map).
+
+Because ``w`` and both base maps enter the kernels as ordinary (differentiable) inputs, ``wp.Tape``
+propagates gradients to the level weight and to every base-map height.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.struct
+class TerrainData:
+    """The terrain as kernels see it.
+
+    Fields:
+        flat: heights of I_0, shape (nx, ny), metres.
+        rugged: heights of I_N, shape (nx, ny), metres.
+        friction: friction coefficients on their own grid over the same extent, shape (fx, fy) >= 2 x 2.
+        half_x, half_y: half extents of the map in metres.
+        inv_cell_x, inv_cell_y: 1 / vertex spacing of the height grid, 1/m.
+        restitution: coefficient of restitution of the terrain material (dimensionless).
+    """
+
+    flat: wp.array2d(dtype=wp.float32)
+    rugged: wp.array2d(dtype=wp.float32)
+    friction: wp.array2d(dtype=wp.float32)
+    half_x: wp.float32
+    half_y: wp.float32
+    inv_cell_x: wp.float32
+    inv_cell_y: wp.float32
+    restitution: wp.float32
+
+
+@wp.func
+def _grid_coord(u: float, half: float, inv_cell: float, n: int):
+    """Clamped continuous index along one axis and its derivative d(index)/du (0 when clamped)."""
+    f = (u + half) * inv_cell
+    hi = float(n - 1)
+    if f <= 0.0:
+        return 0.0, 0.0
+    if f >= hi:
+        return hi, 0.0
+    return f, inv_cell
+
+
+@wp.func
+def _cell(f: float, n: int):
+    """Lower vertex index of the cell holding continuous index ``f`` and the fraction within it."""
+    i = wp.min(int(wp.floor(f)), n - 2)
+    return i, f - float(i)
+
+
+@wp.func
+def _mix(flat: wp.array2d(dtype=wp.float32), rugged: wp.array2d(dtype=wp.float32), w: float, i: int, j: int):
+    return (1.0 - w) * flat[i, j] + w * rugged[i, j]
+
+
+@wp.func
+def terrain_height_grad(t: TerrainData, w: float, x: float, y: float):
+    """Height (m) and its gradient (dh/dx, dh/dy) of level weight ``w`` at world point ``(x, y)``.
+
+    Returns ``wp.vec3(h, dh/dx, dh/dy)``. The gradient is that of the bilinear patch (zero outside the map).
+    """
+    nx = t.flat.shape[0]
+    ny = t.flat.shape[1]
+    fi, dfi = _grid_coord(x, t.half_x, t.inv_cell_x, nx)
+    fj, dfj = _grid_coord(y, t.half_y, t.inv_cell_y, ny)
+    i, a = _cell(fi, nx)
+    j, b = _cell(fj, ny)
+    h00 = _mix(t.flat, t.rugged, w, i, j)
+    h10 = _mix(t.flat, t.rugged, w, i + 1, j)
+    h01 = _mix(t.flat, t.rugged, w, i, j + 1)
+    h11 = _mix(t.flat, t.rugged, w, i + 1, j + 1)
+    h = (1.0 - a) * (1.0 - b) * h00 + a * (1.0 - b) * h10 + (1.0 - a) * b * h01 + a * b * h11
+    dha = (1.0 - b) * (h10 - h00) + b * (h11 - h01)
+    dhb = (1.0 - a) * (h01 - h00) + a * (h11 - h10)
+    return wp.vec3(h, dha * dfi, dhb * dfj)
+
+
+@wp.func
+def terrain_height(t: TerrainData, w: float, x: float, y: float):
+    """Height in metres of level weight ``w`` (0 = flat I_0, 1 = rugged I_N) at world point ``(x, y)`` (m)."""
+    return terrain_height_grad(t, w, x, y)[0]
+
+
+@wp.func
+def terrain_normal(t: TerrainData, w: float, x: float, y: float):
+    """Unit upward surface normal of level weight ``w`` at ``(x, y)``: normalize(-dh/dx, -dh/dy, 1)."""
+    hg = terrain_height_grad(t, w, x, y)
+    return wp.normalize(wp.vec3(-hg[1], -hg[2], 1.0))
+
+
+@wp.func
+def terrain_friction(t: TerrainData, x: float, y: float):
+    """Coulomb friction coefficient at ``(x, y)``: bilinear on the friction grid, clamped to the edge."""
+    fx = t.friction.shape[0]
+    fy = t.friction.shape[1]
+    fi, dfi = _grid_coord(x, t.half_x, float(fx - 1) / (2.0 * t.half_x), fx)
+    fj, dfj = _grid_coord(y, t.half_y, float(fy - 1) / (2.0 * t.half_y), fy)
+    i, a = _cell(fi, fx)
+    j, b = _cell(fj, fy)
+    m = t.friction
+    return (1.0 - a) * (1.0 - b) * m[i, j] + a * (1.0 - b) * m[i + 1, j] + (1.0 - a) * b * m[i, j + 1] + a * b * m[i + 1, j + 1]
+
+
+@wp.kernel
+def sample_height_kernel(
+    t: TerrainData,
+    weights: wp.array(dtype=wp.float32),
+    xs: wp.array(dtype=wp.float32),
+    ys: wp.array(dtype=wp.float32),
+    out_h: wp.array(dtype=wp.float32),
+    out_n: wp.array(dtype=wp.vec3),
+    out_mu: wp.array(dtype=wp.float32),
+):
+    """Batched query: height, normal and friction at points ``(xs[k], ys[k])`` on level weight ``weights[k]``."""
+    k = wp.tid()
+    w = weights[k]
+    out_h[k] = terrain_height(t, w, xs[k], ys[k])
+    out_n[k] = terrain_normal(t, w, xs[k], ys[k])
+    out_mu[k] = terrain_friction(t, xs[k], ys[k])

@@ -1,0 +1,114 @@
+"""A set of interpolated terrain levels (paper Eq. 1) held on a Warp device as two base maps."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .device import TerrainData
+from .elevation_map import ElevationMap
+
+#: Terrain material of the paper (Sec. III-A): Coulomb friction and restitution.
+DEFAULT_FRICTION = 0.9
+DEFAULT_RESTITUTION = 0.01
+
+
+class TerrainSet:
+    """Levels ``I_i = (1 - i/N) I_0 + (i/N) I_N`` for ``i = 0 .. N`` with ``N = num_levels - 1``.
+
+    Only the two base maps live on the device; kernels evaluate a level from its weight ``i / N``
+    (see :mod:`vwarp.terrain.device`). Build one with :meth:`from_maps`.
+
+    Attributes:
+        flat_map, rugged_map: the host copies of I_0 and I_N.
+        num_levels: number of levels (N + 1).
+        device: the Warp device holding the arrays.
+        data: the :class:`~vwarp.terrain.device.TerrainData` struct passed to kernels.
+    """
+
+    def __init__(self, flat_map: ElevationMap, rugged_map: ElevationMap, num_levels: int, friction, restitution: float, device, requires_grad: bool):
+        if flat_map.shape != rugged_map.shape:
+            raise ValueError(f"base maps differ in grid shape: {flat_map.shape} vs {rugged_map.shape}")
+        if not (np.isclose(flat_map.size_x, rugged_map.size_x) and np.isclose(flat_map.size_y, rugged_map.size_y)):
+            raise ValueError(
+                f"base maps differ in extent: {flat_map.size_x} x {flat_map.size_y} m vs {rugged_map.size_x} x {rugged_map.size_y} m"
+            )
+        if int(num_levels) != num_levels or num_levels < 2:
+            raise ValueError(f"num_levels must be an integer >= 2, got {num_levels}")
+        if not (np.isfinite(restitution) and 0.0 <= restitution <= 1.0):
+            raise ValueError(f"restitution must lie in [0, 1], got {restitution}")
+        fr = np.asarray(friction, dtype=np.float32)
+        if fr.ndim == 0:
+            fr = np.full((2, 2), float(fr), dtype=np.float32)
+        if fr.ndim != 2 or fr.shape[0] < 2 or fr.shape[1] < 2:
+            raise ValueError(f"friction must be a scalar or a 2-D map of at least 2 x 2, got shape {fr.shape}")
+        if not np.all(np.isfinite(fr)) or fr.min() < 0.0:
+            raise ValueError("friction must be finite and non-negative everywhere")
+        self.flat_map = flat_map
+        self.rugged_map = rugged_map
+        self.num_levels = int(num_levels)
+        self.restitution = float(restitution)
+        self.device = wp.get_device(device)
+        self.friction_map = fr
+        self.flat = wp.array(flat_map.heights, dtype=wp.float32, device=self.device, requires_grad=requires_grad)
+        self.rugged = wp.array(rugged_map.heights, dtype=wp.float32, device=self.device, requires_grad=requires_grad)
+        self.friction = wp.array(fr, dtype=wp.float32, device=self.device, requires_grad=requires_grad)
+        d = TerrainData()
+        d.flat = self.flat
+        d.rugged = self.rugged
+        d.friction = self.friction
+        d.half_x = 0.5 * flat_map.size_x
+        d.half_y = 0.5 * flat_map.size_y
+        d.inv_cell_x = 1.0 / flat_map.cell_x
+        d.inv_cell_y = 1.0 / flat_map.cell_y
+        d.restitution = self.restitution
+        self.data = d
+
+    @classmethod
+    def from_maps(
+        cls,
+        flat_map: ElevationMap,
+        rugged_map: ElevationMap,
+        num_levels: int = 100,
+        device=None,
+        friction=DEFAULT_FRICTION,
+        restitution: float = DEFAULT_RESTITUTION,
+        requires_grad: bool = False,
+    ) -> "TerrainSet":
+        """Hold I_0 (``flat_map``) and I_N (``rugged_map``) on ``device`` as ``num_levels`` levels.
+
+        Args:
+            flat_map, rugged_map: base maps with the same grid and extent.
+            num_levels: N + 1 (100 training levels in the paper).
+            device: Warp device (``"cpu"``, ``"cuda:0"``; ``None`` = Warp's default).
+            friction: a scalar (default 0.9, the paper's) or a 2-D map of coefficients over the same extent.
+            restitution: coefficient of restitution (default 0.01, the paper's).
+            requires_grad: allocate gradients for the base maps and the friction map (for ``wp.Tape``).
+        """
+        return cls(flat_map, rugged_map, num_levels, friction, restitution, device, requires_grad)
+
+    @property
+    def size_x(self) -> float:
+        """Extent along x in metres."""
+        return self.flat_map.size_x
+
+    @property
+    def size_y(self) -> float:
+        """Extent along y in metres."""
+        return self.flat_map.size_y
+
+    def level_weight(self, level):
+        """Weight ``i / N`` of level index ``level`` (int or array); raises for indices out of range."""
+        lv = np.asarray(level)
+        if np.any(lv < 0) or np.any(lv >= self.num_levels):
+            raise ValueError(f"level index out of range [0, {self.num_levels - 1}]: {level}")
+        return lv / float(self.num_levels - 1)
+
+    def level_map(self, level: int) -> ElevationMap:
+        """Host copy of level ``level`` as an :class:`ElevationMap` (for plots and files; kernels never need it)."""
+        w = float(self.level_weight(level))
+        h = (1.0 - w) * self.flat_map.heights + w * self.rugged_map.heights
+        return ElevationMap(h.astype(np.float32), self.size_x, self.size_y)
+
+    def __repr__(self) -> str:
+        return f"TerrainSet({self.num_levels} levels, {self.size_x:g} x {self.size_y:g} m, rugged max {self.rugged_map.heights.max():.3f} m, device={self.device})"
