@@ -6,8 +6,10 @@ See :mod:`vwarp.terrain.elevation_map` for the coordinate convention shared by a
 from .device import TerrainData, terrain_friction, terrain_height, terrain_height_grad, terrain_normal
 from .elevation_map import ElevationMap
 from .generate import ROCK_PRESETS, RockTestbedParams, flat, flat_like, plane, rock_testbed
+from .io import load_map, save_map
 from .named import NAMED_TERRAINS, named_terrain
 from .terrain_set import DEFAULT_FRICTION, DEFAULT_RESTITUTION, TerrainSet
+from . import reference
 
 __all__ = [
     "DEFAULT_FRICTION",
@@ -20,9 +22,12 @@ __all__ = [
     "TerrainSet",
     "flat",
     "flat_like",
+    "load_map",
     "named_terrain",
     "plane",
+    "reference",
     "rock_testbed",
+    "save_map",
     "terrain_friction",
     "terrain_height",
     "terrain_height_grad",

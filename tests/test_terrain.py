@@ -1,0 +1,599 @@
+"""Terrain: generators, Eq. 1 level sets on the device vs the numpy reference, gradients, file I/O, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+from PIL import Image
+from scipy import ndimage, stats
+
+from vwarp.terrain import (
+    ROCK_PRESETS,
+    ElevationMap,
+    TerrainSet,
+    flat,
+    flat_like,
+    load_map,
+    named_terrain,
+    plane,
+    reference,
+    rock_testbed,
+    save_map,
+)
+from vwarp.terrain.device import sample_height_kernel
+
+# ----------------------------------------------------------------------------------------------------
+# helpers
+
+
+def sample(ts: TerrainSet, w, x, y):
+    """Run sample_height_kernel; returns numpy (h, n, mu)."""
+    x, y, w = np.broadcast_arrays(np.asarray(x, np.float32), np.asarray(y, np.float32), np.asarray(w, np.float32))
+    n = x.size
+    dev = ts.device
+    out_h = wp.zeros(n, dtype=wp.float32, device=dev)
+    out_n = wp.zeros(n, dtype=wp.vec3, device=dev)
+    out_mu = wp.zeros(n, dtype=wp.float32, device=dev)
+    wp.launch(
+        sample_height_kernel,
+        dim=n,
+        inputs=[ts.data, wp.array(w.ravel(), dtype=wp.float32, device=dev), wp.array(x.ravel(), dtype=wp.float32, device=dev), wp.array(y.ravel(), dtype=wp.float32, device=dev)],
+        outputs=[out_h, out_n, out_mu],
+        device=dev,
+    )
+    return out_h.numpy(), out_n.numpy(), out_mu.numpy()
+
+
+def random_map(rng, nx, ny, size_x, size_y, scale=0.3, offset=0.0) -> ElevationMap:
+    return ElevationMap((offset + scale * rng.standard_normal((nx, ny))).astype(np.float32), size_x, size_y)
+
+
+def points(rng, size_x, size_y, n, spill=1.3):
+    """Random float32 points over ``spill`` times the map extent (so some lie outside)."""
+    x = rng.uniform(-spill * size_x / 2, spill * size_x / 2, n).astype(np.float32)
+    y = rng.uniform(-spill * size_y / 2, spill * size_y / 2, n).astype(np.float32)
+    return x, y
+
+
+def away_from_grid_lines(m: ElevationMap, x, y, tol=1e-3):
+    """Mask of points not within ``tol`` cells of a grid line (gradient is discontinuous there)."""
+    fi = (x.astype(np.float64) + m.size_x / 2) / m.cell_x
+    fj = (y.astype(np.float64) + m.size_y / 2) / m.cell_y
+    return (np.abs(fi - np.rint(fi)) > tol) & (np.abs(fj - np.rint(fj)) > tol)
+
+
+def slopes(m: ElevationMap):
+    gx, gy = np.gradient(m.heights.astype(np.float64), m.cell_x, m.cell_y)
+    return gx, gy
+
+
+def roughness_stats(m: ElevationMap):
+    """(excess kurtosis of the slope components, 99th percentile / median of the slope magnitude)."""
+    gx, gy = slopes(m)
+    s = np.hypot(gx, gy)
+    return float(stats.kurtosis(np.concatenate([gx.ravel(), gy.ravel()]))), float(np.percentile(s, 99) / max(np.median(s), 1e-12))
+
+
+# ----------------------------------------------------------------------------------------------------
+# generators
+
+
+@pytest.mark.parametrize("preset", sorted(ROCK_PRESETS))
+def test_rock_testbed_deterministic_per_seed(preset):
+    a = rock_testbed(preset, seed=7)
+    b = rock_testbed(preset, seed=7)
+    c = rock_testbed(preset, seed=8)
+    assert a.heights.tobytes() == b.heights.tobytes()
+    assert (a.size_x, a.size_y) == (b.size_x, b.size_y)
+    assert a.shape == c.shape
+    # A different seed gives a different map, not a near-copy.
+    assert np.mean(a.heights != c.heights) > 0.5
+    assert np.abs(a.heights - c.heights).max() > 0.1 * ROCK_PRESETS[preset].max_height
+
+
+def test_named_terrain_deterministic_and_test_is_rougher(device):
+    a = named_terrain("train", "v4w", device=device)
+    b = named_terrain("train", "v4w", device=device)
+    t = named_terrain("test", "v4w", device=device)
+    assert a.rugged_map.heights.tobytes() == b.rugged_map.heights.tobytes()
+    assert not np.array_equal(a.rugged_map.heights, t.rugged_map.heights)
+    assert np.all(a.flat_map.heights == 0.0)
+    assert a.num_levels == 100 and t.num_levels == 10
+    assert t.rugged_map.heights.max() == pytest.approx(1.25 * ROCK_PRESETS["v4w"].max_height, rel=1e-6)
+    assert t.rugged_map.heights.max() > a.rugged_map.heights.max()
+
+
+@pytest.mark.parametrize("preset", sorted(ROCK_PRESETS))
+def test_rock_map_statistics(preset):
+    p = ROCK_PRESETS[preset]
+    m = rock_testbed(preset, seed=0)
+    h = m.heights
+    assert m.shape == (p.nx, p.ny) and (m.size_x, m.size_y) == (p.size_x, p.size_y)
+    # Height within the preset's bound, reaching it (the map is scaled to max_height), ground at 0.
+    assert h.max() <= p.max_height * (1 + 1e-6)
+    assert h.max() >= p.max_height * (1 - 1e-6)
+    assert h.min() >= 0.0
+    # A real share of the ground is covered by rock.
+    assert np.mean(h > 0.02 * p.max_height) > 0.5
+    # Steep flanks: a share of cells steeper than 45 degrees.
+    gx, gy = slopes(m)
+    assert np.mean(np.hypot(gx, gy) > 1.0) > 0.05
+    # Not smooth noise: heavy-tailed slopes (flat tops and bare ground plus steep flanks).
+    kurt, tail = roughness_stats(m)
+    assert kurt > 3.0
+    assert tail > 5.0
+
+
+@pytest.mark.parametrize("preset", sorted(ROCK_PRESETS))
+def test_smooth_noise_fails_the_roughness_criteria(preset, rng):
+    """Negative control: the 'not smooth noise' criteria of test_rock_map_statistics do reject smooth noise."""
+    p = ROCK_PRESETS[preset]
+    m = rock_testbed(preset, seed=0)
+    noise = ndimage.gaussian_filter(rng.standard_normal(m.shape), sigma=0.25 * p.rock_size / m.cell_x)
+    noise = (noise - noise.min()) / (noise.max() - noise.min()) * p.max_height
+    kurt, tail = roughness_stats(ElevationMap(noise.astype(np.float32), m.size_x, m.size_y))
+    assert kurt < 3.0
+    assert tail < 5.0
+
+
+@pytest.mark.parametrize("preset", sorted(ROCK_PRESETS))
+def test_rocks_stack(preset):
+    """Stacks rise higher than any single rock can.
+
+    With ``rock_size_spread=0`` and no boulders every rock has diameter ``rock_size`` and (by the
+    generator's construction) a height of at most 0.75 * rock_size above what it rests on. A ground plane at
+    ``base_height=1`` (which only shifts the unscaled map) reveals the final scale factor: bare ground
+    ends at ``1 * scale``. If the map had no bare ground this underestimates rock heights, so the test
+    stays conservative.
+    """
+    p = ROCK_PRESETS[preset]
+    m = rock_testbed(preset, seed=0, base_height=1.0, rock_size_spread=0.0, boulder_fraction=0.0)
+    h = m.heights.astype(np.float64)
+    scale = h.min() / 1.0
+    above_ground = (h - h.min()) / scale
+    single = 0.75 * max(p.rock_size, 3.0 * min(m.cell_x, m.cell_y))
+    assert above_ground.max() > 1.5 * single
+    assert np.mean(above_ground > single) > 0.01
+
+
+def test_flat_and_plane():
+    f = flat(2.0, 1.0, 5, 3, height=0.25)
+    assert f.shape == (5, 3) and np.all(f.heights == np.float32(0.25))
+    g = flat_like(rock_testbed("v4w", seed=0, nx=20, ny=10), height=-1.0)
+    assert g.shape == (20, 10) and (g.size_x, g.size_y) == (3.1, 1.3) and np.all(g.heights == -1.0)
+    p = plane(2.0, 1.0, 5, 3, slope_x=0.5, slope_y=-2.0, z0=1.0)
+    xs, ys = p.grid()
+    np.testing.assert_allclose(p.heights, 1.0 + 0.5 * xs[:, None] - 2.0 * ys[None, :], atol=1e-6)
+    with pytest.raises(ValueError, match="2 x 2"):
+        flat(1.0, 1.0, 1, 5)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Eq. 1 and bilinear interpolation on the device vs the numpy reference
+
+
+@pytest.fixture
+def level_set(device, rng):
+    """A small level set whose flat map is not zero (so Eq. 1 is tested with two non-trivial maps)."""
+    rugged = rock_testbed("v4w", seed=3, nx=33, ny=15)
+    base = plane(rugged.size_x, rugged.size_y, *rugged.shape, slope_x=0.05, slope_y=-0.1, z0=0.02)
+    base = ElevationMap(base.heights + 0.01 * rng.standard_normal(base.shape).astype(np.float32), base.size_x, base.size_y)
+    return TerrainSet.from_maps(base, rugged, num_levels=11, device=device)
+
+
+def test_eq1_endpoints_and_linearity(level_set, rng):
+    ts = level_set
+    f, r, N = ts.flat_map, ts.rugged_map, ts.num_levels - 1
+    x, y = points(rng, ts.size_x, ts.size_y, 400)
+    h0 = sample(ts, ts.level_weight(0), x, y)[0]
+    hN = sample(ts, ts.level_weight(N), x, y)[0]
+    assert ts.level_weight(0) == 0.0 and ts.level_weight(N) == 1.0
+    # i = 0 is the flat map, i = N the rugged one (each vs the reference of that map alone).
+    np.testing.assert_allclose(h0, reference.height(f, f, 0.0, x, y), atol=2e-6)
+    np.testing.assert_allclose(hN, reference.height(r, r, 1.0, x, y), atol=2e-6)
+    assert np.abs(h0 - hN).max() > 0.1  # the two ends differ, so the checks above are not vacuous
+    # In between: per-point random levels, linear in the weight.
+    levels = rng.integers(0, N + 1, x.size)
+    w = ts.level_weight(levels)
+    h, n, _ = sample(ts, w, x, y)
+    np.testing.assert_allclose(h, reference.height(f, r, w, x, y), atol=2e-6)
+    np.testing.assert_allclose(h, (1 - w) * h0 + w * hN, atol=2e-6)
+    # Normals (and so the gradient) agree with the reference away from the kinks on grid lines.
+    ok = away_from_grid_lines(f, x, y)
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(n[ok], reference.normal(f, r, w, x, y)[ok], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+
+
+def test_level_map_matches_device_at_vertices(level_set):
+    ts = level_set
+    xs, ys = ts.flat_map.grid()
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    for level in (0, 4, ts.num_levels - 1):
+        h = sample(ts, ts.level_weight(level), gx.ravel(), gy.ravel())[0]
+        np.testing.assert_allclose(h.reshape(gx.shape), ts.level_map(level).heights, atol=2e-6)
+
+
+def test_reference_is_bilinear_on_vertices():
+    """The reference itself: exact at vertices, midpoint = mean of the 4 corners, clamped outside."""
+    h = np.arange(12, dtype=np.float32).reshape(4, 3) ** 2
+    m = ElevationMap(h, 3.0, 1.0)  # vertices at x = -1.5, -0.5, 0.5, 1.5 and y = -0.5, 0, 0.5
+    np.testing.assert_allclose(reference.height(m, m, 1.0, -0.5, 0.0), h[1, 1])
+    np.testing.assert_allclose(reference.height(m, m, 1.0, 0.0, 0.25), h[1:3, 1:3].mean())
+    np.testing.assert_allclose(reference.height(m, m, 1.0, 9.0, -9.0), h[3, 0])
+    np.testing.assert_allclose(reference.height(m, m, 1.0, -0.25, 7.0), 0.75 * h[1, 2] + 0.25 * h[2, 2])
+    _, gx, gy = reference.height_grad(m, m, 1.0, np.array([0.25, 2.0]), np.array([0.1, 0.1]))
+    np.testing.assert_allclose(gx[0], (0.8 * (h[2, 1] - h[1, 1]) + 0.2 * (h[2, 2] - h[1, 2])) / 1.0)
+    assert gx[1] == 0.0 and gy[1] != 0.0
+
+
+@pytest.mark.parametrize("slopes_xy", [(0.3, -0.5), (-1.2, 0.8)])
+def test_plane_is_exact_and_clamped(device, rng, slopes_xy):
+    a, b = slopes_xy
+    sx, sy, z0 = 2.0, 1.2, 0.2
+    pl = plane(sx, sy, 9, 7, slope_x=a, slope_y=b, z0=z0)
+    ts = TerrainSet.from_maps(flat_like(pl), pl, num_levels=3, device=device)
+    x, y = points(rng, sx, sy, 500, spill=1.6)
+    h, n, _ = sample(ts, 1.0, x, y)
+    xc, yc = np.clip(x, -sx / 2, sx / 2), np.clip(y, -sy / 2, sy / 2)
+    np.testing.assert_allclose(h, z0 + a * xc + b * yc, atol=5e-6)
+    inside_x, inside_y = np.abs(x) < sx / 2, np.abs(y) < sy / 2
+    inside = inside_x & inside_y
+    assert inside.mean() > 0.3 and (~inside_x).sum() > 20 and (~inside_y).sum() > 20
+    # Normal: normalize(-a, -b, 1) inside; a slope component vanishes where that coordinate is clamped.
+    expect = np.stack([np.where(inside_x, -a, 0.0), np.where(inside_y, -b, 0.0), np.ones_like(h)], axis=1)
+    expect /= np.linalg.norm(expect, axis=1, keepdims=True)
+    np.testing.assert_allclose(n, expect, atol=2e-6)
+    np.testing.assert_allclose(n[inside], np.broadcast_to(np.array([-a, -b, 1.0]) / np.sqrt(a * a + b * b + 1), (inside.sum(), 3)), atol=2e-6)
+    # Level weight 0.5 halves the plane (flat base is zero).
+    h_half = sample(ts, 0.5, x, y)[0]
+    np.testing.assert_allclose(h_half, 0.5 * (z0 + a * xc + b * yc), atol=5e-6)
+
+
+def test_friction_uniform_default(device, rng):
+    m = rock_testbed("v4w", seed=0, nx=12, ny=6)
+    ts = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device)
+    x, y = points(rng, m.size_x, m.size_y, 200, spill=2.0)
+    mu = sample(ts, 1.0, x, y)[2]
+    np.testing.assert_allclose(mu, 0.9, atol=1e-7)
+    np.testing.assert_allclose(reference.friction(0.9, m.size_x, m.size_y, x, y), 0.9)
+
+
+def test_friction_map_vs_reference(device, rng):
+    m = rock_testbed("v4w", seed=0, nx=12, ny=6)
+    fr = rng.uniform(0.3, 1.0, size=(7, 4)).astype(np.float32)  # its own grid, coarser than the height grid
+    ts = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=fr)
+    x, y = points(rng, m.size_x, m.size_y, 500, spill=1.4)
+    mu = sample(ts, 0.3, x, y)[2]
+    ref = reference.friction(fr, m.size_x, m.size_y, x, y)
+    np.testing.assert_allclose(mu, ref, atol=1e-6)
+    assert ref.std() > 0.05
+    # Corners of the map (and beyond them) carry the corner coefficients.
+    mu_c = sample(ts, 0.0, [-5.0, 5.0, -5.0, 5.0], [-5.0, -5.0, 5.0, 5.0])[2]
+    np.testing.assert_allclose(mu_c, [fr[0, 0], fr[-1, 0], fr[0, -1], fr[-1, -1]], atol=1e-7)
+
+
+# ----------------------------------------------------------------------------------------------------
+# gradients through wp.Tape
+
+
+def _tape_height(ts: TerrainSet, w, x, y):
+    dev = ts.device
+    n = x.size
+    W = wp.array(w.astype(np.float32), dtype=wp.float32, device=dev, requires_grad=True)
+    X = wp.array(x, dtype=wp.float32, device=dev, requires_grad=True)
+    Y = wp.array(y, dtype=wp.float32, device=dev, requires_grad=True)
+    H = wp.zeros(n, dtype=wp.float32, device=dev, requires_grad=True)
+    Nn = wp.zeros(n, dtype=wp.vec3, device=dev, requires_grad=True)
+    M = wp.zeros(n, dtype=wp.float32, device=dev, requires_grad=True)
+    tape = wp.Tape()
+    with tape:
+        wp.launch(sample_height_kernel, dim=n, inputs=[ts.data, W, X, Y], outputs=[H, Nn, M], device=dev)
+    tape.backward(grads={H: wp.ones(n, dtype=wp.float32, device=dev)})
+    return H.numpy(), W.grad.numpy(), X.grad.numpy(), Y.grad.numpy()
+
+
+def test_tape_gradient_wrt_level_weight(device, rng):
+    f = random_map(rng, 6, 5, 1.5, 1.0, offset=0.1)
+    r = random_map(rng, 6, 5, 1.5, 1.0, offset=0.4)
+    ts = TerrainSet.from_maps(f, r, num_levels=4, device=device, requires_grad=True)
+    x, y = points(rng, 1.5, 1.0, 64)
+    w = rng.uniform(0.0, 1.0, x.size)
+    h, dw, dx, dy = _tape_height(ts, w, x, y)
+    np.testing.assert_allclose(dw, reference.height(r, r, 1.0, x, y) - reference.height(f, f, 0.0, x, y), atol=2e-6)
+    # Finite difference of the device result (h is linear in w, so a large step is exact up to round-off).
+    eps = 0.25
+    hp = sample(ts, w + eps, x, y)[0]
+    hm = sample(ts, w - eps, x, y)[0]
+    np.testing.assert_allclose(dw, (hp - hm) / (2 * eps), atol=1e-5)
+    # The spatial gradient matches the reference (away from the kinks on grid lines).
+    _, gx, gy = reference.height_grad(f, r, w, x, y)
+    ok = away_from_grid_lines(f, x, y)
+    np.testing.assert_allclose(dx[ok], gx[ok], atol=1e-4)
+    np.testing.assert_allclose(dy[ok], gy[ok], atol=1e-4)
+
+
+def test_tape_gradient_wrt_base_heights(device, rng):
+    nx, ny, sx, sy = 5, 4, 2.0, 1.5
+    f = random_map(rng, nx, ny, sx, sy)
+    r = random_map(rng, nx, ny, sx, sy, offset=0.5)
+    ts = TerrainSet.from_maps(f, r, num_levels=5, device=device, requires_grad=True)
+    x, y = points(rng, sx, sy, 16, spill=1.2)
+    w = rng.uniform(0.0, 1.0, x.size)
+    _tape_height(ts, w, x, y)
+    g_flat, g_rugged = ts.flat.grad.numpy(), ts.rugged.grad.numpy()
+    # Expected: the bilinear weight of each vertex, from the reference evaluated on one-hot maps.
+    exp_flat = np.zeros((nx, ny))
+    exp_rugged = np.zeros((nx, ny))
+    for i in range(nx):
+        for j in range(ny):
+            e = np.zeros((nx, ny), np.float32)
+            e[i, j] = 1.0
+            one_hot = ElevationMap(e, sx, sy)
+            wt = reference.height(one_hot, one_hot, 0.0, x, y)
+            exp_flat[i, j] = np.sum((1.0 - w) * wt)
+            exp_rugged[i, j] = np.sum(w * wt)
+    np.testing.assert_allclose(g_flat, exp_flat, atol=1e-5)
+    np.testing.assert_allclose(g_rugged, exp_rugged, atol=1e-5)
+    assert np.count_nonzero(exp_flat) >= 4
+    # Finite differences on the device for a few vertices of each base map (h is linear in them).
+    eps = 0.1
+    base = sample(ts, w, x, y)[0].sum()
+    for which, grad in (("flat", g_flat), ("rugged", g_rugged)):
+        for i, j in [(0, 0), (2, 1), (nx - 1, ny - 1), tuple(np.unravel_index(np.argmax(grad), grad.shape))]:
+            hf = f.heights.copy()
+            hr = r.heights.copy()
+            (hf if which == "flat" else hr)[i, j] += eps
+            ts2 = TerrainSet.from_maps(ElevationMap(hf, sx, sy), ElevationMap(hr, sx, sy), num_levels=5, device=device)
+            fd = (sample(ts2, w, x, y)[0].sum() - base) / eps
+            assert fd == pytest.approx(grad[i, j], abs=2e-4), (which, i, j)
+
+
+# ----------------------------------------------------------------------------------------------------
+# file I/O: round trips
+
+
+@pytest.fixture
+def rock_map():
+    return rock_testbed("v4w", seed=5, nx=40, ny=17)
+
+
+def test_roundtrip_npy_exact(tmp_path, rock_map):
+    path = tmp_path / "m.npy"
+    assert save_map(rock_map, path) is None
+    back = load_map(path, (rock_map.size_x, rock_map.size_y))
+    assert back.heights.dtype == np.float32
+    assert back.heights.tobytes() == rock_map.heights.tobytes()
+    assert (back.size_x, back.size_y) == (rock_map.size_x, rock_map.size_y)
+    # Plain numpy arrays saved by others load too (float64 and integers are converted).
+    np.save(tmp_path / "i.npy", np.arange(6, dtype=np.int16).reshape(2, 3))
+    np.testing.assert_array_equal(load_map(tmp_path / "i.npy", (1.0, 2.0)).heights, np.arange(6).reshape(2, 3))
+
+
+@pytest.mark.parametrize("ext,bits", [(".png", 16), (".png", 8), (".bmp", 8)])
+def test_roundtrip_image(tmp_path, rock_map, ext, bits):
+    path = tmp_path / f"m{ext}"
+    z_range = save_map(rock_map, path, bit_depth=8 if (ext, bits) == (".png", 8) else None)  # default: 16-bit PNG, 8-bit BMP
+    h = rock_map.heights
+    assert z_range == (float(h.min()), float(h.max()))
+    with Image.open(path) as img:
+        assert img.mode == ("I;16" if bits == 16 else "L")
+        assert img.size == (rock_map.shape[1], rock_map.shape[0])  # (width = ny, height = nx)
+    back = load_map(path, (rock_map.size_x, rock_map.size_y), z_range=z_range)
+    quantum = (z_range[1] - z_range[0]) / (2**bits - 1)
+    err = np.abs(back.heights.astype(np.float64) - h)
+    assert err.max() <= quantum / 2 * (1 + 1e-4) + 1e-7
+    assert err.max() > 0 or bits == 16  # 8-bit quantisation does lose something: the check above is real
+    # An explicit, wider z_range also round-trips within its (larger) quantum.
+    z2 = (-1.0, 2.0)
+    save_map(rock_map, path, z_range=z2, bit_depth=bits)
+    back2 = load_map(path, (rock_map.size_x, rock_map.size_y), z_range=z2)
+    assert np.abs(back2.heights.astype(np.float64) - h).max() <= 3.0 / (2**bits - 1) / 2 * (1 + 1e-4) + 1e-7
+
+
+def test_image_orientation_and_pixel_formula(tmp_path):
+    h = np.zeros((4, 6), np.float32)
+    h[1, 3] = 1.0  # x index 1, y index 3
+    save_map(ElevationMap(h, 3.0, 5.0), tmp_path / "o.png")
+    with Image.open(tmp_path / "o.png") as img:
+        assert img.size == (6, 4)
+        assert img.getpixel((3, 1)) == 65535  # PIL (column, row)
+        assert np.asarray(img)[1, 3] == 65535
+    # A foreign 8-bit image: p -> z_min + p / 255 * (z_max - z_min).
+    px = np.array([[0, 51, 255], [102, 204, 17]], np.uint8)
+    Image.fromarray(px).save(tmp_path / "f.png")
+    m = load_map(tmp_path / "f.png", (2.0, 1.0), z_range=(-0.5, 1.5))
+    np.testing.assert_allclose(m.heights, -0.5 + px / 255.0 * 2.0, atol=1e-7)
+    assert m.shape == (2, 3) and (m.size_x, m.size_y) == (2.0, 1.0)
+    # Upper-case extension works the same.
+    Image.fromarray(px).save(tmp_path / "F.PNG")
+    np.testing.assert_array_equal(load_map(tmp_path / "F.PNG", (2.0, 1.0), z_range=(-0.5, 1.5)).heights, m.heights)
+
+
+def test_flat_map_image_default_range(tmp_path):
+    m = flat(1.0, 1.0, 3, 4, height=0.3)
+    z_range = save_map(m, tmp_path / "flat.png")
+    assert z_range == (pytest.approx(0.3), pytest.approx(1.3))
+    with Image.open(tmp_path / "flat.png") as img:
+        assert np.all(np.asarray(img) == 0)
+    back = load_map(tmp_path / "flat.png", (1.0, 1.0), z_range=z_range)
+    np.testing.assert_array_equal(back.heights, m.heights)
+
+
+# ----------------------------------------------------------------------------------------------------
+# file I/O: bad input
+
+
+def _write_npy(path, arr):
+    np.save(path, arr)
+    return path
+
+
+@pytest.mark.parametrize(
+    "arr,match",
+    [
+        (np.array([[0.0, np.nan], [1.0, 2.0]]), "non-finite"),
+        (np.array([[0.0, np.inf], [1.0, 2.0]]), "non-finite"),
+        (np.array([[0.0, 1e39], [1.0, 2.0]]), "float32 range"),
+        (np.zeros(5), "2-D"),
+        (np.zeros((3, 3, 2)), "2-D"),
+        (np.zeros((1, 5)), "2 x 2"),
+        (np.zeros((5, 1)), "2 x 2"),
+        (np.zeros((2, 2), dtype=complex), "real numbers"),
+        (np.zeros((2, 2), dtype=bool), "real numbers"),
+    ],
+)
+def test_load_npy_bad_arrays(tmp_path, arr, match):
+    with pytest.raises(ValueError, match=match):
+        load_map(_write_npy(tmp_path / "bad.npy", arr), (1.0, 1.0))
+
+
+@pytest.mark.parametrize("extent", [(0.0, 1.0), (1.0, -2.0), (1.0, float("nan")), (1.0, float("inf")), (1.0,), "ab", None])
+def test_load_bad_extent(tmp_path, extent):
+    path = _write_npy(tmp_path / "ok.npy", np.zeros((3, 3), np.float32))
+    with pytest.raises(ValueError, match="extent"):
+        load_map(path, extent)
+
+
+def test_load_image_z_range_errors(tmp_path):
+    Image.fromarray(np.zeros((3, 3), np.uint8)).save(tmp_path / "a.png")
+    with pytest.raises(ValueError, match="z_range.*required"):
+        load_map(tmp_path / "a.png", (1.0, 1.0))
+    for bad in [(1.0, 1.0), (2.0, 1.0), (0.0, float("nan")), (0.0,), 5.0]:
+        with pytest.raises(ValueError, match="z_range"):
+            load_map(tmp_path / "a.png", (1.0, 1.0), z_range=bad)
+    with pytest.raises(ValueError, match="z_range must be None"):
+        load_map(_write_npy(tmp_path / "ok.npy", np.zeros((3, 3))), (1.0, 1.0), z_range=(0.0, 1.0))
+
+
+@pytest.mark.parametrize("mode", ["RGB", "RGBA", "P", "LA", "1"])
+def test_load_non_grayscale_image_refused(tmp_path, mode):
+    img = Image.fromarray(np.full((4, 4), 128, np.uint8)).convert(mode)
+    img.save(tmp_path / "c.png")
+    with pytest.raises(ValueError, match="grayscale"):
+        load_map(tmp_path / "c.png", (1.0, 1.0), z_range=(0.0, 1.0))
+
+
+def test_load_rgb_bmp_refused(tmp_path):
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "c.bmp")
+    with pytest.raises(ValueError, match="grayscale"):
+        load_map(tmp_path / "c.bmp", (1.0, 1.0), z_range=(0.0, 1.0))
+
+
+def test_load_tiny_image_refused(tmp_path):
+    Image.fromarray(np.zeros((1, 5), np.uint8)).save(tmp_path / "t.png")
+    with pytest.raises(ValueError, match="2 x 2"):
+        load_map(tmp_path / "t.png", (1.0, 1.0), z_range=(0.0, 1.0))
+
+
+@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp"])
+def test_load_truncated_file(tmp_path, rock_map, ext):
+    full = tmp_path / f"full{ext}"
+    save_map(rock_map, full)
+    data = full.read_bytes()
+    cut = tmp_path / f"cut{ext}"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated"):
+        load_map(cut, (1.0, 1.0), z_range=None if ext == ".npy" else (0.0, 1.0))
+
+
+@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp"])
+def test_load_unreadable_file(tmp_path, ext):
+    junk = tmp_path / f"junk{ext}"
+    junk.write_bytes(b"this is not a map file\x00\x01\x02" * 10)
+    z = None if ext == ".npy" else (0.0, 1.0)
+    with pytest.raises(ValueError, match="cannot read"):
+        load_map(junk, (1.0, 1.0), z_range=z)
+    with pytest.raises(ValueError, match="no such file"):
+        load_map(tmp_path / f"missing{ext}", (1.0, 1.0), z_range=z)
+    empty = tmp_path / f"empty{ext}"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match="cannot read"):
+        load_map(empty, (1.0, 1.0), z_range=z)
+
+
+def test_load_npy_with_trailing_garbage_refused(tmp_path):
+    path = _write_npy(tmp_path / "g.npy", np.zeros((3, 3), np.float32))
+    with open(path, "ab") as fh:
+        fh.write(b"extra")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_map(path, (1.0, 1.0))
+
+
+def test_load_format_extension_mismatch(tmp_path):
+    Image.fromarray(np.zeros((3, 3), np.uint8)).save(tmp_path / "x.png", format="BMP")
+    with pytest.raises(ValueError, match="BMP"):
+        load_map(tmp_path / "x.png", (1.0, 1.0), z_range=(0.0, 1.0))
+
+
+@pytest.mark.parametrize("name", ["m.jpg", "m.tif", "m.npz", "m", "m.png.txt"])
+def test_unsupported_extension(tmp_path, rock_map, name):
+    (tmp_path / name).write_bytes(b"\x00" * 64)
+    with pytest.raises(ValueError, match="unsupported file extension"):
+        load_map(tmp_path / name, (1.0, 1.0), z_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="unsupported file extension"):
+        save_map(rock_map, tmp_path / name)
+
+
+def test_save_errors(tmp_path, rock_map):
+    h = rock_map.heights
+    # Heights outside an explicit z_range raise rather than clip, on either side.
+    with pytest.raises(ValueError, match="outside z_range"):
+        save_map(rock_map, tmp_path / "a.png", z_range=(float(h.min()), float(h.max()) * 0.9))
+    with pytest.raises(ValueError, match="outside z_range"):
+        save_map(rock_map, tmp_path / "a.bmp", z_range=(float(h.min()) + 1e-3, float(h.max())))
+    for bad in [(1.0, 1.0), (1.0, 0.0), (0.0, float("inf"))]:
+        with pytest.raises(ValueError, match="z_range"):
+            save_map(rock_map, tmp_path / "a.png", z_range=bad)
+    with pytest.raises(ValueError, match="z_range and bit_depth must be None"):
+        save_map(rock_map, tmp_path / "a.npy", z_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="8-bit only"):
+        save_map(rock_map, tmp_path / "a.bmp", bit_depth=16)
+    with pytest.raises(ValueError, match="bit_depth"):
+        save_map(rock_map, tmp_path / "a.png", bit_depth=12)
+    with pytest.raises(TypeError):
+        save_map(np.zeros((3, 3)), tmp_path / "a.npy")
+    assert not any(tmp_path.iterdir())  # nothing was written by the failed calls
+    # An exact explicit range (the map's own min/max) is accepted.
+    assert save_map(rock_map, tmp_path / "b.png", z_range=(float(h.min()), float(h.max()))) == (float(h.min()), float(h.max()))
+
+
+# ----------------------------------------------------------------------------------------------------
+# TerrainSet errors
+
+
+def test_terrain_set_errors(device):
+    a = flat(2.0, 1.0, 5, 4)
+    with pytest.raises(ValueError, match="grid shape"):
+        TerrainSet.from_maps(a, flat(2.0, 1.0, 5, 3), device=device)
+    with pytest.raises(ValueError, match="extent"):
+        TerrainSet.from_maps(a, flat(2.0, 1.5, 5, 4), device=device)
+    for bad in (1, 0, -3, 2.5):
+        with pytest.raises(ValueError, match="num_levels"):
+            TerrainSet.from_maps(a, a, num_levels=bad, device=device)
+    with pytest.raises(ValueError, match="friction"):
+        TerrainSet.from_maps(a, a, device=device, friction=np.ones(3))
+    with pytest.raises(ValueError, match="friction"):
+        TerrainSet.from_maps(a, a, device=device, friction=-0.1)
+    with pytest.raises(ValueError, match="restitution"):
+        TerrainSet.from_maps(a, a, device=device, restitution=1.5)
+    ts = TerrainSet.from_maps(a, a, num_levels=5, device=device)
+    assert ts.level_weight(4) == 1.0
+    np.testing.assert_allclose(ts.level_weight(np.arange(5)), np.arange(5) / 4)
+    for bad in (-1, 5, np.array([0, 2, 5])):
+        with pytest.raises(ValueError, match="out of range"):
+            ts.level_weight(bad)
+    with pytest.raises(ValueError, match="out of range"):
+        ts.level_map(5)
+
+
+def test_elevation_map_errors():
+    with pytest.raises(ValueError, match="non-finite"):
+        ElevationMap(np.array([[0.0, np.nan], [0.0, 0.0]]), 1.0, 1.0)
+    with pytest.raises(ValueError, match="2-D"):
+        ElevationMap(np.zeros(4), 1.0, 1.0)
+    with pytest.raises(ValueError, match="2 x 2"):
+        ElevationMap(np.zeros((1, 4)), 1.0, 1.0)
+    with pytest.raises(ValueError, match="size_x"):
+        ElevationMap(np.zeros((2, 2)), 0.0, 1.0)
