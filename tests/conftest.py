@@ -7,6 +7,7 @@ import pytest
 import warp as wp
 
 wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 if os.environ.get("WARP_CACHE_PATH"):
     wp.config.kernel_cache_dir = os.environ["WARP_CACHE_PATH"]
 wp.init()

@@ -49,6 +49,10 @@ class ElevationMap:
         if bad.any():
             i, j = np.argwhere(bad)[0]
             raise ValueError(f"heights contain {int(bad.sum())} non-finite value(s) (NaN/Inf), first at index ({i}, {j})")
+        with np.errstate(over="ignore", invalid="ignore"):
+            h32_check = h.astype(np.float32)
+        if not np.all(np.isfinite(h32_check)):
+            raise ValueError("heights overflow float32 (|h| > 3.4e38 m)")
         for name, v in (("size_x", self.size_x), ("size_y", self.size_y)):
             if not np.isfinite(v) or v <= 0.0:
                 raise ValueError(f"{name} must be a positive finite extent in metres, got {v}")

@@ -84,8 +84,8 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, **overrides) -> ElevationMa
     """A seeded synthetic rock testbed: randomly placed, stacked rocks and boulders with steep flanks.
 
     Each rock is a rotated super-ellipsoid cap (flat-ish top, steep flanks). Rocks are placed one after
-    another; a rock whose footprint overlaps earlier rocks rests on them (its base is raised to the
-    current surface height under its centre), which produces stacks. Finally the map is scaled so its
+    another; a rock whose footprint overlaps earlier rocks rests on them (its base is raised to
+    ``min + settle * (mean - min)`` of the surface under its footprint), which produces stacks. Finally the map is scaled so its
     highest point equals ``max_height``. The generator uses only numpy's PCG64 stream of ``seed``, so the
     same seed gives the same map on every machine.
 
@@ -131,8 +131,8 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, **overrides) -> ElevationMa
         if not footprint.any():
             continue
         patch = h[i0:i1, j0:j1]
-        # The rock settles on what lies under it: its base is the mean surface under its footprint, so
-        # rocks on rocks form stacks, and a rock beside a boulder leans on it.
+        # The rock settles on what lies under it (between the lowest and the mean height under its
+        # footprint), so rocks on rocks form stacks, and a rock beside a boulder leans on it.
         under = patch[footprint]
         rest = under.min() + p.settle * (under.mean() - under.min())
         np.maximum(patch, np.where(footprint, rest + z, patch), out=patch)

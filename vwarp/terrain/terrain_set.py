@@ -100,6 +100,10 @@ class TerrainSet:
     def level_weight(self, level):
         """Weight ``i / N`` of level index ``level`` (int or array); raises for indices out of range."""
         lv = np.asarray(level)
+        if not np.issubdtype(lv.dtype, np.integer):
+            if not np.all(np.equal(np.mod(lv, 1), 0)):
+                raise ValueError(f"level indices must be integers, got {level}")
+            lv = lv.astype(np.int64)
         if np.any(lv < 0) or np.any(lv >= self.num_levels):
             raise ValueError(f"level index out of range [0, {self.num_levels - 1}]: {level}")
         return lv / float(self.num_levels - 1)

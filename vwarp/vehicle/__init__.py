@@ -1,0 +1,19 @@
+"""Batched vehicle dynamics in Warp.
+
+A 6-DoF chassis carrying the whole mass; four wheels on spring-damper suspensions along the chassis'
+z axis (with unsprung mass, travel stops and preload); wheel-terrain contact by rays from the wheel
+centre to the rim in the wheel plane (so a rock face ahead pushes back and can be climbed);
+chassis-terrain contact at 12 points of the underside and bumpers (so the car can high-centre);
+compliant, critically damped normal contact (restitution ~0); tyres with a tangential deflection
+state and relaxation length (slip stiffness when rolling, static friction at rest) capped by the
+friction circle mu*N; locked differentials; PI speed control with brakes; a rate-limited steering
+servo with Ackermann geometry.
+
+Public API: :class:`VehicleParams` and :func:`vehicle_preset`, :class:`Model`, :class:`State`,
+:class:`Control`, :class:`Simulator`.
+"""
+
+from .params import GRAVITY, HMMWV, PRESETS, V4W, VehicleParams, vehicle_preset
+from .simulator import Control, Model, Simulator, State
+
+__all__ = ["GRAVITY", "HMMWV", "PRESETS", "V4W", "Control", "Model", "Simulator", "State", "VehicleParams", "vehicle_preset"]

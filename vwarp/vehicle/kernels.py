@@ -1,0 +1,589 @@
+"""Device code of the vehicle: one substep of the dynamics as composable ``@wp.func``s, and the kernels.
+
+The physics of one substep is written once (:func:`substep`) and called from
+
+* :data:`step_fused_kernel` — all substeps of a control step for one vehicle per thread, state in
+  registers (the fast forward path, no adjoint), and
+* :data:`substep_kernel` — one substep from one state buffer into another (the differentiable path
+  for ``wp.Tape``; nothing is overwritten in place).
+
+Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
+chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
+on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
+wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
+wheel plane), the chassis through 12 rays to its underside and bumpers; compliant, critically damped
+normal contact; tyre forces from a tangential deflection state with a relaxation length (brush-like
+slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
+differentials (one drivetrain spin), motor torque from a PI speed controller, brakes as a clamping
+friction torque, a rate-limited steering servo with Ackermann geometry.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad
+
+NUM_WHEEL_RAYS = 7
+NUM_BODY_RAYS = 12
+
+
+@wp.struct
+class VehicleConst:
+    """Constant vehicle parameters as kernels see them (SI units; see VehicleParams)."""
+
+    dt: float
+    num_substeps: int
+    gravity: float
+    mass: float
+    inertia: wp.vec3
+    mounts: wp.array(dtype=wp.vec3)  # (4,) wheel centre at full droop, chassis frame
+    wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
+    body_ray_from: wp.array(dtype=wp.vec3)  # (12,) ray anchors, chassis frame
+    body_ray_to: wp.array(dtype=wp.vec3)  # (12,) ray ends, chassis frame
+    susp_k: wp.vec4
+    susp_c: wp.vec4
+    susp_preload: wp.vec4
+    antiroll_k: wp.vec4
+    drag_brake_speed: float
+    susp_travel: float
+    stop_k: float
+    stop_c: float
+    unsprung_mass: float
+    wheel_radius: float
+    contact_k: float
+    contact_c: float
+    tyre_k: float
+    tyre_c: float
+    tyre_k_lat: float
+    tyre_c_lat: float
+    tyre_relaxation: float
+    body_k: float
+    body_c: float
+    body_slip_eps: float
+    drive_inertia: float
+    drive_damping: float
+    motor_torque: float
+    motor_free_speed: float
+    brake_torque: float
+    speed_kp: float
+    speed_ki: float
+    integ_limit: float
+    max_speed: float
+    max_steer: float
+    steer_rate: float
+    steer_tau: float
+    wheelbase: float
+    track: float
+    rest_compression: float
+    rest_height: float
+
+
+@wp.struct
+class VehicleVars:
+    """The dynamic state of one vehicle (registers inside a kernel)."""
+
+    pos: wp.vec3  # CG position, world, m
+    rot: wp.quat  # chassis orientation (x, y, z, w), body -> world
+    vel: wp.vec3  # CG velocity, world, m/s
+    omega: wp.vec3  # angular velocity, world, rad/s
+    susp: wp.vec4  # suspension compression from full droop, m
+    susp_rate: wp.vec4  # m/s
+    tyre_x: wp.vec4  # tangential tyre deflection along the wheel heading, m
+    tyre_y: wp.vec4  # tangential tyre deflection along the wheel axle, m
+    spin: float  # drivetrain (all wheels) spin rate, rad/s, positive rolls forward
+    spin_angle: float  # integrated spin, rad (for display)
+    steer: float  # steering angle of the virtual centre wheel, rad
+    integ: float  # integral of the speed error, m
+    load: wp.vec4  # normal load per wheel from the last substep, N (output only)
+
+
+@wp.func
+def vec4_set(v: wp.vec4, i: int, x: float):
+    """Copy of ``v`` with component ``i`` replaced by ``x`` (functional, differentiable)."""
+    return wp.vec4(
+        wp.where(i == 0, x, v[0]), wp.where(i == 1, x, v[1]), wp.where(i == 2, x, v[2]), wp.where(i == 3, x, v[3])
+    )
+
+
+@wp.func
+def opposite_wheel(i: int):
+    """The other wheel of the same axle (0 <-> 1, 2 <-> 3)."""
+    return wp.where(i % 2 == 0, i + 1, i - 1)
+
+
+@wp.func
+def ackermann_angle(steer: float, wheel: int, wheelbase: float, track: float):
+    """Road-wheel angle (rad) of ``wheel`` for a virtual centre-wheel angle ``steer`` (rad); rear wheels 0.
+
+    Inner and outer wheels follow atan(L / (R -+ t/2)) for the turn radius R = L / tan(steer).
+    """
+    if wheel >= 2:
+        return 0.0
+    side = wp.where(wheel == 0, 1.0, -1.0)  # left wheel +t/2
+    ts = wp.tan(steer)
+    return wp.atan(wheelbase * ts / (wheelbase - side * 0.5 * track * ts))
+
+
+@wp.func
+def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
+
+    Marches 4 segments from the end point back only when the end point lies below the surface and
+    interpolates the crossing linearly in the vertical gap. Returns ``wp.vec4(depth, hx, hy, hz)``:
+    ``depth`` = length beyond the surface crossing (m, 0 when the end point is above ground) and the
+    crossing point. A ray whose origin is already below ground reports depth = length at the origin.
+    """
+    end = origin + direction * length
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
+    depth = float(0.0)
+    hit = end
+    if g_end < 0.0:
+        # walk from the origin towards the end and find the first segment that crosses the surface
+        g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
+        s_prev = float(0.0)
+        found = int(0)
+        s_hit = float(0.0)
+        if g_prev <= 0.0:
+            found = 1
+        for k in range(1, 5):
+            if found == 0:
+                s = float(k) * 0.25
+                p = origin + direction * (s * length)
+                g = p[2] - terrain_height_grad(t, w, p[0], p[1])[0]
+                if g <= 0.0:
+                    s_hit = s_prev + (s - s_prev) * g_prev / (g_prev - g)
+                    found = 1
+                else:
+                    g_prev = g
+                    s_prev = s
+        depth = (1.0 - s_hit) * length
+        hit = origin + direction * (s_hit * length)
+    return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
+def surface_normal(t: TerrainData, w: float, x: float, y: float):
+    """Unit upward normal of the level at (x, y)."""
+    hg = terrain_height_grad(t, w, x, y)
+    return wp.normalize(wp.vec3(-hg[1], -hg[2], 1.0))
+
+
+@wp.func
+def tyre_update(z: float, slip: float, roll_speed: float, relax: float, dt: float):
+    """Tangential tyre deflection after ``dt``: dz/dt = slip - |roll_speed| z / relax (exact for constant inputs)."""
+    a = roll_speed / relax
+    decay = wp.exp(-a * dt)
+    # (1 - exp(-a dt)) / a, with its limit dt at a -> 0
+    phi = wp.where(a * dt > 1.0e-4, (1.0 - decay) / wp.max(a, 1.0e-12), dt * (1.0 - 0.5 * a * dt))
+    return z * decay + slip * phi
+
+
+@wp.func
+def substep(
+    vc: VehicleConst,
+    t: TerrainData,
+    level_weight: float,
+    mass_scale: float,
+    friction_scale: float,
+    motor_scale: float,
+    s: VehicleVars,
+    speed_cmd: float,
+    steer_cmd: float,
+):
+    """Advance one vehicle by one substep ``vc.dt``; returns the new :class:`VehicleVars`.
+
+    ``speed_cmd`` in m/s (clamped to +-max_speed), ``steer_cmd`` in rad (clamped to +-max_steer).
+    """
+    dt = vc.dt
+    m = vc.mass * mass_scale
+    inertia = vc.inertia * mass_scale
+    rot = s.rot
+    ez = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))
+    ex = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
+
+    # ---- low-level control: steering servo and PI speed controller -> throttle u in [-1, 1]
+    steer_target = wp.clamp(steer_cmd, -vc.max_steer, vc.max_steer)
+    steer_vel = wp.clamp((steer_target - s.steer) / vc.steer_tau, -vc.steer_rate, vc.steer_rate)
+    steer = s.steer + dt * steer_vel
+    v_target = wp.clamp(speed_cmd, -vc.max_speed, vc.max_speed)
+    v_fwd = wp.dot(s.vel, ex)
+    err = v_target - v_fwd
+    integ = wp.clamp(s.integ + dt * err, -vc.integ_limit, vc.integ_limit)
+    u = wp.tanh(vc.speed_kp * err + vc.speed_ki * integ)
+
+    force = wp.vec3(0.0, 0.0, -m * vc.gravity)
+    torque = wp.vec3(0.0, 0.0, 0.0)
+    drive_torque_tyres = float(0.0)  # sum over wheels of the tyre torques on the drivetrain
+
+    new_susp = s.susp
+    new_rate = s.susp_rate
+    new_tx = s.tyre_x
+    new_ty = s.tyre_y
+    loads = wp.vec4(0.0, 0.0, 0.0, 0.0)
+
+    for i in range(4):
+        delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
+        cd = wp.cos(delta)
+        sd = wp.sin(delta)
+        fwd = wp.quat_rotate(rot, wp.vec3(cd, sd, 0.0))
+        axle = wp.quat_rotate(rot, wp.vec3(-sd, cd, 0.0))
+        comp = s.susp[i]
+        comp_rate = s.susp_rate[i]
+        local = vc.mounts[i] + wp.vec3(0.0, 0.0, comp)
+        centre = s.pos + wp.quat_rotate(rot, local)
+        r_arm = centre - s.pos
+        v_centre = s.vel + wp.cross(s.omega, r_arm) + ez * comp_rate
+
+        # contact of the rim: rays from the centre in the wheel plane
+        n_sum = wp.vec3(0.0, 0.0, 0.0)
+        p_sum = wp.vec3(0.0, 0.0, 0.0)
+        fn_total = float(0.0)
+        for k in range(7):
+            cs = vc.wheel_rays[k]
+            dirv = -ez * cs[0] + fwd * cs[1]
+            hit = ray_cast_terrain(t, level_weight, centre, dirv, vc.wheel_radius)
+            depth = hit[0]
+            if depth > 0.0:
+                hp = wp.vec3(hit[1], hit[2], hit[3])
+                n = surface_normal(t, level_weight, hp[0], hp[1])
+                d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
+                rate = -wp.dot(v_centre, n)
+                fn = wp.max(vc.contact_k * d_n + vc.contact_c * rate, 0.0)
+                n_sum = n_sum + n * fn
+                p_sum = p_sum + hp * fn
+                fn_total = fn_total + fn
+
+        f_wheel = wp.vec3(0.0, 0.0, 0.0)
+        tx = s.tyre_x[i]
+        ty = s.tyre_y[i]
+        if fn_total > 0.0:
+            n = wp.normalize(n_sum)
+            cp = p_sum / fn_total
+            t_long = wp.normalize(fwd - n * wp.dot(fwd, n))
+            t_lat = wp.cross(n, t_long)
+            arm = cp - centre
+            v_cp = s.vel + wp.cross(s.omega, cp - s.pos) + ez * comp_rate + wp.cross(axle * s.spin, arm)
+            slip_x = wp.dot(v_cp, t_long)
+            slip_y = wp.dot(v_cp, t_lat)
+            roll_speed = wp.abs(wp.dot(s.vel + wp.cross(s.omega, cp - s.pos), t_long))
+            mu = terrain_friction(t, cp[0], cp[1]) * friction_scale
+            tx = tyre_update(tx, slip_x, roll_speed, vc.tyre_relaxation, dt)
+            ty = tyre_update(ty, slip_y, roll_speed, vc.tyre_relaxation, dt)
+            cap = mu * fn_total
+            # the deflection cannot exceed what the friction circle can hold (sliding)
+            el_x = vc.tyre_k * tx
+            el_y = vc.tyre_k_lat * ty
+            el_len = wp.sqrt(el_x * el_x + el_y * el_y + 1.0e-20)
+            shrink = wp.min(1.0, cap / el_len)
+            tx = tx * shrink
+            ty = ty * shrink
+            fx = -(vc.tyre_k * tx + vc.tyre_c * slip_x)
+            fy = -(vc.tyre_k_lat * ty + vc.tyre_c_lat * slip_y)
+            f_len = wp.sqrt(fx * fx + fy * fy + 1.0e-20)
+            scale = wp.min(1.0, cap / f_len)
+            f_t = (t_long * fx + t_lat * fy) * scale
+            f_wheel = n * fn_total + f_t
+            # tyre torque on the drivetrain about the axle
+            drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
+            # forces off the suspension axis go straight into the chassis, at the contact point
+            f_perp = f_wheel - ez * wp.dot(f_wheel, ez)
+            force = force + f_perp
+            torque = torque + wp.cross(cp - s.pos, f_perp) - axle * wp.dot(wp.cross(arm, f_t), axle)
+        else:
+            tx = 0.0
+            ty = 0.0
+        new_tx = vec4_set(new_tx, i, tx)
+        new_ty = vec4_set(new_ty, i, ty)
+        loads = vec4_set(loads, i, fn_total)
+
+        # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
+        # anti-roll bar: couples the compressions of the two wheels of an axle
+        f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
+        f_stop = float(0.0)
+        if comp < 0.0:
+            f_stop = -vc.stop_k * comp - vc.stop_c * comp_rate
+        if comp > vc.susp_travel:
+            f_stop = -vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate
+        f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
+        f_axial = wp.dot(f_wheel, ez)
+        acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
+        rate_new = comp_rate + dt * acc
+        new_rate = vec4_set(new_rate, i, rate_new)
+        new_susp = vec4_set(new_susp, i, comp + dt * rate_new)
+        mount_world = s.pos + wp.quat_rotate(rot, vc.mounts[i])
+        force = force + ez * f_strut
+        torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
+
+    # ---- chassis contact
+    for k in range(12):
+        a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
+        b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
+        seg = b - a
+        length = wp.length(seg)
+        dirv = seg / length
+        hit = ray_cast_terrain(t, level_weight, a, dirv, length)
+        depth = hit[0]
+        if depth > 0.0:
+            hp = wp.vec3(hit[1], hit[2], hit[3])
+            n = surface_normal(t, level_weight, hp[0], hp[1])
+            d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
+            v_p = s.vel + wp.cross(s.omega, hp - s.pos)
+            fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n), 0.0)
+            v_t = v_p - n * wp.dot(v_p, n)
+            mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
+            f_t = -v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
+            f = n * fn + f_t
+            force = force + f
+            torque = torque + wp.cross(hp - s.pos, f)
+
+    # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
+    # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
+    # at a zero speed command the ESC's drag brake holds the wheels (the car parks).
+    free = vc.motor_free_speed
+    spin = s.spin
+    motor = float(0.0)
+    brake = float(0.0)
+    if u * v_fwd >= 0.0:
+        motor = u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
+    else:
+        brake = wp.abs(u) * vc.brake_torque
+    drag = wp.clamp(1.0 - wp.abs(v_target) / vc.drag_brake_speed, 0.0, 1.0)
+    motor = motor * (1.0 - drag)
+    brake = wp.max(brake, drag * vc.brake_torque)
+    spin_acc = (motor + drive_torque_tyres - vc.drive_damping * spin) / vc.drive_inertia
+    spin_new = spin + dt * spin_acc
+    # the brake is a friction torque: it reduces |spin| but never reverses it
+    dspin = dt * brake / vc.drive_inertia
+    spin_new = wp.where(spin_new > 0.0, wp.max(spin_new - dspin, 0.0), wp.min(spin_new + dspin, 0.0))
+    # reaction of the motor on the chassis (about the mean axle, the chassis' y axis)
+    ey = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
+    torque = torque - ey * motor
+
+    # ---- rigid body: semi-implicit Euler, angular part in the body frame
+    vel = s.vel + force * (dt / m)
+    w_b = wp.quat_rotate_inv(rot, s.omega)
+    tau_b = wp.quat_rotate_inv(rot, torque)
+    i_w = wp.cw_mul(inertia, w_b)
+    w_dot = wp.cw_div(tau_b - wp.cross(w_b, i_w), inertia)
+    omega = wp.quat_rotate(rot, w_b + w_dot * dt)
+    pos = s.pos + vel * dt
+    dq = wp.quat(omega[0], omega[1], omega[2], 0.0) * rot
+    rot_new = wp.normalize(wp.quat(rot[0] + 0.5 * dt * dq[0], rot[1] + 0.5 * dt * dq[1], rot[2] + 0.5 * dt * dq[2], rot[3] + 0.5 * dt * dq[3]))
+
+    out = VehicleVars()
+    out.pos = pos
+    out.rot = rot_new
+    out.vel = vel
+    out.omega = omega
+    out.susp = new_susp
+    out.susp_rate = new_rate
+    out.tyre_x = new_tx
+    out.tyre_y = new_ty
+    out.spin = spin_new
+    out.spin_angle = s.spin_angle + dt * spin_new
+    out.steer = steer
+    out.integ = integ
+    out.load = loads
+    return out
+
+
+@wp.struct
+class StateArrays:
+    """Device arrays of a batched vehicle state (one entry per env)."""
+
+    pos: wp.array(dtype=wp.vec3)
+    rot: wp.array(dtype=wp.quat)
+    vel: wp.array(dtype=wp.vec3)
+    omega: wp.array(dtype=wp.vec3)
+    susp: wp.array(dtype=wp.vec4)
+    susp_rate: wp.array(dtype=wp.vec4)
+    tyre_x: wp.array(dtype=wp.vec4)
+    tyre_y: wp.array(dtype=wp.vec4)
+    spin: wp.array(dtype=float)
+    spin_angle: wp.array(dtype=float)
+    steer: wp.array(dtype=float)
+    integ: wp.array(dtype=float)
+    load: wp.array(dtype=wp.vec4)
+
+
+@wp.struct
+class ModelArrays:
+    """Per-env static parameters: level weight of Eq. 1 and domain-randomisation scales."""
+
+    level_weight: wp.array(dtype=float)
+    mass_scale: wp.array(dtype=float)
+    friction_scale: wp.array(dtype=float)
+    motor_scale: wp.array(dtype=float)
+
+
+@wp.struct
+class ControlArrays:
+    """Per-env targets: speed (m/s) and steering angle of the virtual centre wheel (rad)."""
+
+    speed: wp.array(dtype=float)
+    steer: wp.array(dtype=float)
+
+
+@wp.func
+def load_vars(a: StateArrays, e: int):
+    v = VehicleVars()
+    v.pos = a.pos[e]
+    v.rot = a.rot[e]
+    v.vel = a.vel[e]
+    v.omega = a.omega[e]
+    v.susp = a.susp[e]
+    v.susp_rate = a.susp_rate[e]
+    v.tyre_x = a.tyre_x[e]
+    v.tyre_y = a.tyre_y[e]
+    v.spin = a.spin[e]
+    v.spin_angle = a.spin_angle[e]
+    v.steer = a.steer[e]
+    v.integ = a.integ[e]
+    v.load = a.load[e]
+    return v
+
+
+@wp.func
+def store_vars(a: StateArrays, e: int, v: VehicleVars):
+    a.pos[e] = v.pos
+    a.rot[e] = v.rot
+    a.vel[e] = v.vel
+    a.omega[e] = v.omega
+    a.susp[e] = v.susp
+    a.susp_rate[e] = v.susp_rate
+    a.tyre_x[e] = v.tyre_x
+    a.tyre_y[e] = v.tyre_y
+    a.spin[e] = v.spin
+    a.spin_angle[e] = v.spin_angle
+    a.steer[e] = v.steer
+    a.integ[e] = v.integ
+    a.load[e] = v.load
+
+
+@wp.kernel(enable_backward=False)
+def step_fused_kernel(
+    vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
+):
+    """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
+    e = wp.tid()
+    v = load_vars(state_in, e)
+    w = model.level_weight[e]
+    ms = model.mass_scale[e]
+    fs = model.friction_scale[e]
+    mo = model.motor_scale[e]
+    sp = control.speed[e]
+    st = control.steer[e]
+    for _k in range(vc.num_substeps):
+        v = substep(vc, t, w, ms, fs, mo, v, sp, st)
+    store_vars(state_out, e, v)
+
+
+@wp.kernel
+def substep_kernel(
+    vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
+):
+    """One substep from ``state_in`` into ``state_out`` (differentiable)."""
+    e = wp.tid()
+    v = load_vars(state_in, e)
+    v = substep(
+        vc, t, model.level_weight[e], model.mass_scale[e], model.friction_scale[e], model.motor_scale[e], v, control.speed[e], control.steer[e]
+    )
+    store_vars(state_out, e, v)
+
+
+@wp.kernel(enable_backward=False)
+def reset_kernel(
+    vc: VehicleConst,
+    t: TerrainData,
+    model: ModelArrays,
+    env_ids: wp.array(dtype=int),
+    poses: wp.array(dtype=wp.vec3),
+    drop: float,
+    state: StateArrays,
+):
+    """Place env ``env_ids[k]`` at ``poses[k] = (x, y, yaw)`` at rest on the terrain, ``drop`` m above it.
+
+    Roll and pitch follow the plane through the ground heights under the four wheels; the CG sits at
+    the static ride height along that plane's normal, raised so that no wheel starts below ground.
+    """
+    k = wp.tid()
+    e = env_ids[k]
+    p = poses[k]
+    w = model.level_weight[e]
+    q_yaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), p[2])
+    h = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    for i in range(4):
+        m = vc.mounts[i]
+        q = wp.quat_rotate(q_yaw, wp.vec3(m[0], m[1], 0.0))
+        h = vec4_set(h, i, terrain_height_grad(t, w, p[0] + q[0], p[1] + q[1])[0])
+    pitch = wp.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), vc.wheelbase)
+    roll = wp.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), vc.track)
+    rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
+    h_mean = 0.25 * (h[0] + h[1] + h[2] + h[3])
+    base = wp.vec3(p[0], p[1], h_mean)
+    pos = base + wp.quat_rotate(rot, wp.vec3(0.0, 0.0, vc.rest_height))
+    # lift so that the bottom of every wheel clears the ground under it
+    lift = float(0.0)
+    for i in range(4):
+        c = pos + wp.quat_rotate(rot, vc.mounts[i] + wp.vec3(0.0, 0.0, vc.rest_compression))
+        g = terrain_height_grad(t, w, c[0], c[1])[0] - (c[2] - vc.wheel_radius)
+        lift = wp.max(lift, g)
+    v = VehicleVars()
+    v.pos = pos + wp.vec3(0.0, 0.0, lift + drop)
+    v.rot = rot
+    v.vel = wp.vec3(0.0, 0.0, 0.0)
+    v.omega = wp.vec3(0.0, 0.0, 0.0)
+    v.susp = wp.vec4(vc.rest_compression, vc.rest_compression, vc.rest_compression, vc.rest_compression)
+    v.susp_rate = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    v.tyre_x = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    v.tyre_y = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    v.spin = 0.0
+    v.spin_angle = 0.0
+    v.steer = 0.0
+    v.integ = 0.0
+    v.load = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    store_vars(state, e, v)
+
+
+@wp.kernel(enable_backward=False)
+def monitor_kernel(
+    vc: VehicleConst, t: TerrainData, model: ModelArrays, state: StateArrays, min_clearance: wp.array(dtype=float), nonfinite: wp.array(dtype=int)
+):
+    """Track per env the lowest (wheel-centre height - ground height under it) seen (m) and flag non-finite states."""
+    e = wp.tid()
+    v = load_vars(state, e)
+    bad = int(0)
+    for j in range(3):
+        if not (wp.isfinite(v.pos[j]) and wp.isfinite(v.vel[j]) and wp.isfinite(v.omega[j])):
+            bad = 1
+    for j in range(4):
+        if not (wp.isfinite(v.rot[j]) and wp.isfinite(v.susp[j]) and wp.isfinite(v.tyre_x[j]) and wp.isfinite(v.tyre_y[j])):
+            bad = 1
+    if not (wp.isfinite(v.spin) and wp.isfinite(v.steer)):
+        bad = 1
+    if bad == 1:
+        nonfinite[e] = 1
+    else:
+        w = model.level_weight[e]
+        lowest = min_clearance[e]
+        for i in range(4):
+            c = v.pos + wp.quat_rotate(v.rot, vc.mounts[i] + wp.vec3(0.0, 0.0, v.susp[i]))
+            lowest = wp.min(lowest, c[2] - terrain_height_grad(t, w, c[0], c[1])[0])
+        min_clearance[e] = lowest
+
+
+@wp.kernel(enable_backward=False)
+def euler_kernel(state: StateArrays, rpy: wp.array(dtype=wp.vec3), body_vel: wp.array(dtype=wp.vec3)):
+    """Roll, pitch, yaw (rad, Z-Y-X convention) and the CG velocity in the chassis frame (m/s) per env."""
+    e = wp.tid()
+    q = state.rot[e]
+    x = q[0]
+    y = q[1]
+    z = q[2]
+    w = q[3]
+    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = wp.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    rpy[e] = wp.vec3(roll, pitch, yaw)
+    body_vel[e] = wp.quat_rotate_inv(q, state.vel[e])

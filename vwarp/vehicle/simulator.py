@@ -1,0 +1,296 @@
+"""Host side of the vehicle simulator: batched Model / State / Control and the Simulator that steps them.
+
+Follows Newton's split: a :class:`Model` holds what does not change during a step (vehicle constants,
+per-env terrain level and domain-randomisation scales), a :class:`State` what does, a
+:class:`Control` the inputs. ``Simulator.step(state_in, state_out, control)`` advances one control
+step (``params.control_dt``, 0.1 s by default) and never keeps hidden state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from ..terrain.terrain_set import TerrainSet
+from . import kernels as K
+from .params import GRAVITY, VehicleParams, vehicle_preset
+
+# Wheel ray angles from straight down (rad), forward positive: the lower half of the rim.
+_WHEEL_RAY_ANGLES = np.radians([-90.0, -60.0, -30.0, 0.0, 30.0, 60.0, 90.0])
+
+
+def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
+    d = p.derived()
+    vc = K.VehicleConst()
+    vc.dt = p.substep
+    vc.num_substeps = p.num_substeps
+    vc.gravity = GRAVITY
+    vc.mass = p.mass
+    vc.inertia = wp.vec3(*d["inertia"])
+    vc.mounts = wp.array(d["mounts"].astype(np.float32), dtype=wp.vec3, device=device)
+    vc.wheel_rays = wp.array(np.stack([np.cos(_WHEEL_RAY_ANGLES), np.sin(_WHEEL_RAY_ANGLES)], 1).astype(np.float32), dtype=wp.vec2, device=device)
+    probes = d["body_probes"].astype(np.float32)
+    vc.body_ray_from = wp.array(probes[:, 0], dtype=wp.vec3, device=device)
+    vc.body_ray_to = wp.array(probes[:, 1], dtype=wp.vec3, device=device)
+    vc.susp_k = wp.vec4(*d["susp_k"])
+    vc.susp_c = wp.vec4(*d["susp_c"])
+    vc.susp_preload = wp.vec4(*d["susp_preload"])
+    vc.antiroll_k = wp.vec4(*d["antiroll_k"])
+    vc.drag_brake_speed = 0.02 * p.max_speed
+    vc.susp_travel = p.susp_travel
+    vc.stop_k = d["stop_k"]
+    vc.stop_c = d["stop_c"]
+    vc.unsprung_mass = p.unsprung_mass
+    vc.wheel_radius = p.wheel_radius
+    vc.contact_k = d["contact_k"]
+    vc.contact_c = d["contact_c"]
+    vc.tyre_k = d["tyre_k"]
+    vc.tyre_c = d["tyre_c"]
+    vc.tyre_k_lat = d["tyre_k_lat"]
+    vc.tyre_c_lat = d["tyre_c_lat"]
+    vc.tyre_relaxation = p.tyre_relaxation
+    vc.body_k = d["body_k"]
+    vc.body_c = d["body_c"]
+    vc.body_slip_eps = 0.02 * p.max_speed
+    vc.drive_inertia = p.drive_inertia
+    vc.drive_damping = p.drive_damping
+    vc.motor_torque = p.motor_torque
+    vc.motor_free_speed = p.free_speed_factor * p.max_speed / p.wheel_radius
+    vc.brake_torque = p.brake_torque
+    vc.speed_kp = p.speed_kp
+    vc.speed_ki = p.speed_ki
+    vc.integ_limit = 1.0 / max(p.speed_ki, 1e-6)
+    vc.max_speed = p.max_speed
+    vc.max_steer = p.max_steer
+    vc.steer_rate = p.steer_rate
+    vc.steer_tau = p.steer_time_constant
+    vc.wheelbase = p.wheelbase
+    vc.track = p.track
+    vc.rest_compression = float(d["static_compression"].mean())
+    vc.rest_height = p.cg_height
+    return vc
+
+
+class Model:
+    """Static, batched description of ``num_envs`` vehicles on one :class:`TerrainSet`.
+
+    Attributes:
+        params: the :class:`VehicleParams`.
+        terrain: the :class:`TerrainSet` all envs drive on.
+        num_envs: batch size.
+        level_weight: (num_envs,) float array, weight w = i / N of each env's level (paper Eq. 1).
+        mass_scale, friction_scale, motor_scale: (num_envs,) per-env multipliers of mass (and
+            inertia), terrain friction and motor torque, for domain randomisation (default 1).
+    """
+
+    def __init__(self, params: VehicleParams | str, terrain: TerrainSet, num_envs: int, device=None, requires_grad: bool = False):
+        if isinstance(params, str):
+            params = vehicle_preset(params)
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
+        self.params = params
+        self.terrain = terrain
+        self.num_envs = int(num_envs)
+        self.device = wp.get_device(device if device is not None else terrain.device)
+        if self.device != terrain.device:
+            raise ValueError(f"terrain lives on {terrain.device} but the model was asked for {self.device}")
+        self.requires_grad = requires_grad
+        self.const = _vehicle_const(params, self.device)
+        n = self.num_envs
+        self.level_weight = wp.zeros(n, dtype=float, device=self.device, requires_grad=requires_grad)
+        self.mass_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
+        self.friction_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
+        self.motor_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
+        self.arrays = K.ModelArrays()
+        self.arrays.level_weight = self.level_weight
+        self.arrays.mass_scale = self.mass_scale
+        self.arrays.friction_scale = self.friction_scale
+        self.arrays.motor_scale = self.motor_scale
+
+    def set_levels(self, levels) -> None:
+        """Set every env's terrain level from integer level indices (array of ``num_envs``)."""
+        w = self.terrain.level_weight(np.asarray(levels)).astype(np.float32)
+        self.level_weight.assign(np.broadcast_to(w, (self.num_envs,)).copy())
+
+    def state(self) -> "State":
+        """A new zeroed :class:`State` for this model (call :meth:`Simulator.reset` to place the vehicles)."""
+        return State(self.num_envs, self.device, self.requires_grad)
+
+    def control(self) -> "Control":
+        """A new zeroed :class:`Control` for this model."""
+        return Control(self.num_envs, self.device, self.requires_grad)
+
+
+class State:
+    """Dynamic state of a batch of vehicles (see :class:`vwarp.vehicle.kernels.VehicleVars` for units).
+
+    Arrays (num_envs,): ``pos`` (vec3, m), ``rot`` (quat xyzw, body->world), ``vel`` (vec3, m/s),
+    ``omega`` (vec3, rad/s, world), ``susp``/``susp_rate`` (vec4, suspension compression m and m/s),
+    ``tyre_x``/``tyre_y`` (vec4, tyre deflection m), ``spin`` (rad/s), ``spin_angle`` (rad),
+    ``steer`` (rad), ``integ`` (m), ``load`` (vec4, wheel normal loads N).
+    """
+
+    _FIELDS = (
+        ("pos", wp.vec3),
+        ("rot", wp.quat),
+        ("vel", wp.vec3),
+        ("omega", wp.vec3),
+        ("susp", wp.vec4),
+        ("susp_rate", wp.vec4),
+        ("tyre_x", wp.vec4),
+        ("tyre_y", wp.vec4),
+        ("spin", float),
+        ("spin_angle", float),
+        ("steer", float),
+        ("integ", float),
+        ("load", wp.vec4),
+    )
+
+    def __init__(self, num_envs: int, device, requires_grad: bool = False):
+        self.num_envs = num_envs
+        self.device = device
+        self.arrays = K.StateArrays()
+        for name, dtype in self._FIELDS:
+            a = wp.zeros(num_envs, dtype=dtype, device=device, requires_grad=requires_grad)
+            setattr(self, name, a)
+            setattr(self.arrays, name, a)
+        self.rot.fill_(wp.quat_identity())
+
+    def assign(self, other: "State") -> None:
+        """Copy every array of ``other`` into this state."""
+        for name, _ in self._FIELDS:
+            wp.copy(getattr(self, name), getattr(other, name))
+
+    def numpy(self) -> dict:
+        """Host copy of every array as a dict of numpy arrays."""
+        return {name: getattr(self, name).numpy() for name, _ in self._FIELDS}
+
+
+class Control:
+    """Per-env targets: ``speed`` (m/s) and ``steer`` (rad, virtual centre wheel; + turns left)."""
+
+    def __init__(self, num_envs: int, device, requires_grad: bool = False):
+        self.speed = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
+        self.steer = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
+        self.arrays = K.ControlArrays()
+        self.arrays.speed = self.speed
+        self.arrays.steer = self.steer
+
+
+class Simulator:
+    """Steps a :class:`Model`'s vehicles over its terrain.
+
+    Args:
+        model: the batched model.
+        differentiable: run the substeps one kernel launch each into intermediate buffers so that a
+            surrounding ``wp.Tape`` can differentiate the step (slower); otherwise all substeps of a
+            control step run fused in one kernel (the fast path).
+    """
+
+    def __init__(self, model: Model, differentiable: bool = False):
+        self.model = model
+        self.differentiable = differentiable
+        self._scratch: list[State] = []
+
+    @property
+    def control_dt(self) -> float:
+        """Duration of one control step, s."""
+        return self.model.params.control_dt
+
+    def reset(self, state: State, env_ids, poses, drop: float = 0.0) -> None:
+        """Place the envs ``env_ids`` at ``poses`` (rows ``(x, y, yaw)`` in m, m, rad) at rest on the ground.
+
+        The chassis is level at its static ride height above the highest ground under its wheels, plus
+        ``drop`` metres. ``env_ids`` and ``poses`` may be numpy arrays or Warp arrays on the model's device.
+        """
+        m = self.model
+        ids = env_ids if isinstance(env_ids, wp.array) else wp.array(np.asarray(env_ids, dtype=np.int32), dtype=int, device=m.device)
+        ps = poses if isinstance(poses, wp.array) else wp.array(np.asarray(poses, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=m.device)
+        if ids.shape[0] != ps.shape[0]:
+            raise ValueError(f"{ids.shape[0]} env ids but {ps.shape[0]} poses")
+        wp.launch(K.reset_kernel, ids.shape[0], inputs=[m.const, m.terrain.data, m.arrays, ids, ps, float(drop), state.arrays], device=m.device)
+
+    def step(self, state_in: State, state_out: State, control: Control) -> None:
+        """Advance every env by one control step from ``state_in`` into ``state_out`` (must differ)."""
+        if state_in is state_out:
+            raise ValueError("state_in and state_out must be different State objects (double buffering)")
+        m = self.model
+        if not self.differentiable:
+            wp.launch(
+                K.step_fused_kernel,
+                m.num_envs,
+                inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
+                device=m.device,
+            )
+            return
+        n = m.params.num_substeps
+        # one fresh state per substep, so a tape sees no array written twice
+        prev = state_in
+        for k in range(n):
+            nxt = state_out if k == n - 1 else State(m.num_envs, m.device, m.requires_grad)
+            wp.launch(
+                K.substep_kernel,
+                m.num_envs,
+                inputs=[m.const, m.terrain.data, m.arrays, control.arrays, prev.arrays, nxt.arrays],
+                device=m.device,
+            )
+            prev = nxt
+
+    def euler(self, state: State, out_rpy: wp.array | None = None, out_body_vel: wp.array | None = None):
+        """Roll, pitch, yaw (rad) and body-frame velocity (m/s) of each env as Warp arrays (num_envs, vec3)."""
+        m = self.model
+        rpy = out_rpy if out_rpy is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
+        bv = out_body_vel if out_body_vel is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
+        wp.launch(K.euler_kernel, m.num_envs, inputs=[state.arrays, rpy, bv], device=m.device)
+        return rpy, bv
+
+    def wheel_poses(self, state: State) -> np.ndarray:
+        """World poses of the four wheels per env as a host array (num_envs, 4, 7): position (m) and quaternion xyzw.
+
+        The wheel quaternion includes steering and spin (about the axle), for display.
+        """
+        s = state.numpy()
+        p = self.model.params
+        mounts = p.derived()["mounts"]
+        out = np.zeros((self.model.num_envs, 4, 7))
+        for e in range(self.model.num_envs):
+            q = s["rot"][e]
+            for i in range(4):
+                local = mounts[i] + np.array([0.0, 0.0, s["susp"][e][i]])
+                out[e, i, :3] = s["pos"][e] + _quat_rotate(q, local)
+                delta = _ackermann(float(s["steer"][e]), i, p.wheelbase, p.track)
+                qs = _quat_axis_angle([0, 0, 1], delta)
+                qspin = _quat_axis_angle([0, 1, 0], float(s["spin_angle"][e]))
+                out[e, i, 3:] = _quat_mul(_quat_mul(q, qs), qspin)
+        return out
+
+
+def _ackermann(steer: float, wheel: int, wheelbase: float, track: float) -> float:
+    if wheel >= 2:
+        return 0.0
+    side = 1.0 if wheel == 0 else -1.0
+    ts = math.tan(steer)
+    return math.atan(wheelbase * ts / (wheelbase - side * 0.5 * track * ts))
+
+
+def _quat_axis_angle(axis, angle):
+    a = np.asarray(axis, dtype=np.float64)
+    s = math.sin(0.5 * angle)
+    return np.array([a[0] * s, a[1] * s, a[2] * s, math.cos(0.5 * angle)])
+
+
+def _quat_mul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
+    )
+
+
+def _quat_rotate(q, v):
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    v = np.asarray(v, dtype=np.float64)
+    return 2.0 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2.0 * w * np.cross(u, v)
