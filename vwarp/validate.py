@@ -203,7 +203,7 @@ def check_friction_slope(p: VehicleParams, device) -> CheckResult:
     rig = _slope_rig(p, angles, "x", device, MU)
     rig.reset([[0, 0, 0]] * 2)
     rig.command(0.0)
-    rig.step(_steps(p, 0.5))
+    rig.step(_steps(p, 1.5))
     start = rig.get("pos").copy()
     rig.step(_steps(p, 2.0))
     moved = np.linalg.norm(rig.get("pos") - start, axis=1)
@@ -386,39 +386,44 @@ def check_batch_independence(p: VehicleParams, device) -> CheckResult:
     return CheckResult("batch_independence", 0.0, diff, 0.0, diff == 0.0, "largest difference of env 0's state alone vs beside 63 others")
 
 
-def _smooth_hills(p: VehicleParams):
+def _ramp_map(p: VehicleParams):
+    """A smooth ramp: exactly flat for x < 0, a parabolic transition over half a wheelbase, then slope 0.1."""
     L = 30 * p.wheelbase
-    n = 241
+    n = 601
     xs = np.linspace(-L / 2, L / 2, n)
-    gx, gy = np.meshgrid(xs, xs, indexing="ij")
-    lam = 4.0 * p.wheelbase
-    h = 0.6 * p.wheel_radius * (np.sin(2 * np.pi * gx / lam) * np.cos(2 * np.pi * gy / lam) + 1.0)
+    a = 0.5 * p.wheelbase
+    h = 0.1 * np.where(xs < 0.0, 0.0, np.where(xs < a, xs * xs / (2 * a), xs - 0.5 * a))
+    h = np.repeat(h[:, None], 9, axis=1)
     return ElevationMap(h.astype(np.float32), L, L)
 
 
-def gradient_case(p: VehicleParams, device, speed_cmd=None, friction=None, weight=None, seconds=1.0, requires_grad=False):
-    """The gradient scenario: 3 envs driving 1 s on smooth hills; returns (model, sim, control, x-after-1-s array, states).
+def gradient_case(p: VehicleParams, device, speed_cmd=None, friction=None, weight=None, requires_grad=False):
+    """The gradient scenario: 3 envs driving 1 s; returns (model, sim, control, initial state, number of control steps).
 
-    env 0: moderate speed command on flat ground (d x / d speed); env 1: full-throttle launch, wheels
-    slipping (d x / d friction); env 2: over the hills at level weight 0.5 (d x / d level weight).
+    env 0: moderate speed command on flat ground (d x / d speed command); env 1: full-throttle launch on
+    slippery ground (friction scale 0.3), wheels spinning (d x / d friction scale); env 2: onto a smooth
+    ramp at level weight 1 (d x / d level weight). The start poses do not depend on the perturbed inputs.
     """
-    hills = _smooth_hills(p)
-    ts = TerrainSet.from_maps(flat(hills.size_x, hills.size_y, *hills.shape), hills, 2, device=device, friction=MU)
+    ramp = _ramp_map(p)
+    ts = TerrainSet.from_maps(flat(ramp.size_x, ramp.size_y, *ramp.shape), ramp, 2, device=device, friction=MU)
     model = Model(p, ts, 3, device=device, requires_grad=requires_grad)
-    model.level_weight.assign(np.array([0.0, 0.0, 0.5 if weight is None else weight], dtype=np.float32))
-    fr = np.ones(3, dtype=np.float32)
+    sim = Simulator(model, differentiable=requires_grad)
+    s0 = model.state()
+    model.level_weight.assign(np.array([0.0, 0.0, 1.0], dtype=np.float32))
+    # start with the front wheels just before the ramp
+    x0 = -(0.5 * p.wheelbase - p.cg_x + 1.5 * p.wheel_radius)
+    sim.reset(s0, np.arange(3), np.array([[x0, 0.0, 0.0]] * 3, dtype=np.float32))
+    model.level_weight.assign(np.array([0.0, 0.0, 1.0 if weight is None else weight], dtype=np.float32))
+    fr = np.array([1.0, 0.3, 1.0], dtype=np.float32)
     if friction is not None:
         fr[1] = friction
     model.friction_scale.assign(fr)
-    sim = Simulator(model, differentiable=requires_grad)
-    s0 = model.state()
-    sim.reset(s0, np.arange(3), np.array([[-0.1 * hills.size_x, 0.0, 0.0]] * 3, dtype=np.float32))
     c = model.control()
     sp = np.array([0.4, 1.0, 0.5], dtype=np.float32) * p.max_speed
     if speed_cmd is not None:
         sp[0] = speed_cmd
     c.speed.assign(sp)
-    return model, sim, c, s0, _steps(p, seconds)
+    return model, sim, c, s0, _steps(p, 1.0)
 
 
 def _x_after(p, device, **kw):
@@ -461,10 +466,10 @@ def check_gradient(p: VehicleParams, device) -> CheckResult:
     g_speed, g_fric, g_weight = tape_gradients(p, device)
     h_s = 0.02 * p.max_speed
     fd_speed = (_x_after(p, device, speed_cmd=0.4 * p.max_speed + h_s)[0] - _x_after(p, device, speed_cmd=0.4 * p.max_speed - h_s)[0]) / (2 * h_s)
-    h_f = 0.02
-    fd_fric = (_x_after(p, device, friction=1 + h_f)[1] - _x_after(p, device, friction=1 - h_f)[1]) / (2 * h_f)
-    h_w = 0.02
-    fd_weight = (_x_after(p, device, weight=0.5 + h_w)[2] - _x_after(p, device, weight=0.5 - h_w)[2]) / (2 * h_w)
+    h_f = 0.01
+    fd_fric = (_x_after(p, device, friction=0.3 + h_f)[1] - _x_after(p, device, friction=0.3 - h_f)[1]) / (2 * h_f)
+    h_w = 0.05
+    fd_weight = (_x_after(p, device, weight=1.0 + h_w)[2] - _x_after(p, device, weight=1.0 - h_w)[2]) / (2 * h_w)
     pairs = [(g_speed, fd_speed), (g_fric, fd_fric), (g_weight, fd_weight)]
     rel = [abs(a - b) / max(abs(b), 1e-9) for a, b in pairs]
     worst = int(np.argmax(rel))

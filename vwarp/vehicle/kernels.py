@@ -11,7 +11,7 @@ Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
-wheel plane), the chassis through 12 rays to its underside and bumpers; compliant, critically damped
+wheel plane), the chassis through 20 rays to its underside, bumpers, roof and sides; compliant, critically damped
 normal contact; tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
 differentials (one drivetrain spin), motor torque from a PI speed controller, brakes as a clamping
@@ -24,8 +24,8 @@ import warp as wp
 
 from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad
 
-NUM_WHEEL_RAYS = 7
-NUM_BODY_RAYS = 12
+NUM_WHEEL_RAYS = wp.constant(7)
+NUM_BODY_RAYS = wp.constant(20)
 
 
 @wp.struct
@@ -39,8 +39,8 @@ class VehicleConst:
     inertia: wp.vec3
     mounts: wp.array(dtype=wp.vec3)  # (4,) wheel centre at full droop, chassis frame
     wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
-    body_ray_from: wp.array(dtype=wp.vec3)  # (12,) ray anchors, chassis frame
-    body_ray_to: wp.array(dtype=wp.vec3)  # (12,) ray ends, chassis frame
+    body_ray_from: wp.array(dtype=wp.vec3)  # (20,) ray anchors, chassis frame
+    body_ray_to: wp.array(dtype=wp.vec3)  # (20,) ray ends, chassis frame
     susp_k: wp.vec4
     susp_c: wp.vec4
     susp_preload: wp.vec4
@@ -239,7 +239,7 @@ def substep(
         n_sum = wp.vec3(0.0, 0.0, 0.0)
         p_sum = wp.vec3(0.0, 0.0, 0.0)
         fn_total = float(0.0)
-        for k in range(7):
+        for k in range(NUM_WHEEL_RAYS):
             cs = vc.wheel_rays[k]
             dirv = -ez * cs[0] + fwd * cs[1]
             hit = ray_cast_terrain(t, level_weight, centre, dirv, vc.wheel_radius)
@@ -316,7 +316,7 @@ def substep(
         torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
 
     # ---- chassis contact
-    for k in range(12):
+    for k in range(NUM_BODY_RAYS):
         a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
         b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
         seg = b - a
@@ -521,12 +521,19 @@ def reset_kernel(
     roll = wp.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), vc.track)
     rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
     h_mean = 0.25 * (h[0] + h[1] + h[2] + h[3])
-    base = wp.vec3(p[0], p[1], h_mean)
-    pos = base + wp.quat_rotate(rot, wp.vec3(0.0, 0.0, vc.rest_height))
+    # static compression for the normal load on this tilt: F_i * cos(tilt) / k_i - preload_i
+    cos_tilt = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))[2]
+    comp = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    for i in range(4):
+        f_rest = vc.susp_k[i] * (vc.rest_compression + vc.susp_preload[i])
+        comp = vec4_set(comp, i, wp.clamp(f_rest * cos_tilt / vc.susp_k[i] - vc.susp_preload[i], 0.0, vc.susp_travel))
+    mean_comp = 0.25 * (comp[0] + comp[1] + comp[2] + comp[3])
+    # the CG sits above (x, y), at the ride height measured along the plane's normal
+    pos = wp.vec3(p[0], p[1], h_mean + (vc.rest_height + vc.rest_compression - mean_comp) / wp.max(cos_tilt, 0.1))
     # lift so that the bottom of every wheel clears the ground under it
     lift = float(0.0)
     for i in range(4):
-        c = pos + wp.quat_rotate(rot, vc.mounts[i] + wp.vec3(0.0, 0.0, vc.rest_compression))
+        c = pos + wp.quat_rotate(rot, vc.mounts[i] + wp.vec3(0.0, 0.0, comp[i]))
         g = terrain_height_grad(t, w, c[0], c[1])[0] - (c[2] - vc.wheel_radius)
         lift = wp.max(lift, g)
     v = VehicleVars()
@@ -534,7 +541,7 @@ def reset_kernel(
     v.rot = rot
     v.vel = wp.vec3(0.0, 0.0, 0.0)
     v.omega = wp.vec3(0.0, 0.0, 0.0)
-    v.susp = wp.vec4(vc.rest_compression, vc.rest_compression, vc.rest_compression, vc.rest_compression)
+    v.susp = comp
     v.susp_rate = wp.vec4(0.0, 0.0, 0.0, 0.0)
     v.tyre_x = wp.vec4(0.0, 0.0, 0.0, 0.0)
     v.tyre_y = wp.vec4(0.0, 0.0, 0.0, 0.0)

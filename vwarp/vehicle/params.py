@@ -148,7 +148,7 @@ class VehicleParams:
         ``susp_c`` per wheel (4,), ``susp_preload`` per wheel (4,) spring compression at full droop (m),
         ``contact_k``/``contact_c`` tyre radial stiffness/damping, ``stop_k``/``stop_c`` bump and rebound
         stops, ``tyre_k``/``tyre_c`` tangential tyre stiffness/damping, ``body_k``/``body_c`` chassis
-        contact, ``body_probes`` (P, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
+        contact, ``body_probes`` (20, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
         ``static_compression`` (4,) suspension compression at rest, ``wheel_loads`` (4,) N.
         """
         m = self.mass
@@ -215,6 +215,14 @@ class VehicleParams:
         for sx in (1.0, -1.0):
             for fy in (-0.4, 0.4):
                 probes.append([[sx * 0.3 * L, fy * W, zb + 0.3 * H], [sx * 0.5 * L, fy * W, zb + 0.15 * H]])
+        # roof corners and body sides, so that a car on its back or side rests on its body
+        zt = zb + H
+        for sx in (-0.4, 0.4):
+            for fy in (-0.45, 0.45):
+                probes.append([[sx * L, fy * W, zt - 0.6 * H], [sx * L, fy * W, zt]])
+        for sx in (-0.3, 0.3):
+            for sy in (-1.0, 1.0):
+                probes.append([[sx * L, 0.0, zb + 0.5 * H], [sx * L, sy * 0.5 * W, zb + 0.5 * H]])
         return dict(
             inertia=inertia,
             mounts=mounts,

@@ -164,8 +164,8 @@ class State:
             wp.copy(getattr(self, name), getattr(other, name))
 
     def numpy(self) -> dict:
-        """Host copy of every array as a dict of numpy arrays."""
-        return {name: getattr(self, name).numpy() for name, _ in self._FIELDS}
+        """Host copy of every array as a dict of numpy arrays (copies, never views of device memory)."""
+        return {name: getattr(self, name).numpy().copy() for name, _ in self._FIELDS}
 
 
 class Control:

@@ -1,0 +1,147 @@
+"""Vehicle dynamics on the CPU device: the physics validation checks, and the simulator's contracts."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from vwarp import validate
+from vwarp.terrain import TerrainSet, flat, named_terrain
+from vwarp.vehicle import GRAVITY, Model, Simulator, VehicleParams, vehicle_preset
+
+PRESETS = ["v4w", "hmmwv"]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("check", list(validate.CHECKS))
+def test_validation_check(preset, check, device):
+    """Every check of `python -m vwarp.validate` passes on the CPU device."""
+    (res,) = validate.run_checks(preset, device, [check])
+    assert res.passed, f"{preset}/{check}: expected {res.expected}, measured {res.measured} ({res.detail})"
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_rest_sag_expectation_is_closed_form(preset):
+    """The sag the check expects is the per-wheel share of m*g (from the CG position) over k."""
+    p = vehicle_preset(preset)
+    d = p.derived()
+    rear_arm = 0.5 * p.wheelbase + p.cg_x
+    front = 0.5 * p.mass * GRAVITY * rear_arm / p.wheelbase
+    rear = 0.5 * p.mass * GRAVITY - front
+    np.testing.assert_allclose(d["wheel_loads"], [front, front, rear, rear], rtol=1e-12)
+    assert math.isclose(sum(d["wheel_loads"]), p.mass * GRAVITY, rel_tol=1e-12)
+
+
+def _scene(preset, n, device, differentiable=False):
+    p = vehicle_preset(preset)
+    ts = named_terrain("train", preset, device=device)
+    model = Model(p, ts, n, device=device, requires_grad=differentiable)
+    model.set_levels(np.linspace(30, 90, n).astype(int))
+    return p, ts, model, Simulator(model, differentiable=differentiable)
+
+
+def test_fused_and_per_substep_paths_agree(device):
+    """The fast fused kernel and the differentiable per-substep kernels give the same trajectory."""
+    p, ts, model, fused = _scene("v4w", 3, device)
+    stepped = Simulator(model, differentiable=True)
+    poses = np.array([[-1.0, 0.0, 0.0], [-0.5, 0.2, 0.5], [0.0, -0.2, -0.4]])
+    a0, a1 = model.state(), model.state()
+    fused.reset(a0, np.arange(3), poses)
+    b0, b1 = model.state(), model.state()
+    stepped.reset(b0, np.arange(3), poses)
+    c = model.control()
+    rng = np.random.default_rng(1)
+    for _ in range(8):
+        c.speed.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_speed)
+        c.steer.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_steer)
+        fused.step(a0, a1, c)
+        stepped.step(b0, b1, c)
+        a0, a1 = a1, a0
+        b0, b1 = b1, b0
+    sa, sb = a0.numpy(), b0.numpy()
+    for k in sa:
+        np.testing.assert_allclose(sa[k], sb[k], rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+def test_reset_touches_only_the_given_envs(device):
+    p, ts, model, sim = _scene("v4w", 4, device)
+    s0, s1, c = model.state(), model.state(), model.control()
+    sim.reset(s0, np.arange(4), np.zeros((4, 3)))
+    c.speed.fill_(0.5)
+    for _ in range(5):
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+    before = s0.numpy()
+    sim.reset(s0, [2], [[0.3, 0.1, 1.0]])
+    after = s0.numpy()
+    for k in before:
+        for e in (0, 1, 3):
+            np.testing.assert_array_equal(before[k][e], after[k][e], err_msg=k)
+    assert not np.allclose(before["pos"][2], after["pos"][2])
+    np.testing.assert_allclose(after["pos"][2][:2], [0.3, 0.1], atol=1e-6)
+    np.testing.assert_allclose(after["vel"][2], 0.0)
+
+
+def test_reset_aligns_with_a_slope(device):
+    """On a 20 deg plane the car starts pitched by the slope, at its ride height above the plane."""
+    from vwarp.terrain import plane
+
+    p = vehicle_preset("v4w")
+    L = 8.0
+    s = math.tan(math.radians(20.0))
+    ts = TerrainSet.from_maps(flat(L, L, 81, 81), plane(L, L, 81, 81, slope_x=s), 2, device=device)
+    model = Model(p, ts, 1, device=device)
+    model.set_levels([1])
+    sim = Simulator(model)
+    st = model.state()
+    sim.reset(st, [0], [[0.0, 0.0, 0.0]])
+    rpy, _ = sim.euler(st)
+    assert math.isclose(rpy.numpy()[0, 1], -math.radians(20.0), abs_tol=1e-4)
+    z = st.pos.numpy()[0, 2]
+    # height above the plane measured along its normal is close to the ride height
+    assert abs(z * math.cos(math.radians(20.0)) - p.cg_height) < 0.01
+
+
+def test_state_in_and_out_must_differ(device):
+    p, ts, model, sim = _scene("v4w", 1, device)
+    st = model.state()
+    with pytest.raises(ValueError, match="different"):
+        sim.step(st, st, model.control())
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [(dict(mass=-1.0), "mass"), (dict(substep=0.003), "multiple"), (dict(cg_x=0.3), "between the axles"), (dict(susp_sag_fraction=1.5), "sag")],
+)
+def test_bad_vehicle_params_are_refused(change, message):
+    with pytest.raises(ValueError, match=message):
+        vehicle_preset("v4w", **change)
+
+
+def test_too_long_substep_is_refused():
+    with pytest.raises(ValueError, match="substep"):
+        vehicle_preset("v4w", substep=0.01, control_dt=0.1).derived()
+
+
+def test_unknown_preset_is_refused():
+    with pytest.raises(ValueError, match="unknown vehicle preset"):
+        vehicle_preset("tank")
+
+
+def test_mass_scale_changes_the_sag(device):
+    """Domain randomisation: a heavier car (mass scale 1.5) sags 1.5x as much spring compression."""
+    p = vehicle_preset("v4w")
+    fm = flat(6.0, 6.0, 61, 61)
+    ts = TerrainSet.from_maps(fm, fm, 2, device=device)
+    model = Model(p, ts, 2, device=device)
+    model.mass_scale.assign(np.array([1.0, 1.5], dtype=np.float32))
+    sim = Simulator(model)
+    s0, s1, c = model.state(), model.state(), model.control()
+    sim.reset(s0, [0, 1], np.zeros((2, 3)))
+    for _ in range(40):
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+    d = p.derived()
+    spring = s0.susp.numpy() + d["susp_preload"]
+    np.testing.assert_allclose(spring[1] / spring[0], 1.5, rtol=0.02)
