@@ -492,31 +492,20 @@ def substep_kernel(
     store_vars(state_out, e, v)
 
 
-@wp.kernel(enable_backward=False)
-def reset_kernel(
-    vc: VehicleConst,
-    t: TerrainData,
-    model: ModelArrays,
-    env_ids: wp.array(dtype=int),
-    poses: wp.array(dtype=wp.vec3),
-    drop: float,
-    state: StateArrays,
-):
-    """Place env ``env_ids[k]`` at ``poses[k] = (x, y, yaw)`` at rest on the terrain, ``drop`` m above it.
+@wp.func
+def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, pose: wp.vec3, drop: float):
+    """A vehicle at rest at ``pose = (x, y, yaw)`` on level weight ``w``, ``drop`` m above the ground.
 
-    Roll and pitch follow the plane through the ground heights under the four wheels; the CG sits at
-    the static ride height along that plane's normal, raised so that no wheel starts below ground.
+    Roll and pitch follow the plane through the ground heights under the four wheels; the CG sits above
+    (x, y) at the ride height along that plane's normal, raised so that no wheel starts below ground, and
+    the suspension holds the static compression for the normal load on that tilt.
     """
-    k = wp.tid()
-    e = env_ids[k]
-    p = poses[k]
-    w = model.level_weight[e]
-    q_yaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), p[2])
+    q_yaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), pose[2])
     h = wp.vec4(0.0, 0.0, 0.0, 0.0)
     for i in range(4):
         m = vc.mounts[i]
         q = wp.quat_rotate(q_yaw, wp.vec3(m[0], m[1], 0.0))
-        h = vec4_set(h, i, terrain_height_grad(t, w, p[0] + q[0], p[1] + q[1])[0])
+        h = vec4_set(h, i, terrain_height_grad(t, w, pose[0] + q[0], pose[1] + q[1])[0])
     pitch = wp.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), vc.wheelbase)
     roll = wp.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), vc.track)
     rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
@@ -529,7 +518,7 @@ def reset_kernel(
         comp = vec4_set(comp, i, wp.clamp(f_rest * cos_tilt / vc.susp_k[i] - vc.susp_preload[i], 0.0, vc.susp_travel))
     mean_comp = 0.25 * (comp[0] + comp[1] + comp[2] + comp[3])
     # the CG sits above (x, y), at the ride height measured along the plane's normal
-    pos = wp.vec3(p[0], p[1], h_mean + (vc.rest_height + vc.rest_compression - mean_comp) / wp.max(cos_tilt, 0.1))
+    pos = wp.vec3(pose[0], pose[1], h_mean + (vc.rest_height + vc.rest_compression - mean_comp) / wp.max(cos_tilt, 0.1))
     # lift so that the bottom of every wheel clears the ground under it
     lift = float(0.0)
     for i in range(4):
@@ -550,7 +539,39 @@ def reset_kernel(
     v.steer = 0.0
     v.integ = 0.0
     v.load = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    store_vars(state, e, v)
+    return v
+
+
+@wp.kernel(enable_backward=False)
+def reset_kernel(
+    vc: VehicleConst,
+    t: TerrainData,
+    model: ModelArrays,
+    env_ids: wp.array(dtype=int),
+    poses: wp.array(dtype=wp.vec3),
+    drop: float,
+    state: StateArrays,
+):
+    """Place env ``env_ids[k]`` at ``poses[k] = (x, y, yaw)`` at rest (see :func:`place_vehicle`)."""
+    k = wp.tid()
+    e = env_ids[k]
+    store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], poses[k], drop))
+
+
+@wp.kernel(enable_backward=False)
+def reset_masked_kernel(
+    vc: VehicleConst,
+    t: TerrainData,
+    model: ModelArrays,
+    mask: wp.array(dtype=wp.bool),
+    poses: wp.array(dtype=wp.vec3),
+    drop: float,
+    state: StateArrays,
+):
+    """Place every env ``e`` with ``mask[e]`` at ``poses[e]`` at rest; other envs are untouched."""
+    e = wp.tid()
+    if mask[e]:
+        store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], poses[e], drop))
 
 
 @wp.kernel(enable_backward=False)

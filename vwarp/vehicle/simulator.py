@@ -212,6 +212,14 @@ class Simulator:
             raise ValueError(f"{ids.shape[0]} env ids but {ps.shape[0]} poses")
         wp.launch(K.reset_kernel, ids.shape[0], inputs=[m.const, m.terrain.data, m.arrays, ids, ps, float(drop), state.arrays], device=m.device)
 
+    def reset_masked(self, state: State, mask: wp.array, poses: wp.array, drop: float = 0.0) -> None:
+        """Place every env ``e`` with ``mask[e]`` (bool array, num_envs) at ``poses[e]`` (vec3 array ``(x, y, yaw)``).
+
+        No host round trip: the number of envs being reset need not be known on the host.
+        """
+        m = self.model
+        wp.launch(K.reset_masked_kernel, m.num_envs, inputs=[m.const, m.terrain.data, m.arrays, mask, poses, float(drop), state.arrays], device=m.device)
+
     def step(self, state_in: State, state_out: State, control: Control) -> None:
         """Advance every env by one control step from ``state_in`` into ``state_out`` (must differ)."""
         if state_in is state_out:

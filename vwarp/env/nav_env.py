@@ -1,0 +1,323 @@
+"""``TerrainNavEnv``: the paper's navigation POMDP, batched, as an rsl-rl ``VecEnv``.
+
+Per step, on the env's device and without host round trips (except the optional action check):
+actions -> low-level targets -> vehicle simulator (one 0.1 s control step) -> reward and termination
+(Warp) -> automatic reset of finished envs (level from the sampler, start/goal, vehicle placement;
+masked kernels) -> observations: heading error, speed, the 64 x 64 heading-aligned elevation patch
+(Warp) and its SWAE latent (frozen torch encoder).
+
+Observation groups (TensorDict):
+    ``"policy"``: ``(N, 66)`` = [64-d SWAE latent, heading error / pi, forward speed / max speed]
+    ``"patch"``:  ``(N, 1, 64, 64)`` the normalised patch (for CNN users)
+Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + = left), speed x max_speed (m/s).
+Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
+
+``extras``: ``"time_outs"`` (see :mod:`vwarp.env.task` for the timeout semantics), ``"log"`` (moving
+averages over finished episodes: success rate, progress, mean |roll|/|pitch|, episode length),
+``"episode_level"`` (level each env played in the step just taken), ``"success"``, ``"terminated"``.
+Per-level episode and success counts live in :attr:`level_episodes` / :attr:`level_successes`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from ..terrain import TerrainSet, named_terrain
+from ..vehicle import Model, Simulator, vehicle_preset
+from . import task as T
+from .patch import PATCH_SIZE, PatchSampler
+
+try:  # rsl-rl's abstract base class, when installed
+    from rsl_rl.env import VecEnv as _VecEnvBase
+except ImportError:  # pragma: no cover
+    _VecEnvBase = object
+
+
+def _torch_device(device: wp.context.Device) -> torch.device:
+    return torch.device(wp.device_to_torch(device))
+
+
+class TerrainNavEnv(_VecEnvBase):
+    """Batched navigation on vertically challenging terrain (rsl-rl ``VecEnv``).
+
+    Args:
+        num_envs: number of parallel envs.
+        preset: ``"v4w"`` or ``"hmmwv"`` (vehicle, terrain scale, task geometry, patch size, encoder).
+        terrain: a :class:`TerrainSet` (default: the named ``"train"`` set of the preset).
+        sampler: a level sampler (:mod:`vwarp.curriculum`); default uniform over the terrain's levels.
+        device: Warp device (``"cpu"``, ``"cuda:0"``; default Warp's default device).
+        task: a :class:`~vwarp.env.task.TaskConfig` (default: the preset's).
+        encoder: a frozen SWAE encoder (default: the shipped one of the preset), or ``False`` for no
+            encoder (the latent part of ``"policy"`` is then zeros).
+        normalisation: patch normalisation, ``"minmax"`` (the original's) or ``"relative"`` (height
+            relative to the vehicle's CG divided by ``relative_scale`` m).
+        seed: seed of start/goal sampling.
+        validate_actions: check actions for NaN/Inf each step (one device sync per step).
+        fixed_level: if given, every episode uses this level (evaluation); the sampler is not used.
+    """
+
+    num_actions = 2
+
+    def __init__(
+        self,
+        num_envs: int,
+        preset: str = "v4w",
+        terrain: TerrainSet | None = None,
+        sampler=None,
+        device=None,
+        task: T.TaskConfig | None = None,
+        encoder=None,
+        normalisation: str = "minmax",
+        relative_scale: float = 1.0,
+        seed: int = 0,
+        validate_actions: bool = True,
+        fixed_level: int | None = None,
+        vehicle_overrides: dict | None = None,
+    ):
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
+        self.num_envs = int(num_envs)
+        self.preset = preset
+        self.params = vehicle_preset(preset, **(vehicle_overrides or {}))
+        self.task = task if task is not None else T.task_config(preset)
+        self.wp_device = wp.get_device(device) if terrain is None else terrain.device
+        self.device = _torch_device(self.wp_device)
+        self.terrain = terrain if terrain is not None else named_terrain("train", preset, device=self.wp_device)
+        if fixed_level is not None and not 0 <= fixed_level < self.terrain.num_levels:
+            raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
+        self.fixed_level = fixed_level
+        if sampler is None and fixed_level is None:
+            from ..curriculum import make_sampler
+
+            sampler = make_sampler("uniform", self.terrain.num_levels, device=self.wp_device, seed=seed)
+        if sampler is not None and sampler.num_levels != self.terrain.num_levels:
+            raise ValueError(f"sampler has {sampler.num_levels} levels, the terrain {self.terrain.num_levels}")
+        self.sampler = sampler
+        self.seed = int(seed)
+        self.validate_actions = validate_actions
+        p = self.params
+        self.dt = p.control_dt
+        self.max_episode_length = int(round(self.task.episode_time / p.control_dt))
+        self.cfg = dict(preset=preset, num_envs=self.num_envs, task=self.task.to_dict(), vehicle=p.to_dict(), normalisation=normalisation)
+
+        n, dev = self.num_envs, self.wp_device
+        self.model = Model(p, self.terrain, n, device=dev)
+        self.sim = Simulator(self.model)
+        self.state, self._next = self.model.state(), self.model.state()
+        self.control = self.model.control()
+        self.tc = T.task_const(self.task, p.max_speed, p.max_steer, p.control_dt, self.terrain.size_x, self.terrain.size_y)
+
+        def tz(*shape, dtype=torch.float32):
+            return torch.zeros(*shape, dtype=dtype, device=self.device)
+
+        # torch views of Warp arrays (zero copy)
+        self._speed_t = wp.to_torch(self.control.speed)
+        self._steer_t = wp.to_torch(self.control.steer)
+        self._level_weight_t = wp.to_torch(self.model.level_weight)
+        # task buffers (torch-owned, Warp views)
+        self.episode_length_buf = tz(n, dtype=torch.int64)
+        self.levels = tz(n, dtype=torch.int64)
+        self.goals = tz(n, 2)
+        self._poses = tz(n, 3)
+        self.prev_dist = tz(n)
+        self.start_dist = tz(n)
+        self.reward_buf = tz(n)
+        self.done_buf = tz(n, dtype=torch.bool)
+        self.success_buf = tz(n, dtype=torch.bool)
+        self.timeout_buf = tz(n, dtype=torch.bool)
+        self.flipped_buf = tz(n, dtype=torch.bool)
+        self.out_buf = tz(n, dtype=torch.bool)
+        self.heading_error = tz(n)
+        self.speed_obs = tz(n)
+        self.rpy = tz(n, 3)
+        self.dist = tz(n)
+        self._px, self._py, self._pyaw = tz(n), tz(n), tz(n)
+        self._counter = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._w = {name: wp.from_torch(getattr(self, name), dtype=dt) for name, dt in (
+            ("episode_length_buf", wp.int64), ("goals", wp.vec2), ("_poses", wp.vec3), ("prev_dist", wp.float32), ("reward_buf", wp.float32),
+            ("done_buf", wp.bool), ("success_buf", wp.bool), ("timeout_buf", wp.bool), ("flipped_buf", wp.bool), ("out_buf", wp.bool),
+            ("heading_error", wp.float32), ("speed_obs", wp.float32), ("rpy", wp.vec3), ("dist", wp.float32))}
+        # episode accumulators and statistics
+        self._sum_abs_roll = tz(n)
+        self._sum_abs_pitch = tz(n)
+        self.episode_return = tz(n)
+        self.level_episodes = tz(self.terrain.num_levels, dtype=torch.int64)
+        self.level_successes = tz(self.terrain.num_levels, dtype=torch.int64)
+        self._ema = {k: torch.zeros((), device=self.device) for k in ("success_rate", "progress", "abs_roll_deg", "abs_pitch_deg", "length_s", "return")}
+        self._ema_weight = torch.zeros((), device=self.device)
+        # observations
+        self.patch_size = PATCH_SIZE.get(preset, PATCH_SIZE["v4w"])
+        self.normalisation = normalisation
+        self.patches = PatchSampler(self.terrain, n, size=self.patch_size, normalisation=normalisation, scale=relative_scale)
+        if encoder is None:
+            from ..encoders.swae import load_pretrained
+
+            encoder = load_pretrained(preset, device=self.device)
+        self.encoder = encoder if encoder is not False else None
+        if self.encoder is not None:
+            meta = getattr(self.encoder, "meta", {}) or {}
+            if meta.get("normalisation") not in (None, normalisation):
+                raise ValueError(f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches")
+        self.latent_dim = self.encoder.latent_dim if self.encoder is not None else 64
+        self.latent = tz(n, self.latent_dim)
+        self._all = torch.ones(n, dtype=torch.bool, device=self.device)
+        self.reset()
+
+    # ------------------------------------------------------------------ VecEnv API
+    def get_observations(self) -> TensorDict:
+        """Current observations: ``"policy"`` (N, 66) and ``"patch"`` (N, 1, 64, 64)."""
+        policy = torch.cat([self.latent, self.heading_error[:, None], self.speed_obs[:, None]], dim=1)
+        return TensorDict({"policy": policy, "patch": self.patches.out_torch}, batch_size=[self.num_envs], device=self.device)
+
+    def reset(self) -> TensorDict:
+        """Reset every env; returns the observations."""
+        self._reset_where(self._all)
+        self._observe()
+        return self.get_observations()
+
+    def step(self, actions: torch.Tensor):
+        """Advance all envs by one control step (0.1 s). Returns ``(obs, rewards, dones, extras)``."""
+        a = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
+        if a.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(a.shape)}")
+        if self.validate_actions:
+            bad = ~torch.isfinite(a).all(dim=1)
+            if bool(bad.any()):
+                ids = bad.nonzero().flatten().tolist()
+                raise ValueError(f"non-finite actions (NaN/Inf) for env(s) {ids[:20]}{' ...' if len(ids) > 20 else ''}")
+        a = a.clamp(-1.0, 1.0)
+        p = self.params
+        self._steer_t.copy_(a[:, 0] * p.max_steer)
+        self._speed_t.copy_(a[:, 1] * p.max_speed)
+        self.sim.step(self.state, self._next, self.control)
+        self.state, self._next = self._next, self.state
+        self.episode_length_buf += 1
+        dev, w = self.wp_device, self._w
+        wp.launch(
+            T.reward_kernel,
+            self.num_envs,
+            inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["episode_length_buf"]],
+            outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"]],
+            device=dev,
+        )
+        self.prev_dist.copy_(self.dist)
+        # per-episode accumulators
+        wp.launch(
+            T.observe_scalars_kernel,
+            self.num_envs,
+            inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
+            outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
+            device=dev,
+        )
+        self._sum_abs_roll += self.rpy[:, 0].abs()
+        self._sum_abs_pitch += self.rpy[:, 1].abs()
+        self.episode_return += self.reward_buf
+        done = self.done_buf.clone()
+        rewards = self.reward_buf.clone()
+        extras = self._finish_episodes(done)
+        self._reset_where(done)
+        self._observe()
+        return self.get_observations(), rewards, done.to(torch.long), extras
+
+    # ------------------------------------------------------------------ internals
+    def _finish_episodes(self, done: torch.Tensor) -> dict:
+        """Statistics of the episodes that ended in this step (device ops only) and the extras dict."""
+        d = done.float()
+        n_done = d.sum()
+        steps = self.episode_length_buf.clamp(min=1).float()
+        progress = (1.0 - self.dist / self.start_dist.clamp(min=1e-6)).clamp(-1.0, 1.0)
+        values = {
+            "success_rate": self.success_buf.float(),
+            "progress": progress,
+            "abs_roll_deg": torch.rad2deg(self._sum_abs_roll / steps),
+            "abs_pitch_deg": torch.rad2deg(self._sum_abs_pitch / steps),
+            "length_s": steps * self.dt,
+            "return": self.episode_return,
+        }
+        # exponential moving averages over finished episodes (about the last 200)
+        alpha = 1.0 - (1.0 - 1.0 / 200.0) ** n_done
+        safe = n_done.clamp(min=1.0)
+        first = self._ema_weight == 0
+        for k, v in values.items():
+            mean = (v * d).sum() / safe
+            target = torch.where(first, mean, self._ema[k] + alpha * (mean - self._ema[k]))
+            self._ema[k] = torch.where(n_done > 0, target, self._ema[k])
+        self._ema_weight = torch.where(n_done > 0, torch.ones_like(self._ema_weight), self._ema_weight)
+        idx = self.levels
+        self.level_episodes.scatter_add_(0, idx, done.long())
+        self.level_successes.scatter_add_(0, idx, (done & self.success_buf).long())
+        time_outs = self.timeout_buf & done if not self.task_timeout_is_terminal else torch.zeros_like(done)
+        log = {f"/episode/{k}": v.clone() for k, v in self._ema.items()}
+        return {
+            "time_outs": time_outs,
+            "log": log,
+            "episode_level": self.levels.clone(),
+            "success": self.success_buf & done,
+            "terminated": done,
+        }
+
+    @property
+    def task_timeout_is_terminal(self) -> bool:
+        """True: the timeout ends the episode as a terminal outcome (see :mod:`vwarp.env.task`)."""
+        return getattr(self, "_timeout_terminal", True)
+
+    def set_timeout_is_terminal(self, terminal: bool) -> None:
+        """Choose whether time-outs are terminal (default, the paper's) or truncations rsl-rl bootstraps."""
+        self._timeout_terminal = bool(terminal)
+
+    def _reset_where(self, mask: torch.Tensor) -> None:
+        """Start new episodes in the envs where ``mask`` holds (device ops and masked kernels only)."""
+        dev, w = self.wp_device, self._w
+        if self.fixed_level is not None:
+            self.levels.masked_fill_(mask, self.fixed_level)
+        else:
+            self.sampler.resample_(self.levels, mask)
+        weight = self.levels.float() / float(self.terrain.num_levels - 1)
+        self._level_weight_t.copy_(torch.where(mask, weight, self._level_weight_t))
+        mask_wp = wp.from_torch(mask.contiguous(), dtype=wp.bool)
+        wp.launch(T.sample_episode_kernel, self.num_envs, inputs=[self.tc, self.seed, self._counter, mask_wp], outputs=[w["_poses"], w["goals"]], device=dev)
+        wp.launch(T.advance_counter_kernel, 1, inputs=[self._counter], device=dev)
+        self.sim.reset_masked(self.state, mask_wp, w["_poses"], drop=self.task.drop_height)
+        start = torch.linalg.norm(self.goals - self._poses[:, :2], dim=1)
+        self.prev_dist.copy_(torch.where(mask, start, self.prev_dist))
+        self.start_dist.copy_(torch.where(mask, start, self.start_dist))
+        self.episode_length_buf.masked_fill_(mask, 0)
+        for buf in (self._sum_abs_roll, self._sum_abs_pitch, self.episode_return):
+            buf.masked_fill_(mask, 0.0)
+
+    def _observe(self) -> None:
+        """Heading error, speed, roll/pitch/yaw, and the patch + latent of the current state."""
+        dev, w = self.wp_device, self._w
+        wp.launch(
+            T.observe_scalars_kernel,
+            self.num_envs,
+            inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
+            outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
+            device=dev,
+        )
+        pos = wp.to_torch(self.state.pos)
+        self._px.copy_(pos[:, 0])
+        self._py.copy_(pos[:, 1])
+        self._pyaw.copy_(self.rpy[:, 2])
+        z = None
+        if self.normalisation == "relative":
+            z = pos[:, 2].contiguous()
+        self.patches(self._px, self._py, self._pyaw, self._level_weight_t, z=z)
+        if self.encoder is not None:
+            from ..encoders.swae import encode
+
+            self.latent.copy_(encode(self.encoder, self.patches.out_torch))
+
+    # ------------------------------------------------------------------ helpers for users
+    def level_success_rates(self) -> torch.Tensor:
+        """Success rate per level over all finished episodes so far (NaN where none), ``(num_levels,)``."""
+        e = self.level_episodes.float()
+        return torch.where(e > 0, self.level_successes.float() / e.clamp(min=1), torch.full_like(e, float("nan")))
+
+    def close(self) -> None:
+        """Nothing to release (all memory is owned by Python objects)."""
