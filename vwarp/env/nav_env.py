@@ -59,6 +59,9 @@ class TerrainNavEnv(_VecEnvBase):
         seed: seed of start/goal sampling.
         validate_actions: check actions for NaN/Inf each step (one device sync per step).
         fixed_level: if given, every episode uses this level (evaluation); the sampler is not used.
+        vehicle_overrides: changes to the vehicle preset's :class:`~vwarp.vehicle.VehicleParams`.
+        reward_scale: the rewards returned by :meth:`step` are the paper's times this factor (training
+            uses 0.01 so that value targets are of order 1); episode statistics stay unscaled.
     """
 
     num_actions = 2
@@ -78,6 +81,7 @@ class TerrainNavEnv(_VecEnvBase):
         validate_actions: bool = True,
         fixed_level: int | None = None,
         vehicle_overrides: dict | None = None,
+        reward_scale: float = 1.0,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -100,6 +104,9 @@ class TerrainNavEnv(_VecEnvBase):
         self.sampler = sampler
         self.seed = int(seed)
         self.validate_actions = validate_actions
+        if not (math.isfinite(reward_scale) and reward_scale > 0):
+            raise ValueError(f"reward_scale must be positive, got {reward_scale}")
+        self.reward_scale = float(reward_scale)
         p = self.params
         self.dt = p.control_dt
         self.max_episode_length = int(round(self.task.episode_time / p.control_dt))
@@ -135,6 +142,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.heading_error = tz(n)
         self.speed_obs = tz(n)
         self.rpy = tz(n, 3)
+        self.last_rpy = tz(n, 3)
         self.dist = tz(n)
         self._px, self._py, self._pyaw = tz(n), tz(n), tz(n)
         self._counter = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -214,11 +222,12 @@ class TerrainNavEnv(_VecEnvBase):
             outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
             device=dev,
         )
+        self.last_rpy.copy_(self.rpy)  # roll, pitch, yaw at the end of the step (before any reset)
         self._sum_abs_roll += self.rpy[:, 0].abs()
         self._sum_abs_pitch += self.rpy[:, 1].abs()
         self.episode_return += self.reward_buf
         done = self.done_buf.clone()
-        rewards = self.reward_buf.clone()
+        rewards = self.reward_buf * self.reward_scale
         extras = self._finish_episodes(done)
         self._reset_where(done)
         self._observe()

@@ -1,0 +1,5 @@
+"""Evaluation: N trials of any policy or planner on a terrain level, and the paper's Table I metrics."""
+
+from .trials import TABLE_HEADER, TrialResult, metrics_from_trajectories, policy_actor, run_trials
+
+__all__ = ["TABLE_HEADER", "TrialResult", "metrics_from_trajectories", "policy_actor", "run_trials"]

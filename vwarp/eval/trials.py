@@ -1,0 +1,126 @@
+"""Running N evaluation trials of a policy or planner at once, and the paper's Table I metrics.
+
+One trial = one episode of one env: ``trials`` envs start together on the evaluation level, and each
+env's first episode is its trial (later episodes after the automatic reset are ignored).
+
+Metrics (paper Table I): number of successes; traversal time of the successful trials (mean and
+standard deviation, s); roll and pitch: mean and variance (degrees^2, as the paper's "+-" column) of
+|roll| and |pitch| over every step of every trial, successful or not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+
+@dataclass
+class TrialResult:
+    """Outcome of a batch of trials (keys as ``python -m vwarp.evaluate --json``)."""
+
+    method: str
+    trials: int
+    successes: int
+    time_mean: float
+    time_std: float
+    roll_mean: float
+    roll_var: float
+    pitch_mean: float
+    pitch_var: float
+    outcomes: list | None = None  # per trial: "success", "timeout", "flipped", "out_of_map"
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        return d
+
+    def row(self) -> str:
+        """One row of the paper's Table I."""
+        t = f"{self.time_mean:.2f}+-{self.time_std:.2f}" if self.successes else "n/a"
+        return f"{self.method:<14} {self.successes:>3}/{self.trials:<3} {t:>14}   {self.roll_mean:.2f}+-{self.roll_var:.2f} / {self.pitch_mean:.2f}+-{self.pitch_var:.2f}"
+
+
+TABLE_HEADER = f"{'Method':<14} {'Success':>7} {'Time (s)':>14}   Angles roll / pitch (deg, mean+-var)"
+
+
+def metrics_from_trajectories(method: str, success: np.ndarray, times: np.ndarray, abs_roll_deg: list, abs_pitch_deg: list, outcomes=None) -> TrialResult:
+    """Table I metrics from per-trial arrays.
+
+    Args:
+        success: (trials,) bool.
+        times: (trials,) episode duration in s (only successful ones enter the time metric).
+        abs_roll_deg, abs_pitch_deg: per trial, an array of |roll| / |pitch| (degrees) at every step.
+    """
+    success = np.asarray(success, dtype=bool)
+    times = np.asarray(times, dtype=np.float64)
+    ok = times[success]
+    roll = np.concatenate([np.asarray(r, dtype=np.float64) for r in abs_roll_deg]) if len(abs_roll_deg) else np.zeros(0)
+    pitch = np.concatenate([np.asarray(p, dtype=np.float64) for p in abs_pitch_deg]) if len(abs_pitch_deg) else np.zeros(0)
+    return TrialResult(
+        method=method,
+        trials=int(success.size),
+        successes=int(success.sum()),
+        time_mean=float(ok.mean()) if ok.size else float("nan"),
+        time_std=float(ok.std()) if ok.size else float("nan"),
+        roll_mean=float(roll.mean()) if roll.size else float("nan"),
+        roll_var=float(roll.var()) if roll.size else float("nan"),
+        pitch_mean=float(pitch.mean()) if pitch.size else float("nan"),
+        pitch_var=float(pitch.var()) if pitch.size else float("nan"),
+        outcomes=list(outcomes) if outcomes is not None else None,
+    )
+
+
+def run_trials(env, act: Callable, method: str = "policy", record: Callable | None = None) -> TrialResult:
+    """Run one episode in each of ``env.num_envs`` envs with ``act(obs, env) -> actions (N, 2)``.
+
+    The env must be freshly reset (e.g. a :class:`~vwarp.env.nav_env.TerrainNavEnv` with
+    ``fixed_level`` set). ``record(env, step, active)`` is called after every step (for rollout recording).
+    Returns the :class:`TrialResult`.
+    """
+    n = env.num_envs
+    dev = env.device
+    active = torch.ones(n, dtype=torch.bool, device=dev)
+    success = torch.zeros(n, dtype=torch.bool, device=dev)
+    outcome = torch.zeros(n, dtype=torch.int64, device=dev)
+    length = torch.zeros(n, dtype=torch.int64, device=dev)
+    rolls, pitches = [], []
+    obs = env.get_observations()
+    for step in range(env.max_episode_length + 1):
+        with torch.inference_mode():
+            actions = act(obs, env)
+        obs, _, dones, extras = env.step(actions)
+        # the env has already reset finished envs: read the episode's outcome from the step's flags
+        rolls.append(torch.where(active, env.last_rpy[:, 0].abs(), torch.full_like(env.last_rpy[:, 0], float("nan"))))
+        pitches.append(torch.where(active, env.last_rpy[:, 1].abs(), torch.full_like(env.last_rpy[:, 1], float("nan"))))
+        if record is not None:
+            record(env, step, active)
+        d = dones.bool() & active
+        length = torch.where(active, length + 1, length)
+        success |= d & extras["success"]
+        code = torch.where(extras["success"], 1, torch.where(env.timeout_buf, 2, torch.where(env.flipped_buf, 3, 4)))
+        outcome = torch.where(d, code, outcome)
+        active &= ~d
+        if not bool(active.any()):
+            break
+    roll = torch.rad2deg(torch.stack(rolls, 1)).cpu().numpy()
+    pitch = torch.rad2deg(torch.stack(pitches, 1)).cpu().numpy()
+    names = {0: "unfinished", 1: "success", 2: "timeout", 3: "flipped", 4: "out_of_map"}
+    return metrics_from_trajectories(
+        method,
+        success.cpu().numpy(),
+        length.cpu().numpy() * env.dt,
+        [r[np.isfinite(r)] for r in roll],
+        [p[np.isfinite(p)] for p in pitch],
+        [names[int(c)] for c in outcome.cpu().numpy()],
+    )
+
+
+def policy_actor(policy) -> Callable:
+    """Wrap an rsl-rl inference policy (``policy(obs) -> actions``) as an ``act(obs, env)`` function."""
+
+    def act(obs, env):
+        return policy(obs)
+
+    return act

@@ -1,0 +1,92 @@
+"""rsl-rl's OnPolicyRunner with vwarp's safe checkpoints, the curriculum hook and CPU multi-process support.
+
+:class:`VwarpRunner` changes three things of :class:`rsl_rl.runners.OnPolicyRunner`:
+
+* ``save``/``load`` use :mod:`vwarp.learn.checkpoint` (``weights_only=True``) and also store the level
+  sampler, the episode-score accumulator and vwarp's run metadata;
+* the algorithm is :class:`~vwarp.learn.ppo.CurriculumPPO`, attached to the env's sampler;
+* ``_configure_multi_gpu`` also accepts the CPU with the gloo backend (rsl-rl insists on
+  ``cuda:{local_rank}`` and NCCL), keeping the rest of rsl-rl's distributed code path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from rsl_rl.runners import OnPolicyRunner
+
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+
+class VwarpRunner(OnPolicyRunner):
+    """OnPolicyRunner for :class:`~vwarp.env.nav_env.TerrainNavEnv` with a level sampler."""
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu", meta: dict | None = None):
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.meta = dict(meta or {})
+        if hasattr(self.alg, "attach_sampler"):
+            self.alg.attach_sampler(getattr(env, "sampler", None))
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint_payload(self, infos: dict | None = None) -> dict:
+        """Everything needed to resume: models, optimiser, iteration, sampler, score accumulator, metadata."""
+        payload = self.alg.save()
+        payload["iter"] = int(self.current_learning_iteration)
+        payload["infos"] = infos
+        payload["meta"] = self.meta
+        sampler = getattr(self.env, "sampler", None)
+        payload["sampler"] = sampler.state_dict() if sampler is not None else None
+        payload["sampler_name"] = getattr(sampler, "name", None)
+        acc = getattr(self.alg, "scores", None)
+        payload["score_accumulator"] = acc.state_dict() if acc is not None else None
+        return payload
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """Write a safe checkpoint (see :mod:`vwarp.learn.checkpoint`)."""
+        if getattr(self, "is_distributed", False) and getattr(self, "gpu_global_rank", 0) != 0:
+            return
+        p = Path(path)
+        log_dir = getattr(self.logger, "log_dir", None)
+        if log_dir is not None and p.parent == Path(log_dir):
+            p = p.parent / "checkpoints" / p.name  # rsl-rl's periodic saves go to <run>/checkpoints/
+        save_checkpoint(p, self.checkpoint_payload(infos))
+
+    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
+        """Load a safe checkpoint; restores the sampler and score accumulator too. Returns its ``infos``."""
+        blob = load_checkpoint(path, map_location=map_location or self.device)
+        want = self.meta.get("config_id")
+        have = (blob.get("meta") or {}).get("config_id")
+        if want is not None and have is not None and want != have:
+            raise CheckpointError(f"{path} was written by a different run configuration ({have}) than this one ({want})")
+        try:
+            load_iteration = self.alg.load(blob, load_cfg, strict)
+        except (RuntimeError, KeyError) as e:
+            raise CheckpointError(f"{path} does not match this model: {str(e).splitlines()[0]}") from e
+        if load_iteration:
+            self.current_learning_iteration = int(blob["iter"]) + 1
+        sampler = getattr(self.env, "sampler", None)
+        if sampler is not None and blob.get("sampler") is not None:
+            if blob.get("sampler_name") not in (None, getattr(sampler, "name", None)):
+                raise CheckpointError(f"{path} holds a {blob['sampler_name']!r} sampler, this run uses {sampler.name!r}")
+            sampler.load_state_dict(blob["sampler"])
+        acc = getattr(self.alg, "scores", None)
+        if acc is not None and blob.get("score_accumulator") is not None:
+            acc.load_state_dict(blob["score_accumulator"])
+        return blob.get("infos")
+
+    # ------------------------------------------------------------------ distributed
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU set-up, which also accepts CPU processes with the gloo backend."""
+        world = int(os.getenv("WORLD_SIZE", "1"))
+        if world <= 1 or str(self.device).startswith("cuda"):
+            return super()._configure_multi_gpu()
+        self.gpu_world_size = world
+        self.is_distributed = True
+        self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+        self.gpu_global_rank = int(os.getenv("RANK", "0"))
+        self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank, "world_size": world}
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)

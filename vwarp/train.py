@@ -1,0 +1,392 @@
+"""Train a navigation policy with rsl-rl PPO and a level curriculum: ``python -m vwarp.train``.
+
+Examples::
+
+    python -m vwarp.train                                   # VertiSelector, hmmwv, CUDA if available
+    python -m vwarp.train --sampler uniform --seed 1        # the paper's vanilla RL (VR)
+    python -m vwarp.train --preset v4w --num-envs 256 --iterations 200 --run-dir runs/v4w_vs
+    python -m vwarp.train --run-dir runs/v4w_vs --resume --iterations 100   # 100 more iterations
+
+A run directory holds: ``config.json`` (the full configuration), rsl-rl's tensorboard logs,
+``checkpoints/model_<it>.pt`` (policy, optimiser, sampler state, SWAE id; loadable with
+``weights_only=True``), ``metrics.csv`` (env-steps, wall time, training success, periodic success on the
+test terrain, the sampler's distribution q over levels), ``rsl_rl.log`` (rsl-rl's console output) and
+``summary.json`` (the final evaluation). At the end it prints where everything is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SAMPLER_CHOICES = ("vs", "uniform", "manual")
+PRESET_CHOICES = ("hmmwv", "v4w")
+
+
+@dataclass
+class TrainSettings:
+    """Everything a run needs; saved as ``config.json``."""
+
+    sampler: str = "vs"
+    preset: str = "hmmwv"
+    num_envs: int = 64
+    iterations: int = 60
+    steps_per_env: int = 32
+    seed: int = 0
+    device: str = "cpu"
+    eval_every: int = 10
+    eval_trials: int = 50
+    easy_level: int = 30
+    learning_rate: float = 5e-4
+    entropy_coef: float = 0.005
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    gamma: float = 0.99
+    lam: float = 0.95
+    init_std: float = 0.8
+    reward_scale: float = 0.01
+    score_kind: str = "gae"
+    vs_alpha: float = 0.1
+    vs_beta: float = 0.1
+    vs_rank_form: str = "temperature"
+    save_interval: int = 20
+
+    def config_id(self) -> str:
+        """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
+        key = json.dumps(dict(sampler=self.sampler, preset=self.preset, num_envs=self.num_envs, steps_per_env=self.steps_per_env), sort_keys=True)
+        return hashlib.sha256(key.encode()).hexdigest()[:12]
+
+
+def rsl_rl_config(s: TrainSettings) -> dict:
+    """The rsl-rl training dict: CurriculumPPO with the paper's actor-critic (vwarp.learn.policy)."""
+    return {
+        "num_steps_per_env": s.steps_per_env,
+        "save_interval": s.save_interval,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "algorithm": {
+            "class_name": "vwarp.learn.ppo:CurriculumPPO",
+            "learning_rate": s.learning_rate,
+            "num_learning_epochs": s.num_learning_epochs,
+            "num_mini_batches": s.num_mini_batches,
+            "clip_param": 0.2,
+            "gamma": s.gamma,
+            "lam": s.lam,
+            "value_loss_coef": 1.0,
+            "entropy_coef": s.entropy_coef,
+            "max_grad_norm": 1.0,
+            "schedule": "adaptive",
+            "desired_kl": 0.01,
+            "score_kind": s.score_kind,
+        },
+        "actor": {
+            "class_name": "vwarp.learn.policy:VertiSelectorModel",
+            "obs_normalization": False,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": s.init_std},
+        },
+        "critic": {"class_name": "vwarp.learn.policy:VertiSelectorModel", "obs_normalization": False},
+        "logger": "tensorboard",
+        "check_for_nan": True,
+    }
+
+
+def default_device() -> str:
+    """``"cuda:0"`` when Warp sees a GPU, else ``"cpu"``."""
+    import warp as wp
+
+    return "cuda:0" if wp.is_cuda_available() else "cpu"
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
+    ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 4096 on CUDA, 64 on CPU)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 60 on CPU)")
+    ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
+    ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default=None, help="Warp/torch device: cpu, cuda, cuda:0 (default: CUDA if available)")
+    ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
+    ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
+    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default 10)")
+    ap.add_argument("--eval-trials", type=int, default=None, help="trials per periodic evaluation (default 50)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    return ap.parse_args(argv)
+
+
+def _fail(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None:
+    """Check the run directory; returns an error message or None."""
+    if resume and overwrite:
+        return "--resume and --overwrite exclude each other"
+    cfg = run_dir / "config.json"
+    if resume:
+        if not cfg.is_file():
+            return f"--resume: {run_dir} holds no run (no config.json)"
+        return None
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not overwrite:
+            what = "a run" if cfg.is_file() else "other files"
+            return f"{run_dir} already holds {what}; pass --resume to continue it or --overwrite to replace it"
+        if not cfg.is_file():
+            return f"{run_dir} holds files that are not a vwarp run; refusing to delete them (choose another --run-dir)"
+        shutil.rmtree(run_dir)
+    return None
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The checkpoint with the highest iteration in ``run_dir/checkpoints``."""
+    ck = sorted((run_dir / "checkpoints").glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    return ck[-1] if ck else None
+
+
+def build(settings: TrainSettings, run_dir: Path | None):
+    """Build the env (training terrain, sampler), the runner and the evaluation env."""
+    import torch
+    import warp as wp
+
+    from .curriculum import make_sampler
+    from .env.nav_env import TerrainNavEnv
+    from .learn.runner import VwarpRunner
+    from .terrain import named_terrain
+
+    dev = wp.get_device(settings.device)
+    torch.manual_seed(settings.seed)
+    terrain = named_terrain("train", settings.preset, device=dev)
+    kw = {}
+    if settings.sampler == "vs":
+        kw = dict(alpha=settings.vs_alpha, beta=settings.vs_beta, rank_form=settings.vs_rank_form)
+    sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed, **kw)
+    env = TerrainNavEnv(settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed, reward_scale=settings.reward_scale)
+    cfg = rsl_rl_config(settings)
+    log_dir = str(run_dir) if run_dir is not None else None
+    meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"))
+    runner = VwarpRunner(env, cfg, log_dir=log_dir, device=str(env.device), meta=meta)
+    return env, runner
+
+
+class Evaluator:
+    """Periodic evaluation: ``trials`` episodes of the current policy on the test terrain's evaluation level."""
+
+    def __init__(self, settings: TrainSettings, terrain_name: str = "test", level: int | None = None, trials: int | None = None, seed: int = 12345):
+        from .env.nav_env import TerrainNavEnv
+        from .terrain import NAMED_TERRAINS, named_terrain
+
+        import warp as wp
+
+        dev = wp.get_device(settings.device)
+        self.terrain = named_terrain(terrain_name, settings.preset, device=dev)
+        self.level = NAMED_TERRAINS[terrain_name].eval_level if level is None else level
+        n = trials or settings.eval_trials
+        self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level)
+        self.seed = seed
+
+    def __call__(self, act, method: str = "policy"):
+        from .eval.trials import run_trials
+
+        self.env.seed = self.seed
+        self.env._counter.zero_()
+        self.env.reset()
+        return run_trials(self.env, act, method)
+
+
+def straight_to_goal(obs, env):
+    """The optimistic planner's rule: steer proportionally to the heading error, drive at full speed."""
+    import torch
+
+    steer = (3.0 * env.heading_error).clamp(-1.0, 1.0)
+    return torch.stack([steer, torch.ones_like(steer)], dim=1)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.sampler not in SAMPLER_CHOICES:
+        return _fail(f"unknown sampler {args.sampler!r}; choose one of {', '.join(SAMPLER_CHOICES)}")
+    if args.preset not in PRESET_CHOICES:
+        return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
+    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
+
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
+    wp.init()
+    device = args.device or default_device()
+    if device == "cuda":
+        device = "cuda:0"
+    try:
+        wp.get_device(device)
+    except Exception:
+        return _fail(f"unknown or unavailable device {device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})")
+    on_gpu = device.startswith("cuda")
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.sampler}_s{args.seed}_{stamp}")
+    err = _prepare_run_dir(run_dir, args.resume, args.overwrite)
+    if err:
+        return _fail(err)
+
+    if args.resume:
+        saved = json.loads((run_dir / "config.json").read_text())
+        settings = TrainSettings(**saved["settings"])
+        for name, flag in (("sampler", args.sampler), ("preset", args.preset)):
+            if flag != getattr(settings, name) and flag != {"sampler": "vs", "preset": "hmmwv"}[name]:
+                return _fail(f"--{name} {flag} differs from the run's {getattr(settings, name)}")
+        settings.device = device
+        if args.iterations:
+            settings.iterations = args.iterations
+    else:
+        settings = TrainSettings(
+            sampler=args.sampler,
+            preset=args.preset,
+            num_envs=args.num_envs or (4096 if on_gpu else 64),
+            iterations=args.iterations or (300 if on_gpu else 60),
+            steps_per_env=args.steps_per_env or 32,
+            seed=args.seed,
+            device=device,
+            eval_every=args.eval_every or 10,
+            eval_trials=args.eval_trials or 50,
+        )
+    if args.env_steps:
+        settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / "rsl_rl.log").open("a") as log, contextlib.redirect_stdout(log):
+        env, runner = build(settings, run_dir)
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    start_iter = 0
+    if args.resume:
+        ck = latest_checkpoint(run_dir)
+        if ck is None:
+            return _fail(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+        from .learn.checkpoint import CheckpointError
+
+        try:
+            runner.load(str(ck))
+        except CheckpointError as e:
+            return _fail(str(e))
+        start_iter = runner.current_learning_iteration
+        print(f"resuming {run_dir} from {ck.name} (iteration {start_iter})")
+    else:
+        (run_dir / "config.json").write_text(json.dumps({"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": env.task.to_dict(), "vehicle": env.params.to_dict()}, indent=2, default=str))
+
+    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
+
+
+def _q(env):
+    s = env.sampler
+    return s.probabilities().float().cpu().numpy() if s is not None else None
+
+
+def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False) -> int:
+    """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk."""
+    import torch
+    from tqdm import tqdm
+
+    from .eval.trials import TABLE_HEADER, policy_actor
+
+    evaluator = Evaluator(settings)
+    metrics_path = run_dir / "metrics.csv"
+    L = env.terrain.num_levels
+    new_file = not metrics_path.exists()
+    fields_ = ["iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials"] + [f"q_{i:03d}" for i in range(L)]
+    steps_per_iter = settings.num_envs * settings.steps_per_env
+    end_iter = start_iter + settings.iterations
+    t0 = time.time()
+    prior_wall = 0.0
+    if not new_file:
+        rows = list(csv.DictReader(metrics_path.open()))
+        if rows:
+            prior_wall = float(rows[-1]["wall_time_s"])
+    log_file = (run_dir / "rsl_rl.log").open("a")
+    bar = tqdm(total=settings.iterations, desc=f"train {settings.preset}/{settings.sampler}", unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
+    it = start_iter
+    last = None
+    with metrics_path.open("a", newline="") as mf:
+        writer = csv.DictWriter(mf, fieldnames=fields_)
+        if new_file:
+            writer.writeheader()
+        while it < end_iter:
+            chunk = min(settings.eval_every, end_iter - it)
+            runner.current_learning_iteration = it
+            with contextlib.redirect_stdout(log_file):
+                runner.learn(num_learning_iterations=chunk)
+            it += chunk
+            runner.current_learning_iteration = it
+            policy = runner.get_inference_policy(device=str(env.device))
+            res = evaluator(policy_actor(policy))
+            runner.alg.train_mode()
+            q = _q(env)
+            row = dict(
+                iteration=it,
+                env_steps=it * steps_per_iter,
+                wall_time_s=round(prior_wall + time.time() - t0, 2),
+                train_success_rate=round(float(env._ema["success_rate"]), 4),
+                test_successes=res.successes,
+                test_trials=res.trials,
+            )
+            for i in range(L):
+                row[f"q_{i:03d}"] = f"{q[i]:.5f}" if q is not None else ""
+            writer.writerow(row)
+            mf.flush()
+            bar.update(chunk)
+            bar.set_postfix(test=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
+            last = res
+    bar.close()
+    runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
+    log_file.close()
+
+    # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal
+    policy = runner.get_inference_policy(device=str(env.device))
+    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level)
+    res_easy = easy(policy_actor(policy), "policy")
+    res_easy_op = easy(straight_to_goal, "straight-to-goal")
+    res_test_op = evaluator(straight_to_goal, "straight-to-goal")
+    summary = {
+        "iterations": it,
+        "env_steps": it * steps_per_iter,
+        "wall_time_s": round(prior_wall + time.time() - t0, 1),
+        "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
+        "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict()},
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print()
+    print(f"Test terrain, level {evaluator.level} ({last.trials if last else 0} trials):")
+    print(TABLE_HEADER)
+    if last:
+        print(last.row())
+    print(res_test_op.row())
+    print(f"Easy training level {settings.easy_level}:")
+    print(res_easy.row())
+    print(res_easy_op.row())
+    print()
+    print(f"run directory : {run_dir}")
+    print(f"  config      : {run_dir / 'config.json'}")
+    print(f"  metrics     : {run_dir / 'metrics.csv'}")
+    print(f"  checkpoints : {run_dir / 'checkpoints'}")
+    print(f"  tensorboard : tensorboard --logdir {run_dir}")
+    print(f"  summary     : {run_dir / 'summary.json'}")
+    print(f"view it with  : python -m vwarp.view --run {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
