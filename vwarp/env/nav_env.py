@@ -205,23 +205,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.sim.step(self.state, self._next, self.control)
         self.state, self._next = self._next, self.state
         self.episode_length_buf += 1
-        dev, w = self.wp_device, self._w
-        wp.launch(
-            T.reward_kernel,
-            self.num_envs,
-            inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["episode_length_buf"]],
-            outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"]],
-            device=dev,
-        )
-        self.prev_dist.copy_(self.dist)
-        # per-episode accumulators
-        wp.launch(
-            T.observe_scalars_kernel,
-            self.num_envs,
-            inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
-            outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
-            device=dev,
-        )
+        self._evaluate_step()
         self.last_rpy.copy_(self.rpy)  # roll, pitch, yaw at the end of the step (before any reset)
         self._sum_abs_roll += self.rpy[:, 0].abs()
         self._sum_abs_pitch += self.rpy[:, 1].abs()
@@ -234,6 +218,25 @@ class TerrainNavEnv(_VecEnvBase):
         return self.get_observations(), rewards, done.to(torch.long), extras
 
     # ------------------------------------------------------------------ internals
+    def _evaluate_step(self) -> None:
+        """Reward, termination flags, and the step-end observables (rpy, distance) of the current state."""
+        dev, w = self.wp_device, self._w
+        wp.launch(
+            T.reward_kernel,
+            self.num_envs,
+            inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["episode_length_buf"]],
+            outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"]],
+            device=dev,
+        )
+        self.prev_dist.copy_(self.dist)
+        wp.launch(
+            T.observe_scalars_kernel,
+            self.num_envs,
+            inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
+            outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
+            device=dev,
+        )
+
     def _finish_episodes(self, done: torch.Tensor) -> dict:
         """Statistics of the episodes that ended in this step (device ops only) and the extras dict."""
         d = done.float()

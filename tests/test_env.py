@@ -1,0 +1,202 @@
+"""The navigation env on the CPU device: observations, reward terms, termination, resets, the rsl-rl contract."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from vwarp.env import task as T
+from vwarp.env.nav_env import TerrainNavEnv
+from vwarp.terrain import TerrainSet, flat, named_terrain
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def flat_env():
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=10, device="cpu")
+    return TerrainNavEnv(N, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3)
+
+
+def _quat_yaw(yaw):
+    return np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)], dtype=np.float32)
+
+
+def _quat_rpy(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], dtype=np.float32)
+
+
+def _place(env, pos, rot, vel=None, goals=None):
+    env.state.pos.assign(np.asarray(pos, dtype=np.float32))
+    env.state.rot.assign(np.asarray(rot, dtype=np.float32))
+    env.state.vel.assign(np.zeros((env.num_envs, 3), np.float32) if vel is None else np.asarray(vel, dtype=np.float32))
+    if goals is not None:
+        env.goals.copy_(torch.as_tensor(np.asarray(goals, dtype=np.float32)))
+
+
+def test_heading_error_sign_and_wrap(flat_env):
+    env = flat_env
+    yaws = np.array([0.0, 0.0, math.pi / 2, 3.0, -3.0, 0.0, 0.0, 0.0])
+    goals = np.array([[10, 0], [0, 10], [10, 0], [-10, 0.5], [-10, -0.5], [0, -10], [-10, 0.001], [-10, -0.001]], dtype=np.float32)
+    _place(env, np.zeros((N, 3)), np.stack([_quat_yaw(y) for y in yaws]), goals=goals)
+    env._evaluate_step()
+    he = env.heading_error.numpy() * math.pi
+    bearing = np.arctan2(goals[:, 1], goals[:, 0])
+    expected = (bearing - yaws + math.pi) % (2 * math.pi) - math.pi
+    np.testing.assert_allclose(he, expected, atol=1e-5)
+    assert he[1] > 0  # goal to the left: positive error (steer left)
+    assert he[5] < 0
+    assert abs(he[3]) < 0.2 and abs(he[4]) < 0.2  # wrap-around near +-pi
+    assert np.all(np.abs(env.heading_error.numpy()) <= 1.0)
+
+
+def test_speed_normalisation(flat_env):
+    env = flat_env
+    vmax = env.params.max_speed
+    vx = np.array([0.0, 1.0, -1.0, vmax, -vmax, 2 * vmax, -3 * vmax, 0.5 * vmax])
+    vel = np.stack([vx, np.zeros(N), np.zeros(N)], 1)
+    _place(env, np.zeros((N, 3)), np.stack([_quat_yaw(0.0)] * N), vel=vel, goals=np.ones((N, 2)) * 10)
+    env._evaluate_step()
+    np.testing.assert_allclose(env.speed_obs.numpy(), np.clip(vx / vmax, -1, 1), atol=1e-6)
+
+
+def test_reward_terms_against_hand_computation(flat_env):
+    env = flat_env
+    r = env.task.reward
+    goals = np.tile([[10.0, 0.0]], (N, 1))
+    pos = np.zeros((N, 3), np.float32)
+    pos[:, 0] = [0.0, 0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0]
+    rot = np.stack([_quat_yaw(0.0)] * N)
+    rot[2] = _quat_rpy(math.radians(40.0), 0.0, 0.0)  # 10 deg of roll beyond the threshold
+    rot[3] = _quat_rpy(0.0, math.radians(-35.0), 0.0)
+    _place(env, pos, rot, goals=goals)
+    prev = np.full(N, 10.0, np.float32)
+    prev[0] = 10.5  # moved 0.5 m toward the goal
+    prev[1] = 10.005  # moved 5 mm: stuck
+    prev[5] = 3.2  # arrived within 4 m (success)
+    env.prev_dist.copy_(torch.as_tensor(prev))
+    steps = np.full(N, 5, np.int64)
+    steps[4] = env.max_episode_length  # time-out at this step
+    env.episode_length_buf.copy_(torch.as_tensor(steps))
+    env._evaluate_step()
+    rew = env.reward_buf.numpy()
+    d = np.array([10.0] * 5 + [3.0] + [10.0] * 2)
+    dd = prev - d
+    expected = r.progress_weight * dd - r.stuck_penalty * (dd < r.stuck_distance)
+    expected[2] -= r.rollover_weight * math.radians(10.0)
+    expected[3] -= r.rollover_weight * math.radians(5.0)
+    expected[4] -= r.timeout_distance_weight * 10.0 + r.timeout_penalty
+    np.testing.assert_allclose(rew, expected, rtol=1e-4, atol=1e-3)
+    assert rew[0] == pytest.approx(25.0, abs=1e-3)  # 50 * 0.5 m
+    assert rew[1] == pytest.approx(50 * 0.005 - 10.0, abs=1e-3)
+    np.testing.assert_array_equal(env.success_buf.numpy(), [0, 0, 0, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(env.timeout_buf.numpy(), [0, 0, 0, 0, 1, 0, 0, 0])
+    np.testing.assert_array_equal(env.done_buf.numpy(), [0, 0, 0, 0, 1, 1, 0, 0])
+
+
+def test_original_rollover_form():
+    tc = T.task_const(T.task_config("hmmwv", reward=T.RewardConfig(rollover="original")), 4.0, 0.5, 0.1, 30.0, 30.0)
+    out = wp.zeros(1, dtype=float, device="cpu")
+
+    @wp.kernel
+    def k(tc: T.TaskConst, a: float, out: wp.array(dtype=float)):
+        out[0] = T.rollover_penalty(tc, a)
+
+    a = math.radians(45.0)
+    wp.launch(k, 1, inputs=[tc, a, out], device="cpu")
+    assert out.numpy()[0] == pytest.approx(20.0 * (a / math.radians(30.0)) * (a - math.radians(30.0)), rel=1e-5)
+
+
+def test_flip_and_out_of_map_terminate(flat_env):
+    env = flat_env
+    pos = np.zeros((N, 3), np.float32)
+    pos[1, 0] = 25.0  # outside the 40 m map
+    rot = np.stack([_quat_yaw(0.0)] * N)
+    rot[0] = _quat_rpy(math.radians(120.0), 0.0, 0.0)
+    _place(env, pos, rot, goals=np.tile([[10.0, 0.0]], (N, 1)))
+    env.prev_dist.fill_(10.0)
+    env.episode_length_buf.fill_(3)
+    env._evaluate_step()
+    np.testing.assert_array_equal(env.flipped_buf.numpy()[:2], [1, 0])
+    np.testing.assert_array_equal(env.out_buf.numpy()[:2], [0, 1])
+    np.testing.assert_array_equal(env.done_buf.numpy(), [1, 1, 0, 0, 0, 0, 0, 0])
+
+
+def test_timeouts_reported_only_when_not_terminal():
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")
+    env = TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, task=T.task_config("hmmwv", episode_time=0.3))
+    zero = torch.zeros(2, 2)
+    outs = [env.step(zero) for _ in range(3)]
+    _, _, dones, extras = outs[-1]
+    assert dones.tolist() == [1, 1]
+    assert extras["time_outs"].tolist() == [False, False]  # the paper's timeout is terminal
+    env.set_timeout_is_terminal(False)
+    outs = [env.step(zero) for _ in range(3)]
+    assert outs[-1][3]["time_outs"].tolist() == [True, True]
+
+
+def test_reset_touches_only_resetting_envs(flat_env):
+    env = flat_env
+    env.reset()
+    for _ in range(3):
+        env.step(torch.tensor([[0.2, 0.5]] * N))
+    before = {k: v.copy() for k, v in env.state.numpy().items()}
+    goals_before = env.goals.clone()
+    mask = torch.zeros(N, dtype=torch.bool)
+    mask[[1, 4]] = True
+    env._reset_where(mask)
+    after = env.state.numpy()
+    for k in before:
+        for e in range(N):
+            if e in (1, 4):
+                continue
+            np.testing.assert_array_equal(before[k][e], after[k][e], err_msg=f"{k} env {e}")
+    assert torch.equal(env.goals[~mask], goals_before[~mask])
+    assert env.episode_length_buf[mask].tolist() == [0, 0]
+    assert not np.allclose(before["pos"][1], after["pos"][1])
+
+
+def test_start_and_goal_geometry_hmmwv(flat_env):
+    env = flat_env
+    env.reset()
+    start = env._poses[:, :2].numpy()
+    goal = env.goals.numpy()
+    np.testing.assert_allclose(np.linalg.norm(start, axis=1), 10.5, rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(goal, axis=1), 10.5, rtol=1e-5)
+    assert np.all(np.linalg.norm(goal - start, axis=1) >= 20.0 - 1e-3)
+    # facing the centre
+    yaw = env._poses[:, 2].numpy()
+    facing = np.stack([np.cos(yaw), np.sin(yaw)], 1)
+    np.testing.assert_allclose((facing * -start).sum(1) / 10.5, 1.0, atol=1e-5)
+
+
+def test_non_finite_actions_raise_naming_the_envs(flat_env):
+    a = torch.zeros(N, 2)
+    a[3, 1] = float("nan")
+    a[6, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"env\(s\) \[3, 6\]"):
+        flat_env.step(a)
+
+
+def test_out_of_range_actions_are_clipped(flat_env):
+    env = flat_env
+    env.step(torch.tensor([[5.0, -7.0]] * N))
+    np.testing.assert_allclose(env.control.steer.numpy(), env.params.max_steer, rtol=1e-6)
+    np.testing.assert_allclose(env.control.speed.numpy(), -env.params.max_speed, rtol=1e-6)
+
+
+def test_random_actions_stay_finite():
+    env = TerrainNavEnv(64, preset="v4w", device="cpu", encoder=False, seed=1)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(1000):
+        obs, rew, done, extras = env.step(torch.rand(64, 2, generator=g) * 2 - 1)
+        assert torch.isfinite(rew).all()
+    assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["patch"]).all()
+    assert int(env.level_episodes.sum()) > 64  # episodes ended and were counted per level
