@@ -367,6 +367,12 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
         "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict()},
     }
+    from .learn.export import export_policy
+
+    try:
+        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size)
+    except Exception as e:  # export is a convenience: report, never lose the trained run over it
+        summary["export"] = {"error": f"{type(e).__name__}: {e}"}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print()
     print(f"Test terrain, level {evaluator.level} ({last.trials if last else 0} trials):")
@@ -384,6 +390,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     print(f"  checkpoints : {run_dir / 'checkpoints'}")
     print(f"  tensorboard : tensorboard --logdir {run_dir}")
     print(f"  summary     : {run_dir / 'summary.json'}")
+    print(f"  deployment  : {run_dir / 'export'} (TorchScript policy.pt, ONNX policy.onnx, policy.json)")
     print(f"view it with  : python -m vwarp.view --run {run_dir}")
     return 0
 

@@ -1,0 +1,170 @@
+"""Training on the CPU: the paper's network, python -m vwarp.train, checkpoints, resume, export, safety."""
+
+import csv
+import json
+import os
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from vwarp import train
+from vwarp.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from vwarp.learn.policy import PaperNet
+
+TINY = ["--preset", "v4w", "--num-envs", "12", "--steps-per-env", "8", "--eval-every", "3", "--eval-trials", "4", "--device", "cpu", "--quiet"]
+
+
+def test_paper_network_shapes_and_trainable_mapper():
+    net = PaperNet(66, 4)
+    assert net.mapper.in_features == 64 and net.mapper.out_features == 16
+    assert net.mapper.weight.requires_grad
+    dims = [m.out_features for m in net.extractor if isinstance(m, torch.nn.Linear)]
+    assert dims == [64, 128, 64, 32]
+    assert net.extractor[0].in_features == 18
+    head = [m.out_features for m in net.head if isinstance(m, torch.nn.Linear)]
+    assert head == [64, 64, 4]
+    x = torch.randn(5, 66)
+    y = net(x)
+    assert y.shape == (5, 4)
+    # the latent goes through the mapper: changing it changes the output
+    x2 = x.clone()
+    x2[:, :64] += 1.0
+    assert not torch.allclose(net(x2), y)
+
+
+@pytest.fixture(scope="module")
+def vs_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "vs"
+    rc = train.main(TINY + ["--sampler", "vs", "--iterations", "3", "--run-dir", str(run)])
+    assert rc == 0
+    return run
+
+
+def _rows(run):
+    return list(csv.DictReader((run / "metrics.csv").open()))
+
+
+def test_run_directory_contents(vs_run):
+    cfg = json.loads((vs_run / "config.json").read_text())
+    assert cfg["settings"]["sampler"] == "vs" and cfg["settings"]["preset"] == "v4w"
+    assert (vs_run / "checkpoints" / "model_2.pt").is_file()
+    assert any(p.name.startswith("events.out.tfevents") for p in vs_run.iterdir())
+    summary = json.loads((vs_run / "summary.json").read_text())
+    assert summary["iterations"] == 3 and summary["env_steps"] == 3 * 12 * 8
+    assert summary["test"]["policy"]["trials"] == 4
+    rows = _rows(vs_run)
+    assert [int(r["iteration"]) for r in rows] == [3]
+
+
+def test_vertiselector_moves_q_away_from_uniform(vs_run):
+    row = _rows(vs_run)[-1]
+    q = np.array([float(v) for k, v in row.items() if k.startswith("q_")])
+    assert q.size == 100
+    assert abs(q.sum() - 1.0) < 1e-3
+    assert np.abs(q - 1.0 / q.size).max() > 1e-3
+
+
+def test_checkpoint_round_trip_includes_sampler(vs_run):
+    blob = load_checkpoint(vs_run / "checkpoints" / "model_2.pt")
+    assert blob["iter"] == 2 and blob["sampler_name"] == "vs"
+    assert "actor_state_dict" in blob and "optimizer_state_dict" in blob
+    env, runner = train.build(train.TrainSettings(**json.loads((vs_run / "config.json").read_text())["settings"]), None)
+    q_fresh = env.sampler.probabilities().clone()
+    runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
+    q_loaded = env.sampler.probabilities()
+    row = _rows(vs_run)[-1]
+    q_run = torch.tensor([float(v) for k, v in row.items() if k.startswith("q_")], dtype=torch.float64)
+    assert torch.allclose(q_loaded.cpu(), q_run, atol=1e-4)
+    assert not torch.allclose(q_fresh.cpu(), q_run, atol=1e-4)
+    for k, v in blob["actor_state_dict"].items():
+        assert torch.equal(runner.alg.actor.state_dict()[k].cpu(), v)
+    assert runner.current_learning_iteration == 3
+
+
+def test_resume_continues_the_iteration_count(vs_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "resumed"
+    shutil.copytree(vs_run, run)
+    rc = train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "3"])
+    assert rc == 0
+    assert [int(r["iteration"]) for r in _rows(run)] == [3, 6]
+    assert (run / "checkpoints" / "model_5.pt").is_file()
+    assert load_checkpoint(run / "checkpoints" / "model_5.pt")["iter"] == 5
+
+
+def test_exported_policy_agrees_with_in_process(vs_run):
+    import onnxruntime as ort
+
+    from vwarp.learn.export import OnboardPolicy, patch_from_map
+
+    settings = train.TrainSettings(**json.loads((vs_run / "config.json").read_text())["settings"])
+    env, runner = train.build(settings, None)
+    runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
+    policy = runner.get_inference_policy(device="cpu")
+    obs = env.get_observations()
+    with torch.no_grad():
+        expected = policy(obs).clamp(-1, 1).numpy()
+    ts = torch.jit.load(str(vs_run / "export" / "policy.pt"))
+    patch, he, sp = obs["patch"], obs["policy"][:, 64:65], obs["policy"][:, 65:66]
+    np.testing.assert_allclose(ts(patch, he, sp).numpy(), expected, atol=1e-4)
+    sess = ort.InferenceSession(str(vs_run / "export" / "policy.onnx"))
+    got = sess.run(None, {"patch": patch.numpy(), "heading_error": he.numpy(), "speed": sp.numpy()})[0]
+    np.testing.assert_allclose(got, expected, atol=1e-4)
+    # the onboard helper builds the same patch from a raw elevation map
+    onboard = OnboardPolicy(vs_run / "export" / "policy.pt")
+    heights = np.random.default_rng(0).uniform(0, 0.3, (33, 33))
+    steer, speed = onboard(heights, heading_error=0.3, speed=0.2)
+    p = torch.from_numpy(patch_from_map(heights))[None, None]
+    a = ts(p, torch.tensor([[0.3 / np.pi]]), torch.tensor([[0.2 / env.params.max_speed]]))[0]
+    assert steer == pytest.approx(float(a[0]) * env.params.max_steer, abs=1e-5)
+    assert speed == pytest.approx(float(a[1]) * env.params.max_speed, abs=1e-5)
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("echo pwned > /tmp/vwarp_pwned",))
+
+
+def test_malicious_checkpoint_is_refused(tmp_path):
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "vwarp-checkpoint/1", "actor_state_dict": {}, "payload": _Evil()}, path)
+    if os.path.exists("/tmp/vwarp_pwned"):
+        os.remove("/tmp/vwarp_pwned")
+    with pytest.raises(CheckpointError, match="refusing to load"):
+        load_checkpoint(path)
+    assert not os.path.exists("/tmp/vwarp_pwned")
+
+
+def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path):
+    good = save_checkpoint(tmp_path / "ok.pt", {"x": torch.ones(3)})
+    data = good.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(tmp_path / "cut.pt")
+    torch.save({"actor_state_dict": {}}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a vwarp checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
+    assert train.main(["--sampler", "curious"]) == 2
+    assert "unknown sampler" in capsys.readouterr().err
+    assert train.main(["--preset", "tank"]) == 2
+    assert "unknown preset" in capsys.readouterr().err
+    # an existing run is never overwritten without --overwrite
+    before = (vs_run / "config.json").read_text()
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(vs_run)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (vs_run / "config.json").read_text() == before
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(other), "--overwrite"]) == 2
+    assert (other / "notes.txt").read_text() == "mine"
+    assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
+    assert "holds no run" in capsys.readouterr().err

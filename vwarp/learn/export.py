@@ -1,0 +1,154 @@
+"""Deployment: the trained policy with its frozen SWAE encoder as one TorchScript / ONNX model, and an
+onboard inference helper that needs neither Warp nor the simulator.
+
+The exported model maps ``(patch (B, 1, 64, 64), heading_error (B, 1), speed (B, 1))`` — the patch
+normalised as in training (min-max to [-1, 1]), heading error / pi and speed / max speed in [-1, 1] —
+to the deterministic action ``(B, 2)`` = [steering, speed] in [-1, 1] (the mean of the Gaussian).
+
+:class:`OnboardPolicy` is what a robot's computer (e.g. a Jetson on the physical car) runs: give it an
+elevation map around the robot in the robot frame (any resolution, metric side ``patch_size``), the
+heading error to the goal (rad) and the forward speed (m/s); it builds the 64 x 64 patch with plain
+numpy (bilinear resampling, min-max normalisation) and returns steering (rad) and speed (m/s) targets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class DeployedPolicy(nn.Module):
+    """Encoder + actor network (+ observation normaliser) -> deterministic action, export-friendly."""
+
+    def __init__(self, encoder: nn.Module, actor_mlp: nn.Module, obs_normalizer: nn.Module | None = None, clip: bool = True):
+        super().__init__()
+        self.encoder = encoder
+        self.actor = actor_mlp
+        self.obs_normalizer = obs_normalizer if obs_normalizer is not None else nn.Identity()
+        self.clip = clip
+
+    def forward(self, patch: torch.Tensor, heading_error: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        z = self.encoder(patch)
+        x = torch.cat([z, heading_error, speed], dim=-1)
+        a = self.actor(self.obs_normalizer(x))
+        a = a[..., :2]
+        if self.clip:
+            a = torch.clamp(a, -1.0, 1.0)
+        return a
+
+
+def deployed_from_runner(runner, encoder: nn.Module) -> DeployedPolicy:
+    """Build a :class:`DeployedPolicy` (on the CPU, eval mode) from a trained runner and the env's encoder."""
+    import copy
+
+    actor = runner.alg.get_policy()
+    mlp = copy.deepcopy(actor.mlp).cpu().eval()
+    norm = copy.deepcopy(actor.obs_normalizer).cpu().eval()
+    enc = copy.deepcopy(encoder).cpu().float().eval()
+    m = DeployedPolicy(enc, mlp, norm).eval()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    return m
+
+
+def _dummy(batch: int = 1):
+    return (torch.zeros(batch, 1, 64, 64), torch.zeros(batch, 1), torch.zeros(batch, 1))
+
+
+def export_torchscript(model: DeployedPolicy, path) -> Path:
+    """Trace ``model`` to TorchScript at ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with torch.no_grad():
+        traced = torch.jit.trace(model, _dummy(2))
+    traced.save(str(path))
+    return path
+
+
+def export_onnx(model: DeployedPolicy, path) -> Path:
+    """Export ``model`` to ONNX at ``path`` (dynamic batch size); needs the ``onnx`` package."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.onnx.export(
+        model,
+        _dummy(2),
+        str(path),
+        input_names=["patch", "heading_error", "speed"],
+        output_names=["action"],
+        dynamic_axes={"patch": {0: "batch"}, "heading_error": {0: "batch"}, "speed": {0: "batch"}, "action": {0: "batch"}},
+        opset_version=18,
+        dynamo=False,
+    )
+    return path
+
+
+def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True) -> dict:
+    """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``."""
+    out = Path(out_dir)
+    model = deployed_from_runner(runner, encoder)
+    files = {"torchscript": str(export_torchscript(model, out / "policy.pt"))}
+    if onnx:
+        files["onnx"] = str(export_onnx(model, out / "policy.onnx"))
+    meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=["patch", "heading_error", "speed"])
+    (out / "policy.json").write_text(json.dumps(meta, indent=2))
+    files["meta"] = str(out / "policy.json")
+    return files
+
+
+def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5) -> np.ndarray:
+    """Resample a robot-frame elevation map (axis 0 forward, axis 1 left, vertices spanning its extent)
+    to ``pixels`` x ``pixels`` pixel centres by bilinear interpolation and min-max normalise it to [-1, 1].
+
+    The patch covers the same metric square as the map; a map whose height range is at most ``flat_eps``
+    becomes zeros (as in training).
+    """
+    h = np.asarray(heights, dtype=np.float64)
+    if h.ndim != 2 or h.shape[0] < 2 or h.shape[1] < 2:
+        raise ValueError(f"the elevation map must be 2-D and at least 2 x 2, got shape {h.shape}")
+    if not np.all(np.isfinite(h)):
+        raise ValueError("the elevation map contains NaN/Inf")
+    nx, ny = h.shape
+    c = (np.arange(pixels) + 0.5) / pixels  # pixel centres as a fraction of the side
+    fi = c * (nx - 1)
+    fj = c * (ny - 1)
+    i0 = np.minimum(np.floor(fi).astype(int), nx - 2)
+    j0 = np.minimum(np.floor(fj).astype(int), ny - 2)
+    a = (fi - i0)[:, None]
+    b = (fj - j0)[None, :]
+    I0, J0 = i0[:, None], j0[None, :]
+    p = (1 - a) * (1 - b) * h[I0, J0] + a * (1 - b) * h[I0 + 1, J0] + (1 - a) * b * h[I0, J0 + 1] + a * b * h[I0 + 1, J0 + 1]
+    lo, hi = p.min(), p.max()
+    if hi - lo <= flat_eps:
+        return np.zeros((pixels, pixels), dtype=np.float32)
+    return (2.0 * (p - lo) / (hi - lo) - 1.0).astype(np.float32)
+
+
+class OnboardPolicy:
+    """Run an exported policy on a robot: elevation map + heading error + speed -> steering and speed targets."""
+
+    def __init__(self, model_path, meta_path=None):
+        model_path = Path(model_path)
+        meta_path = Path(meta_path) if meta_path else model_path.with_name("policy.json")
+        self.meta = json.loads(meta_path.read_text())
+        self.model = torch.jit.load(str(model_path), map_location="cpu").eval()
+
+    def __call__(self, elevation_map: np.ndarray, heading_error: float, speed: float) -> tuple[float, float]:
+        """Returns ``(steering_rad, speed_m_per_s)`` for one robot.
+
+        Args:
+            elevation_map: heights (m) in the robot frame, axis 0 forward, axis 1 left, centred on the
+                robot, covering ``meta["patch_size"]`` metres on each side.
+            heading_error: angle from the robot's heading to the goal direction, rad (+ = goal to the left).
+            speed: forward speed, m/s.
+        """
+        patch = torch.from_numpy(patch_from_map(elevation_map, self.meta["pixels"]))[None, None]
+        he = torch.tensor([[((heading_error + math.pi) % (2 * math.pi) - math.pi) / math.pi]], dtype=torch.float32)
+        sp = torch.tensor([[max(-1.0, min(1.0, speed / self.meta["max_speed"]))]], dtype=torch.float32)
+        with torch.no_grad():
+            a = self.model(patch, he, sp)[0].numpy()
+        return float(a[0]) * self.meta["max_steer"], float(a[1]) * self.meta["max_speed"]
