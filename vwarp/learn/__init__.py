@@ -1,0 +1,1 @@
+"""Learning: the paper's actor-critic for rsl-rl, episode scores for the curriculum, training entry point."""
