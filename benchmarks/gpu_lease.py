@@ -1,0 +1,211 @@
+"""All measurements of one GPU lease in one script (DEVELOPERS.md: "Put all measurements of a lease into
+one script"). Each section is timed after warm-up with device synchronisation and written to one JSON.
+
+    python benchmarks/gpu_lease.py --out results.json [--sections sim,env,encoder,train,validate] [--quick]
+
+Sections:
+    sim      fused vehicle step (env-steps/s, one env-step = one 0.1 s control step), plain launches and a
+             CUDA graph of the step, v4w and hmmwv, 1k..256k envs
+    encoder  the SWAE encoder alone: patches/s fp32, bf16, bf16 channels-last, and the latent error of bf16
+    env      the whole TerrainNavEnv step (simulator + reward + resets + patch + SWAE), env-steps/s
+    train    short VertiSelector training runs: env-steps/s including PPO updates
+    validate the physics validation checks on CUDA (do they pass on the GPU too?)
+If no shipped SWAE weights exist, a randomly initialised encoder of the same architecture is timed (same cost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+
+
+def _sync():
+    import warp as wp
+
+    wp.synchronize_device()
+
+
+def _timeit(fn, min_time=1.0, min_iters=3):
+    fn()
+    _sync()
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        if n >= min_iters and time.perf_counter() - t0 >= min_time:
+            break
+    _sync()
+    return (time.perf_counter() - t0) / n
+
+
+def _encoder(preset, device):
+    import vwarp.encoders.swae as S
+
+    try:
+        return S.load_pretrained(preset, device=device), "shipped"
+    except FileNotFoundError:
+        e = S.SWAEEncoder().to(device).eval()
+        e.requires_grad_(False)
+        e.meta = {"normalisation": "minmax", "id": "random"}
+        return e, "random-init (no shipped weights)"
+
+
+def section_sim(quick):
+    import numpy as np
+    import warp as wp
+
+    from vwarp.terrain import named_terrain
+    from vwarp.vehicle import Model, Simulator, vehicle_preset
+
+    out = []
+    counts = [1024, 16384, 65536] if quick else [1024, 4096, 16384, 65536, 131072, 262144]
+    for preset in ("v4w", "hmmwv"):
+        ts = named_terrain("train", preset, device="cuda:0")
+        p = vehicle_preset(preset)
+        for n in counts:
+            model = Model(p, ts, n, device="cuda:0")
+            rng = np.random.default_rng(0)
+            model.set_levels(rng.integers(0, 100, n))
+            sim = Simulator(model)
+            s0, s1, c = model.state(), model.state(), model.control()
+            poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+            sim.reset(s0, np.arange(n), poses)
+            c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
+            c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
+
+            def step():
+                sim.step(s0, s1, c)
+                sim.step(s1, s0, c)
+
+            dt = _timeit(step) / 2
+            with wp.ScopedCapture() as cap:
+                step()
+            g = cap.graph
+            dtg = _timeit(lambda: wp.capture_launch(g)) / 2
+            out.append(dict(preset=preset, envs=n, env_steps_per_s=n / dt, graph_env_steps_per_s=n / dtg, substeps=p.num_substeps))
+            print(f"sim {preset} {n}: {n / dt:,.0f} env-steps/s, graph {n / dtg:,.0f}", file=sys.stderr, flush=True)
+            del model, sim, s0, s1, c
+    return out
+
+
+def section_encoder(quick):
+    import torch
+
+    import vwarp.encoders.swae as S
+
+    enc, kind = _encoder("hmmwv", "cuda")
+    torch.backends.cudnn.benchmark = True
+    res = dict(weights=kind, results=[])
+    for n in ([16384, 65536] if quick else [4096, 16384, 65536]):
+        x = torch.rand(n, 1, 64, 64, device="cuda") * 2 - 1
+        ref = S.encode(enc, x)
+        row = dict(patches=n)
+        for name, kw in (("fp32", {}), ("bf16", dict(bf16=True)), ("bf16_channels_last", dict(bf16=True, channels_last=True))):
+            if name == "bf16_channels_last":
+                enc_cl = enc.to(memory_format=torch.channels_last)
+                f = lambda: S.encode(enc_cl, x, **kw)  # noqa: E731
+            else:
+                f = lambda: S.encode(enc, x, **kw)  # noqa: E731
+            t = _timeit(f)
+            row[f"{name}_patches_per_s"] = n / t
+            if name != "fp32":
+                z = f()
+                row[f"{name}_latent_max_abs_err"] = float((z - ref).abs().max())
+                row[f"{name}_latent_rel_rms_err"] = float(((z - ref).pow(2).mean() / ref.pow(2).mean()).sqrt())
+        res["results"].append(row)
+        print(f"encoder {row}", file=sys.stderr, flush=True)
+    return res
+
+
+def section_env(quick):
+    import torch
+
+    from vwarp.env.nav_env import TerrainNavEnv
+
+    out = []
+    for n in ([4096, 16384] if quick else [1024, 4096, 16384, 65536]):
+        enc, kind = _encoder("hmmwv", "cuda")
+        env = TerrainNavEnv(n, preset="hmmwv", device="cuda:0", encoder=enc, validate_actions=False)
+        a = torch.rand(n, 2, device="cuda") * 2 - 1
+
+        def step():
+            env.step(a)
+
+        t = _timeit(step, min_time=2.0)
+        env_noenc = TerrainNavEnv(n, preset="hmmwv", device="cuda:0", encoder=False, validate_actions=False)
+        t2 = _timeit(lambda: env_noenc.step(a), min_time=2.0)
+        out.append(dict(envs=n, env_steps_per_s=n / t, env_steps_per_s_without_encoder=n / t2, encoder=kind))
+        print(f"env {n}: {n / t:,.0f} env-steps/s (without encoder {n / t2:,.0f})", file=sys.stderr, flush=True)
+        del env, env_noenc
+    return out
+
+
+def section_train(quick):
+    import tempfile
+
+    from vwarp import train
+
+    out = []
+    for n in ([4096] if quick else [4096, 16384]):
+        d = tempfile.mkdtemp()
+        t0 = time.perf_counter()
+        rc = train.main(["--preset", "hmmwv", "--sampler", "vs", "--num-envs", str(n), "--iterations", "20", "--eval-every", "10", "--device", "cuda:0", "--run-dir", d + "/run", "--quiet"])
+        wall = time.perf_counter() - t0
+        import csv
+
+        rows = list(csv.DictReader(open(d + "/run/metrics.csv")))
+        steps = int(rows[-1]["env_steps"])
+        # throughput between the two evaluations (excludes start-up and kernel compilation)
+        dt = float(rows[-1]["wall_time_s"]) - float(rows[0]["wall_time_s"])
+        dsteps = steps - int(rows[0]["env_steps"])
+        out.append(dict(envs=n, rc=rc, wall_s=wall, env_steps=steps, train_env_steps_per_s=dsteps / dt if dt > 0 else None, test_successes=[int(r["test_successes"]) for r in rows]))
+        print(f"train {out[-1]}", file=sys.stderr, flush=True)
+    return out
+
+
+def section_validate(quick):
+    from vwarp import validate
+
+    out = []
+    for preset in ("v4w", "hmmwv"):
+        for r in validate.run_checks(preset, "cuda:0", [c for c in validate.CHECKS if c not in ("determinism",)]):
+            out.append(dict(preset=preset, **r.to_dict()))
+            print(f"validate {preset} {r.name}: {'pass' if r.passed else 'FAIL'} {r.detail}", file=sys.stderr, flush=True)
+    return out
+
+
+SECTIONS = {"sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="gpu_lease.json")
+    ap.add_argument("--sections", default="sim,encoder,env,train,validate")
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    import torch
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
+    wp.init()
+    res = dict(device=torch.cuda.get_device_name(0), warp=wp.__version__, torch=torch.__version__, date=time.strftime("%Y-%m-%d"))
+    for name in args.sections.split(","):
+        t0 = time.perf_counter()
+        try:
+            res[name] = SECTIONS[name](args.quick)
+        except Exception:
+            res[name] = {"error": traceback.format_exc()}
+            print(traceback.format_exc(), file=sys.stderr)
+        res[f"{name}_seconds"] = time.perf_counter() - t0
+        with open(args.out, "w") as f:
+            json.dump(res, f, indent=2)
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
