@@ -21,7 +21,7 @@ from vwarp.terrain import (
     rock_testbed,
     save_map,
 )
-from vwarp.terrain.device import sample_height_kernel
+from vwarp.terrain.device import TerrainData, sample_height_kernel, terrain_upper_bound
 
 # ----------------------------------------------------------------------------------------------------
 # helpers
@@ -597,3 +597,33 @@ def test_elevation_map_errors():
         ElevationMap(np.zeros((1, 4)), 1.0, 1.0)
     with pytest.raises(ValueError, match="size_x"):
         ElevationMap(np.zeros((2, 2)), 0.0, 1.0)
+
+
+def test_block_upper_bound_holds_near_every_point(device):
+    """terrain_upper_bound(x, y) bounds the surface at every point within one block of (x, y), any level."""
+    import warp as wp
+
+    @wp.kernel
+    def bound_kernel(t: TerrainData, ws: wp.array(dtype=float), xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=float)):
+        k = wp.tid()
+        out[k] = terrain_upper_bound(t, ws[k], xs[k], ys[k])
+
+    ts = named_terrain("train", "v4w", device=device)
+    rng = np.random.default_rng(7)
+    n = 4000
+    x = rng.uniform(-1.7, 1.7, n).astype(np.float32)  # a little beyond the map too
+    y = rng.uniform(-0.75, 0.75, n).astype(np.float32)
+    w = rng.uniform(0, 1, n).astype(np.float32)
+    out = wp.zeros(n, dtype=float, device=device)
+    wp.launch(bound_kernel, n, inputs=[ts.data, wp.array(w, device=device), wp.array(x, device=device), wp.array(y, device=device), out], device=device)
+    bound = out.numpy()
+    b = ts.data.block
+    worst = -np.inf
+    for _ in range(20):
+        px = x + rng.uniform(-b, b, n)
+        py = y + rng.uniform(-b, b, n)
+        h = reference.height(ts.flat_map, ts.rugged_map, w, px, py)
+        worst = max(worst, float(np.max(h - bound)))
+    assert worst <= 1e-5
+    # and it is a useful bound: not just the global maximum
+    assert np.mean(bound < 0.9 * ts.rugged_map.heights.max()) > 0.2

@@ -25,6 +25,9 @@ class TerrainData:
         half_x, half_y: half extents of the map in metres.
         inv_cell_x, inv_cell_y: 1 / vertex spacing of the height grid, 1/m.
         restitution: coefficient of restitution of the terrain material (dimensionless).
+        bound_flat, bound_rugged: (min, max) height of each base map over each block of ``block`` metres
+            and its 8 neighbours (a conservative bound used to skip contact queries far above ground).
+        block: side of a bound block, m.
     """
 
     flat: wp.array2d(dtype=wp.float32)
@@ -35,6 +38,9 @@ class TerrainData:
     inv_cell_x: wp.float32
     inv_cell_y: wp.float32
     restitution: wp.float32
+    bound_flat: wp.array2d(dtype=wp.vec2)
+    bound_rugged: wp.array2d(dtype=wp.vec2)
+    block: wp.float32
 
 
 @wp.func
@@ -107,6 +113,19 @@ def terrain_friction(t: TerrainData, x: float, y: float):
     j, b = _cell(fj, fy)
     m = t.friction
     return (1.0 - a) * (1.0 - b) * m[i, j] + a * (1.0 - b) * m[i + 1, j] + (1.0 - a) * b * m[i, j + 1] + a * b * m[i + 1, j + 1]
+
+
+@wp.func
+def terrain_upper_bound(t: TerrainData, w: float, x: float, y: float):
+    """An upper bound (m) of the level-``w`` height at every point within one ``t.block`` of ``(x, y)`` in x and y."""
+    nbx = t.bound_flat.shape[0]
+    nby = t.bound_flat.shape[1]
+    bx = wp.clamp(int(wp.floor((x + t.half_x) / t.block)), 0, nbx - 1)
+    by = wp.clamp(int(wp.floor((y + t.half_y) / t.block)), 0, nby - 1)
+    f = t.bound_flat[bx, by]
+    r = t.bound_rugged[bx, by]
+    a = 1.0 - w
+    return wp.where(a >= 0.0, a * f[1], a * f[0]) + wp.where(w >= 0.0, w * r[1], w * r[0])
 
 
 @wp.kernel

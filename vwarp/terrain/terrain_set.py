@@ -13,6 +13,37 @@ DEFAULT_FRICTION = 0.9
 DEFAULT_RESTITUTION = 0.01
 
 
+def _block_bounds(h: np.ndarray, m: ElevationMap, block: float) -> np.ndarray:
+    """(min, max) of ``h`` over each ``block``-metre block and its 8 neighbours, shape (nbx, nby, 2).
+
+    Block ``(bx, by)`` covers x in ``[-size_x/2 + bx*block, -size_x/2 + (bx+1)*block]``; the vertices on
+    its borders count for both neighbours, so the bound holds for the bilinear surface everywhere.
+    """
+    nx, ny = h.shape
+    nbx = max(1, int(np.ceil(m.size_x / block)))
+    nby = max(1, int(np.ceil(m.size_y / block)))
+    xs = np.arange(nx) * m.cell_x
+    ys = np.arange(ny) * m.cell_y
+    lo = np.full((nbx, nby), np.inf)
+    hi = np.full((nbx, nby), -np.inf)
+    # a vertex on (or within rounding of) a block border belongs to the blocks on both sides
+    tol = 1e-6
+    bxs = np.clip(np.floor(xs / block + tol).astype(int), 0, nbx - 1)
+    bys = np.clip(np.floor(ys / block + tol).astype(int), 0, nby - 1)
+    bxs2 = np.clip(np.floor(xs / block - tol).astype(int), 0, nbx - 1)
+    bys2 = np.clip(np.floor(ys / block - tol).astype(int), 0, nby - 1)
+    for ax, ay in ((bxs, bys), (bxs2, bys), (bxs, bys2), (bxs2, bys2)):
+        gx, gy = np.meshgrid(ax, ay, indexing="ij")
+        np.minimum.at(lo, (gx, gy), h)
+        np.maximum.at(hi, (gx, gy), h)
+    # dilate by one block in every direction
+    plo = np.pad(lo, 1, constant_values=np.inf)
+    phi = np.pad(hi, 1, constant_values=-np.inf)
+    dlo = np.min([plo[i : i + nbx, j : j + nby] for i in range(3) for j in range(3)], axis=0)
+    dhi = np.max([phi[i : i + nbx, j : j + nby] for i in range(3) for j in range(3)], axis=0)
+    return np.stack([dlo, dhi], axis=-1).astype(np.float32)
+
+
 class TerrainSet:
     """Levels ``I_i = (1 - i/N) I_0 + (i/N) I_N`` for ``i = 0 .. N`` with ``N = num_levels - 1``.
 
@@ -26,7 +57,7 @@ class TerrainSet:
         data: the :class:`~vwarp.terrain.device.TerrainData` struct passed to kernels.
     """
 
-    def __init__(self, flat_map: ElevationMap, rugged_map: ElevationMap, num_levels: int, friction, restitution: float, device, requires_grad: bool):
+    def __init__(self, flat_map: ElevationMap, rugged_map: ElevationMap, num_levels: int, friction, restitution: float, device, requires_grad: bool, bound_cells: int = 8):
         if flat_map.shape != rugged_map.shape:
             raise ValueError(f"base maps differ in grid shape: {flat_map.shape} vs {rugged_map.shape}")
         if not (np.isclose(flat_map.size_x, rugged_map.size_x) and np.isclose(flat_map.size_y, rugged_map.size_y)):
@@ -62,7 +93,10 @@ class TerrainSet:
         d.inv_cell_x = 1.0 / flat_map.cell_x
         d.inv_cell_y = 1.0 / flat_map.cell_y
         d.restitution = self.restitution
+        self.bound_cells = int(bound_cells)
+        d.block = float(self.bound_cells * min(flat_map.cell_x, flat_map.cell_y))
         self.data = d
+        self.refresh_bounds()
 
     @classmethod
     def from_maps(
@@ -86,6 +120,16 @@ class TerrainSet:
             requires_grad: allocate gradients for the base maps and the friction map (for ``wp.Tape``).
         """
         return cls(flat_map, rugged_map, num_levels, friction, restitution, device, requires_grad)
+
+    def refresh_bounds(self) -> None:
+        """Recompute the block height bounds from the device base maps.
+
+        Call this after changing the base-map heights in place (e.g. gradient-based terrain design):
+        the simulator skips contact queries that lie above these bounds.
+        """
+        d = self.data
+        d.bound_flat = wp.array(_block_bounds(self.flat.numpy(), self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        d.bound_rugged = wp.array(_block_bounds(self.rugged.numpy(), self.flat_map, d.block), dtype=wp.vec2, device=self.device)
 
     @property
     def size_x(self) -> float:

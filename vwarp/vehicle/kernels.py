@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad
+from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad, terrain_upper_bound
 
 NUM_WHEEL_RAYS = wp.constant(7)
 NUM_BODY_RAYS = wp.constant(20)
@@ -129,15 +129,20 @@ def ackermann_angle(steer: float, wheel: int, wheelbase: float, track: float):
 def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
 
-    Marches 4 segments from the end point back only when the end point lies below the surface and
-    interpolates the crossing linearly in the vertical gap. Returns ``wp.vec4(depth, hx, hy, hz)``:
-    ``depth`` = length beyond the surface crossing (m, 0 when the end point is above ground) and the
-    crossing point. A ray whose origin is already below ground reports depth = length at the origin.
+    A ray that lies entirely above the terrain's block bound is skipped without a height lookup.
+    Otherwise, when the end point lies below the surface, the ray is marched in 4 segments from the
+    origin and the crossing interpolated linearly in the vertical gap. Returns
+    ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end
+    point is above ground) and the crossing point. A ray whose origin is already below ground reports
+    depth = length at the origin.
     """
     end = origin + direction * length
-    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
     depth = float(0.0)
     hit = end
+    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
+    if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
+        return wp.vec4(depth, hit[0], hit[1], hit[2])
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
     if g_end < 0.0:
         # walk from the origin towards the end and find the first segment that crosses the surface
         g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
@@ -149,8 +154,10 @@ def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
         for k in range(1, 5):
             if found == 0:
                 s = float(k) * 0.25
-                p = origin + direction * (s * length)
-                g = p[2] - terrain_height_grad(t, w, p[0], p[1])[0]
+                g = g_end
+                if k < 4:
+                    p = origin + direction * (s * length)
+                    g = p[2] - terrain_height_grad(t, w, p[0], p[1])[0]
                 if g <= 0.0:
                     s_hit = s_prev + (s - s_prev) * g_prev / (g_prev - g)
                     found = 1
