@@ -13,7 +13,7 @@ from vwarp import train
 from vwarp.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from vwarp.learn.policy import PaperNet
 
-TINY = ["--preset", "v4w", "--num-envs", "12", "--steps-per-env", "8", "--eval-every", "3", "--eval-trials", "4", "--device", "cpu", "--quiet"]
+TINY = ["--preset", "v4w", "--num-envs", "16", "--steps-per-env", "32", "--eval-every", "3", "--eval-trials", "4", "--device", "cpu", "--quiet"]
 
 
 def test_paper_network_shapes_and_trainable_mapper():
@@ -52,7 +52,7 @@ def test_run_directory_contents(vs_run):
     assert (vs_run / "checkpoints" / "model_2.pt").is_file()
     assert any(p.name.startswith("events.out.tfevents") for p in vs_run.iterdir())
     summary = json.loads((vs_run / "summary.json").read_text())
-    assert summary["iterations"] == 3 and summary["env_steps"] == 3 * 12 * 8
+    assert summary["iterations"] == 3 and summary["env_steps"] == 3 * 16 * 32
     assert summary["test"]["policy"]["trials"] == 4
     rows = _rows(vs_run)
     assert [int(r["iteration"]) for r in rows] == [3]

@@ -351,7 +351,9 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             bar.set_postfix(test=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
             last = res
     bar.close()
+    runner.current_learning_iteration = it - 1  # a checkpoint's "iter" is its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
+    runner.current_learning_iteration = it
     log_file.close()
 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal
