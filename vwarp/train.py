@@ -99,6 +99,11 @@ def rsl_rl_config(s: TrainSettings) -> dict:
     }
 
 
+def _rank_world() -> tuple[int, int]:
+    """(rank, world size) from torchrun's environment variables ((0, 1) outside torchrun)."""
+    return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+
+
 def default_device() -> str:
     """``"cuda:0"`` when Warp sees a GPU, else ``"cpu"``."""
     import warp as wp
@@ -122,6 +127,7 @@ def parse_args(argv=None):
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default 10)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per periodic evaluation (default 50)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
 
 
@@ -166,13 +172,18 @@ def build(settings: TrainSettings, run_dir: Path | None):
     from .terrain import named_terrain
 
     dev = wp.get_device(settings.device)
-    torch.manual_seed(settings.seed)
+    rank, world = _rank_world()
+    torch.manual_seed(settings.seed)  # the same initial network on every rank
     terrain = named_terrain("train", settings.preset, device=dev)
     kw = {}
     if settings.sampler == "vs":
         kw = dict(alpha=settings.vs_alpha, beta=settings.vs_beta, rank_form=settings.vs_rank_form)
-    sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed, **kw)
-    env = TerrainNavEnv(settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed, reward_scale=settings.reward_scale)
+    # each rank draws its own levels and episodes; the samplers' states are kept identical
+    sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
+    env = TerrainNavEnv(
+        settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank,
+        reward_scale=settings.reward_scale, record_draws=world == 1,
+    )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
     meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"))
@@ -229,9 +240,18 @@ def main(argv=None) -> int:
     wp.config.log_level = wp.LOG_WARNING
     wp.config.quiet = True
     wp.init()
+    rank, world = _rank_world()
+    if args.distributed and world < 2:
+        return _fail("--distributed needs several processes: start it with torchrun --nproc_per_node K -m vwarp.train --distributed ...")
+    if world > 1 and not args.distributed:
+        return _fail(f"started as one of {world} processes: pass --distributed")
+    if args.distributed and not args.run_dir:
+        return _fail("--distributed needs an explicit --run-dir (shared by all ranks)")
     device = args.device or default_device()
     if device == "cuda":
         device = "cuda:0"
+    if args.distributed and device.startswith("cuda"):
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     try:
         wp.get_device(device)
     except Exception:
@@ -240,9 +260,19 @@ def main(argv=None) -> int:
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.sampler}_s{args.seed}_{stamp}")
-    err = _prepare_run_dir(run_dir, args.resume, args.overwrite)
-    if err:
-        return _fail(err)
+    if rank == 0:
+        err = _prepare_run_dir(run_dir, args.resume, args.overwrite)
+        if err:
+            return _fail(err)
+    elif args.resume and not (run_dir / "config.json").is_file():
+        return _fail(f"--resume: {run_dir} holds no run (no config.json)")
+    else:
+        # let rank 0 check (and possibly clear) the directory and write its config first
+        deadline = time.time() + 300
+        while not (run_dir / "config.json").is_file():
+            if time.time() > deadline:
+                return _fail(f"rank {rank}: rank 0 did not set up {run_dir} within 300 s")
+            time.sleep(0.2)
 
     if args.resume:
         saved = json.loads((run_dir / "config.json").read_text())
@@ -269,8 +299,15 @@ def main(argv=None) -> int:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    with (run_dir / "rsl_rl.log").open("a") as log, contextlib.redirect_stdout(log):
-        env, runner = build(settings, run_dir)
+    if rank == 0 and not args.resume:
+        from .env.task import task_config
+        from .vehicle import vehicle_preset
+
+        config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": task_config(settings.preset).to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
+        (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+    log_name = "rsl_rl.log" if rank == 0 else f"rsl_rl_rank{rank}.log"
+    with (run_dir / log_name).open("a") as log, contextlib.redirect_stdout(log):
+        env, runner = build(settings, run_dir if rank == 0 else None)
     (run_dir / "checkpoints").mkdir(exist_ok=True)
     start_iter = 0
     if args.resume:
@@ -285,10 +322,35 @@ def main(argv=None) -> int:
             return _fail(str(e))
         start_iter = runner.current_learning_iteration
         print(f"resuming {run_dir} from {ck.name} (iteration {start_iter})")
-    else:
-        (run_dir / "config.json").write_text(json.dumps({"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": env.task.to_dict(), "vehicle": env.params.to_dict()}, indent=2, default=str))
 
+    if rank != 0:
+        return worker_loop(settings, env, runner, run_dir, start_iter, rank)
     return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
+
+
+def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
+    """``rank<r>.json``: a hash of the policy and critic parameters and the sampler's q (to compare ranks)."""
+    from .learn.distributed import state_digest
+
+    q = _q(env)
+    d = dict(rank=rank, actor=state_digest(runner.alg.actor), critic=state_digest(runner.alg.critic), q=[float(x) for x in q] if q is not None else None, iteration=runner.current_learning_iteration)
+    (run_dir / f"rank{rank}.json").write_text(json.dumps(d))
+
+
+def worker_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, rank: int) -> int:
+    """A non-zero rank: the same learning chunks as rank 0, no evaluation and no files but its digest."""
+    it, end_iter = start_iter, start_iter + settings.iterations
+    log = (run_dir / f"rsl_rl_rank{rank}.log").open("a")
+    while it < end_iter:
+        chunk = min(settings.eval_every, end_iter - it)
+        runner.current_learning_iteration = it
+        with contextlib.redirect_stdout(log):
+            runner.learn(num_learning_iterations=chunk)
+        it += chunk
+    runner.current_learning_iteration = it
+    log.close()
+    write_rank_digest(env, runner, run_dir, rank)
+    return 0
 
 
 def _q(env):
@@ -354,6 +416,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     runner.current_learning_iteration = it - 1  # a checkpoint's "iter" is its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
     runner.current_learning_iteration = it
+    if getattr(runner, "is_distributed", False):
+        write_rank_digest(env, runner, run_dir, 0)
     log_file.close()
 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal

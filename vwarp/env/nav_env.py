@@ -62,6 +62,8 @@ class TerrainNavEnv(_VecEnvBase):
         vehicle_overrides: changes to the vehicle preset's :class:`~vwarp.vehicle.VehicleParams`.
         reward_scale: the rewards returned by :meth:`step` are the paper's times this factor (training
             uses 0.01 so that value targets are of order 1); episode statistics stay unscaled.
+        record_draws: let the sampler record its draws (staleness) at each reset; multi-process
+            training passes False and records every rank's draws at the end of each rollout.
     """
 
     num_actions = 2
@@ -82,6 +84,7 @@ class TerrainNavEnv(_VecEnvBase):
         fixed_level: int | None = None,
         vehicle_overrides: dict | None = None,
         reward_scale: float = 1.0,
+        record_draws: bool = True,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -104,6 +107,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.sampler = sampler
         self.seed = int(seed)
         self.validate_actions = validate_actions
+        self.record_draws = bool(record_draws)
         if not (math.isfinite(reward_scale) and reward_scale > 0):
             raise ValueError(f"reward_scale must be positive, got {reward_scale}")
         self.reward_scale = float(reward_scale)
@@ -214,6 +218,7 @@ class TerrainNavEnv(_VecEnvBase):
         rewards = self.reward_buf * self.reward_scale
         extras = self._finish_episodes(done)
         self._reset_where(done)
+        extras["next_level"] = self.levels.clone()  # the levels of the new episodes (where terminated)
         self._observe()
         return self.get_observations(), rewards, done.to(torch.long), extras
 
@@ -288,7 +293,7 @@ class TerrainNavEnv(_VecEnvBase):
         if self.fixed_level is not None:
             self.levels.masked_fill_(mask, self.fixed_level)
         else:
-            self.sampler.resample_(self.levels, mask)
+            self.sampler.resample_(self.levels, mask, record=self.record_draws)
         weight = self.levels.float() / float(self.terrain.num_levels - 1)
         self._level_weight_t.copy_(torch.where(mask, weight, self._level_weight_t))
         mask_wp = wp.from_torch(mask.contiguous(), dtype=wp.bool)

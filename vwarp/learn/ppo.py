@@ -4,6 +4,7 @@
 
 * ``process_env_step`` records, per step, which level each env played and whether the episode that
   ended there succeeded (``extras["episode_level"]``, ``extras["success"]`` from :class:`TerrainNavEnv`);
+* in a multi-process run, the sampler copies of all ranks are kept identical (:mod:`vwarp.learn.distributed`);
 * ``compute_returns`` runs PPO's GAE, then scores every episode that ended in the rollout from the raw
   GAE (``returns - values``, before PPO normalises the advantages) with an
   :class:`~vwarp.learn.scores.EpisodeScoreAccumulator` (episodes spanning rollouts are scored over
@@ -18,6 +19,7 @@ import torch
 
 from rsl_rl.algorithms import PPO
 
+from .distributed import is_distributed, sync_sampler
 from .scores import EpisodeScoreAccumulator
 
 
@@ -35,6 +37,8 @@ class CurriculumPPO(PPO):
         self.scores = EpisodeScoreAccumulator(N, device=self.device, kind=score_kind, gamma=self.gamma)
         self._levels = torch.zeros(T, N, dtype=torch.int64, device=self.device)
         self._success = torch.zeros(T, N, dtype=torch.bool, device=self.device)
+        self._drawn = torch.zeros(T, N, dtype=torch.int64, device=self.device)
+        self._reset = torch.zeros(T, N, dtype=torch.bool, device=self.device)
         self._step = 0
         self.sampler = None
         self.last_update: dict | None = None
@@ -48,6 +52,9 @@ class CurriculumPPO(PPO):
         if "episode_level" in extras:
             self._levels[t].copy_(extras["episode_level"])
             self._success[t].copy_(extras["success"])
+        if "next_level" in extras:
+            self._drawn[t].copy_(extras["next_level"])
+            self._reset[t].copy_(extras["terminated"])
         self._step += 1
         super().process_env_step(obs, rewards, dones, extras)
 
@@ -59,6 +66,11 @@ class CurriculumPPO(PPO):
         levels = self._levels[steps, env_ids]
         success = self._success[steps, env_ids]
         self.last_update = {"levels": levels, "scores": scores, "successes": success}
-        if self.sampler is not None and levels.numel() > 0:
-            self.sampler.update(levels, scores, success)
+        if self.sampler is not None:
+            if is_distributed():
+                # every rank applies all ranks' draws and episodes in rank order: identical samplers
+                drawn = self._drawn[: self._step][self._reset[: self._step]]
+                sync_sampler(self.sampler, drawn, levels, scores, success)
+            elif levels.numel() > 0:
+                self.sampler.update(levels, scores, success)
         self._step = 0

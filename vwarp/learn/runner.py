@@ -29,6 +29,12 @@ class VwarpRunner(OnPolicyRunner):
         self.meta = dict(meta or {})
         if hasattr(self.alg, "attach_sampler"):
             self.alg.attach_sampler(getattr(env, "sampler", None))
+        sampler = getattr(env, "sampler", None)
+        if self.is_distributed and sampler is not None:
+            from .distributed import gather_cat
+
+            # the first episodes' levels, drawn unrecorded on every rank, recorded identically everywhere
+            sampler.note_sampled(gather_cat(env.levels.to(torch.int64)))
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint_payload(self, infos: dict | None = None) -> dict:

@@ -1,0 +1,38 @@
+"""Two CPU processes (gloo) under torchrun: identical policy parameters and sampler distribution on both ranks."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_ranks_stay_identical(tmp_path):
+    run = tmp_path / "dist"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
+        "-m", "vwarp.train", "--distributed", "--preset", "v4w", "--sampler", "vs", "--num-envs", "12", "--steps-per-env", "32",
+        "--iterations", "2", "--eval-every", "2", "--eval-trials", "4", "--device", "cpu", "--run-dir", str(run), "--quiet",
+    ]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r0 = json.loads((run / "rank0.json").read_text())
+    r1 = json.loads((run / "rank1.json").read_text())
+    assert r0["iteration"] == r1["iteration"] == 2
+    assert r0["actor"] == r1["actor"] and r0["critic"] == r1["critic"]
+    q0, q1 = np.array(r0["q"]), np.array(r1["q"])
+    np.testing.assert_array_equal(q0, q1)
+    # the ranks simulated different episodes, and the curriculum learned from them
+    assert np.abs(q0 - 1.0 / q0.size).max() > 1e-3
+    # only rank 0 wrote the run
+    assert (run / "metrics.csv").is_file() and (run / "checkpoints" / "model_1.pt").is_file()
+    assert not any(p.name.startswith("events.out") for p in run.glob("rank1*"))
