@@ -1,0 +1,148 @@
+"""Sample efficiency of the curricula: success on the test terrain against env-steps and wall time.
+
+    python benchmarks/train_efficiency.py [--samplers vs,uniform,manual] [--seeds 0,1,2] [--preset hmmwv]
+        [--num-envs 4096] [--iterations 300] [--eval-every 10] [--device cuda:0] [--out benchmarks/results/train_efficiency]
+        [--quick]
+
+Trains every (sampler, seed) with ``python -m vwarp.train`` (one run directory each, under ``--out``),
+then reads the runs' ``metrics.csv`` and writes ``curves.csv`` (sampler, seed, iteration, env_steps,
+wall_time_s, test_successes, test_trials), ``curves.png`` (test success vs env-steps and vs wall time:
+mean over seeds and the min-max spread) and ``summary.json`` (per sampler: env-steps and minutes until
+the first evaluation with at least ``--target`` successes out of 50 — the paper's VS figure is 32/50 —
+and training throughput in env-steps/s including PPO updates). ``--quick`` shrinks everything for a
+smoke run on a CPU. Existing run directories are reused (``--resume`` semantics are not used: delete
+them to retrain).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iterations: int, eval_every: int, device: str, eval_trials: int = 50) -> dict:
+    """Train (or reuse) one run per (sampler, seed); returns {(sampler, seed): run_dir}."""
+    from vwarp import train
+
+    runs = {}
+    for sampler in samplers:
+        for seed in seeds:
+            run = out / f"{preset}_{sampler}_s{seed}"
+            if not (run / "summary.json").is_file():
+                argv = ["--sampler", sampler, "--preset", preset, "--seed", str(seed), "--num-envs", str(num_envs), "--iterations", str(iterations),
+                        "--eval-every", str(eval_every), "--eval-trials", str(eval_trials), "--device", device, "--run-dir", str(run), "--quiet"]
+                if run.exists():
+                    argv.append("--overwrite")
+                rc = train.main(argv)
+                if rc != 0:
+                    raise RuntimeError(f"training {sampler} seed {seed} failed with exit code {rc}")
+            runs[(sampler, seed)] = run
+    return runs
+
+
+def read_curves(runs: dict) -> list[dict]:
+    """Rows of all runs' metrics.csv with sampler and seed added."""
+    rows = []
+    for (sampler, seed), run in runs.items():
+        for r in csv.DictReader((run / "metrics.csv").open()):
+            rows.append(dict(sampler=sampler, seed=seed, iteration=int(r["iteration"]), env_steps=int(r["env_steps"]), wall_time_s=float(r["wall_time_s"]),
+                             test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"])))
+    return rows
+
+
+def summarise(rows: list[dict], target: int) -> dict:
+    """Per sampler: env-steps / minutes to reach ``target`` successes (per seed and mean), final successes, throughput."""
+    out = {}
+    for sampler in sorted({r["sampler"] for r in rows}):
+        per_seed = {}
+        for seed in sorted({r["seed"] for r in rows if r["sampler"] == sampler}):
+            rs = sorted((r for r in rows if r["sampler"] == sampler and r["seed"] == seed), key=lambda r: r["iteration"])
+            hit = next((r for r in rs if r["test_successes"] * 50 >= target * r["test_trials"]), None)
+            thr = (rs[-1]["env_steps"] - rs[0]["env_steps"]) / max(rs[-1]["wall_time_s"] - rs[0]["wall_time_s"], 1e-9) if len(rs) > 1 else None
+            per_seed[seed] = dict(env_steps_to_target=hit["env_steps"] if hit else None, minutes_to_target=hit["wall_time_s"] / 60 if hit else None,
+                                  final_successes=rs[-1]["test_successes"], final_trials=rs[-1]["test_trials"], train_env_steps_per_s=thr)
+        reached = [v["env_steps_to_target"] for v in per_seed.values() if v["env_steps_to_target"] is not None]
+        mins = [v["minutes_to_target"] for v in per_seed.values() if v["minutes_to_target"] is not None]
+        out[sampler] = dict(seeds=per_seed, seeds_reaching_target=len(reached), mean_env_steps_to_target=float(np.mean(reached)) if reached else None,
+                            mean_minutes_to_target=float(np.mean(mins)) if mins else None)
+    return out
+
+
+def plot(rows: list[dict], path: Path, target: int) -> None:
+    """Test success vs env-steps and vs wall time; mean over seeds with the min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for sampler in sorted({r["sampler"] for r in rows}):
+        seeds = sorted({r["seed"] for r in rows if r["sampler"] == sampler})
+        its = sorted({r["iteration"] for r in rows if r["sampler"] == sampler})
+        table = np.full((len(seeds), len(its)), np.nan)
+        steps = np.zeros(len(its))
+        wall = np.full((len(seeds), len(its)), np.nan)
+        for r in rows:
+            if r["sampler"] != sampler:
+                continue
+            i, j = seeds.index(r["seed"]), its.index(r["iteration"])
+            table[i, j] = 50.0 * r["test_successes"] / r["test_trials"]
+            steps[j] = r["env_steps"]
+            wall[i, j] = r["wall_time_s"] / 60
+        m, lo, hi = np.nanmean(table, 0), np.nanmin(table, 0), np.nanmax(table, 0)
+        for ax, x in ((axes[0], steps), (axes[1], np.nanmean(wall, 0))):
+            ax.plot(x, m, label=sampler)
+            ax.fill_between(x, lo, hi, alpha=0.2)
+    for ax, xl in ((axes[0], "env-steps"), (axes[1], "wall time (min)")):
+        ax.axhline(target, color="k", ls="--", lw=0.8, label=f"paper VS ({target}/50)")
+        ax.set_xlabel(xl)
+        ax.set_ylabel("successes out of 50 (test terrain)")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samplers", default="vs,uniform,manual")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--preset", default="hmmwv")
+    ap.add_argument("--num-envs", type=int, default=4096)
+    ap.add_argument("--iterations", type=int, default=300)
+    ap.add_argument("--eval-every", type=int, default=10)
+    ap.add_argument("--eval-trials", type=int, default=50)
+    ap.add_argument("--target", type=int, default=32, help="successes out of 50 (the paper's VS: 32)")
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--out", default="benchmarks/results/train_efficiency")
+    ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.num_envs, args.iterations, args.eval_every, args.eval_trials, args.preset = 16, 4, 2, 8, "v4w"
+    from vwarp.train import default_device
+
+    device = args.device or default_device()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials)
+    rows = read_curves(runs)
+    with (out / "curves.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    summary = dict(device=device, preset=args.preset, num_envs=args.num_envs, iterations=args.iterations, target=args.target, samplers=summarise(rows, args.target))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot(rows, out / "curves.png", args.target)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
