@@ -118,14 +118,16 @@ def test_flip_and_out_of_map_terminate(flat_env):
     pos = np.zeros((N, 3), np.float32)
     pos[1, 0] = 25.0  # outside the 40 m map
     rot = np.stack([_quat_yaw(0.0)] * N)
-    rot[0] = _quat_rpy(math.radians(120.0), 0.0, 0.0)
+    rot[0] = _quat_rpy(math.radians(120.0), 0.0, 0.0)  # over
+    rot[2] = _quat_rpy(math.radians(80.0), 0.0, 0.3)  # on its side: past the 75 deg flip tilt
+    rot[3] = _quat_rpy(0.0, math.radians(-70.0), 0.0)  # steep, still on its wheels
     _place(env, pos, rot, goals=np.tile([[10.0, 0.0]], (N, 1)))
     env.prev_dist.fill_(10.0)
     env.episode_length_buf.fill_(3)
     env._evaluate_step()
-    np.testing.assert_array_equal(env.flipped_buf.numpy()[:2], [1, 0])
+    np.testing.assert_array_equal(env.flipped_buf.numpy()[:4], [1, 0, 1, 0])
     np.testing.assert_array_equal(env.out_buf.numpy()[:2], [0, 1])
-    np.testing.assert_array_equal(env.done_buf.numpy(), [1, 1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(env.done_buf.numpy(), [1, 1, 1, 0, 0, 0, 0, 0])
 
 
 def test_timeouts_reported_only_when_not_terminal():

@@ -15,8 +15,8 @@ Reward (paper Sec. IV-A, Table II; defaults)::
 rollover form, ``-w3 * (|angle| / alpha) * (|angle| - alpha)``, is ``rollover="original"``.
 
 Termination: ``success`` (within ``success_radius`` of the goal), ``timeout`` (``t >= T``), ``flipped``
-(the chassis' up axis points below the horizon: roll or pitch past 90 deg), ``out_of_map`` (the CG left
-the map's extent). The paper's timeout penalty is applied at the last step and the episode ends there
+(the chassis' up axis tilted more than ``flip_tilt``, 75 deg, from vertical: on its side or over),
+``out_of_map`` (the CG left the map's extent). The paper's timeout penalty is applied at the last step and the episode ends there
 as in the original code (a terminal outcome, not a truncation): with ``timeout_is_terminal=True``
 (default) ``extras["time_outs"]`` reports no time-outs, so PPO does not bootstrap over the penalty;
 with ``False`` the time-outs are reported and rsl-rl bootstraps the value of the last state.
@@ -79,6 +79,8 @@ class TaskConfig:
         success_radius: success when the CG is within this distance of the goal (2-D), m.
         episode_time: T, s.
         drop_height: start height above the resting pose, m.
+        flip_tilt: the episode ends as ``flipped`` once the chassis' up axis tilts more than this from
+            vertical (rad; 75 deg: on its side or over).
         reward: the :class:`RewardConfig`.
     """
 
@@ -92,6 +94,7 @@ class TaskConfig:
     success_radius: float = 4.0
     episode_time: float = 20.0
     drop_height: float = 0.0
+    flip_tilt: float = math.radians(75.0)
     reward: RewardConfig = RewardConfig()
 
     def replace(self, **kw) -> "TaskConfig":
@@ -140,6 +143,7 @@ class TaskConst:
     half_y: float
     max_speed: float
     max_steer: float
+    flip_cos: float
     w_progress: float
     w_stuck: float
     stuck_distance: float
@@ -176,6 +180,7 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
     tc.half_y = 0.5 * size_y
     tc.max_speed = max_speed
     tc.max_steer = max_steer
+    tc.flip_cos = math.cos(cfg.flip_tilt)
     r = cfg.reward
     tc.w_progress = r.progress_weight
     tc.w_stuck = r.stuck_penalty
@@ -315,7 +320,7 @@ def reward_kernel(
     r = r - rollover_penalty(tc, rpy[0]) - rollover_penalty(tc, rpy[1])
     up_z = wp.quat_rotate(q, wp.vec3(0.0, 0.0, 1.0))[2]
     is_success = d <= tc.success_radius
-    is_flipped = up_z < 0.0
+    is_flipped = up_z < tc.flip_cos
     is_out = wp.abs(p[0]) > tc.half_x or wp.abs(p[1]) > tc.half_y
     is_timeout = steps[e] >= wp.int64(tc.max_steps) and not is_success
     if is_success:
