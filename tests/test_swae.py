@@ -1,0 +1,152 @@
+"""SWAE of the terrain patch (vwarp.encoders.swae): shapes, the sliced Wasserstein term, a short training
+run on Warp-sampled patches, and the shipped fp16 encoder weights."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from vwarp.encoders.swae import (
+    SWAE,
+    SWAEDecoder,
+    SWAEEncoder,
+    TrainConfig,
+    encode,
+    load_encoder,
+    load_pretrained,
+    make_patches,
+    save_encoder,
+    sliced_wasserstein,
+    train_swae,
+    weights_path,
+)
+from vwarp.env.patch import PATCH_SIZE, random_patches
+from vwarp.terrain import named_terrain
+
+PRESETS = ("v4w", "hmmwv")
+
+
+def test_shapes():
+    torch.manual_seed(0)
+    enc, dec = SWAEEncoder(), SWAEDecoder()
+    x = torch.rand(3, 1, 64, 64) * 2 - 1
+    assert enc.conv(x).shape == (3, 512, 2, 2)
+    assert enc.fc.in_features == 2048 and enc.fc.out_features == 64
+    convs = [m for m in enc.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [32, 64, 128, 256, 512]
+    assert all(c.kernel_size == (3, 3) and c.stride == (2, 2) and c.padding == (1, 1) for c in convs)
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules()) == 5
+    z = enc(x)
+    assert z.shape == (3, 64)
+    tconvs = [m for m in dec.modules() if isinstance(m, torch.nn.ConvTranspose2d)]
+    assert [c.in_channels for c in tconvs] == [512, 256, 128, 64, 32] and len(tconvs) == 5
+    r = dec(z)
+    assert r.shape == (3, 1, 64, 64) and r.abs().max() <= 1.0
+    r2, z2 = SWAE()(x)
+    assert r2.shape == (3, 1, 64, 64) and z2.shape == (3, 64)
+
+
+def test_sliced_wasserstein():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(512, 64, generator=g)
+    assert sliced_wasserstein(a, a.clone(), generator=g).item() == pytest.approx(0.0, abs=1e-10)
+    near = sliced_wasserstein(a, generator=g).item()  # two N(0, I) samples: only the finite-sample floor
+    shifted = sliced_wasserstein(a + 1.0, generator=g).item()  # mean shift of |1| per dim: ~ 64 / 64 = 1 per direction
+    shrunk = sliced_wasserstein(0.01 * a, generator=g).item()  # collapsed latents: ~E[x^2] = 1
+    assert near < 0.05 and 0.5 < shifted < 2.0 and 0.8 < shrunk < 1.2
+    z = (0.1 * a).requires_grad_()
+    sliced_wasserstein(z, generator=g, num_projections=50).backward()
+    assert z.grad is not None and torch.isfinite(z.grad).all() and z.grad.abs().sum() > 0
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    """A short CPU run: 1536 v4w patches, 1 epoch of batch 32 (48 Adam steps, ~10 s on 2 idle cores)."""
+    wp.init()
+    tr = make_patches("v4w", 1536, seed=100)
+    ho = make_patches("v4w", 512, seed=101)
+    cfg = TrainConfig(preset="v4w", epochs=1, batch=32, lr=3e-3, lam=1.0, num_projections=200, seed=1, progress=False)
+    model, hist = train_swae(cfg, tr, ho, log=None)
+    return model, hist, ho
+
+
+def test_short_training_reconstructs(short_run):
+    model, hist, ho = short_run
+    base = hist["baselines"]["pixel_mean"]
+    final = hist["final"]["heldout_recon"]
+    # Minmax patches span [-1, 1] each: ignoring the input (per-pixel mean, the best such predictor for
+    # MSE) costs ~0.7 of MSE + L1. An autoencoder that does not use its input cannot beat it; one that
+    # encodes the large rocks' layout gets below half of it within a few dozen steps (this run: ~0.31).
+    assert hist["init"]["recon"] > 0.9 * base
+    assert final < 0.6 * base, (final, base)
+    steps = np.array(hist["steps"])
+    assert len(steps) == 48 and steps[-8:, 1].mean() < 0.6 * steps[:4, 1].mean()
+    # reconstructions follow the input: higher correlation with their own patch than with another one
+    model.eval()
+    with torch.no_grad():
+        r, _ = model(ho[:64])
+    own = torch.nn.functional.cosine_similarity(r.flatten(1), ho[:64].flatten(1)).mean()
+    other = torch.nn.functional.cosine_similarity(r.flatten(1), ho[:64].roll(1, 0).flatten(1)).mean()
+    assert own > other + 0.3, (own, other)
+
+
+def test_short_training_swd_falls(short_run):
+    _, hist, _ = short_run
+    # A fresh encoder's latents are almost constant (std ~1e-3), so their SW_2^2 to N(0, I) is ~1; training
+    # with lam = 1 pulls them towards the prior.
+    assert hist["init"]["swd"] > 0.8
+    assert hist["final"]["heldout_swd"] < 0.5 * hist["init"]["swd"]
+    steps = np.array(hist["steps"])
+    assert steps[-8:, 2].mean() < 0.5 * steps[:4, 2].mean()
+
+
+def test_save_load_roundtrip(short_run, tmp_path):
+    model, _, ho = short_run
+    enc = model.encoder.eval()
+    p = tmp_path / "enc.pt"
+    meta = save_encoder(enc, p, {"preset": "v4w", "patch_size": 1.28, "normalisation": "minmax"})
+    blob = torch.load(p, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in blob["state"].values() if v.is_floating_point())
+    assert not any(k.startswith("decoder") for k in blob["state"])
+    e2 = load_encoder(p)
+    assert not e2.training and not any(q.requires_grad for q in e2.parameters())
+    assert e2.meta["id"] == meta["id"] and len(meta["id"]) == 12
+    z1, z2 = encode(enc, ho[:128]), encode(e2, ho[:128])
+    assert (z1 - z2).abs().max() < 0.05 * z1.abs().max()
+
+
+def test_encode_helper(short_run):
+    model, _, ho = short_run
+    enc = model.encoder.eval()
+    z = encode(enc, ho[:100])
+    assert z.shape == (100, 64) and z.dtype == torch.float32
+    assert torch.allclose(encode(enc, ho[:100], batch_size=32), z, atol=1e-5)
+    assert torch.allclose(encode(enc, ho[:100], channels_last=True), z, atol=1e-4)
+    assert torch.allclose(encode(enc, ho[:100].numpy()), z, atol=1e-6)
+    zb = encode(enc, ho[:100], bf16=True)
+    assert torch.isfinite(zb).all() and (zb - z).abs().mean() < 0.1 * z.abs().mean()
+    w = wp.from_torch(ho[:100].contiguous())
+    assert torch.allclose(encode(enc, w), z, atol=1e-6)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_shipped_weights(preset):
+    path = weights_path(preset)
+    assert path.exists(), f"shipped weights missing: {path}"
+    assert path.stat().st_size < 10e6
+    enc = load_pretrained(preset, "cpu")
+    m = enc.meta
+    assert m["preset"] == preset and m["patch_size"] == pytest.approx(PATCH_SIZE[preset])
+    assert m["normalisation"] == "minmax" and m["pixels"] == 64 and m["latent_dim"] == 64
+    assert not enc.training and not any(q.requires_grad for q in enc.parameters())
+    # the shipped metadata records a trained model: held-out recon well below the input-blind baseline
+    assert m["heldout_recon"] < 0.5 * m["baseline_pixel_mean_recon"]
+    wp.init()
+    ts = named_terrain("train", preset, device="cpu")
+    p = random_patches(ts, 256, size=m["patch_size"], seed=999)
+    z = encode(enc, p)
+    assert z.shape == (256, 64) and torch.isfinite(z).all()
+    # informative, roughly prior-scaled latents: spread across patches, not collapsed or exploding
+    s = z.std(0)
+    assert 0.2 < s.mean() < 3.0 and z.mean(0).abs().mean() < 1.0
+    assert sliced_wasserstein(z, generator=torch.Generator().manual_seed(0), num_projections=500) < 0.5
