@@ -1,0 +1,150 @@
+"""``python -m vwarp.evaluate``: the Table I row, the JSON and rollout files, terrain specs, policies, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vwarp import evaluate as E
+from vwarp.eval.rollouts import load_rollouts
+
+KEYS = {"method", "trials", "successes", "time_mean", "time_std", "roll_mean", "roll_var", "pitch_mean", "pitch_var"}
+
+
+def _run(argv, capsys):
+    rc = E.main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_planner_json_and_rollouts(tmp_path, capsys):
+    js, npz = tmp_path / "op.json", tmp_path / "op.npz"
+    rc, out, err = _run(["--planner", "op", "--preset", "v4w", "--trials", "6", "--device", "cpu", "--json", str(js), "--save-rollouts", str(npz)], capsys)
+    assert rc == 0, err
+    assert "Success" in out and "op " in out
+    d = json.loads(js.read_text())
+    assert KEYS <= set(d)
+    assert d["method"] == "op" and d["trials"] == 6 and d["terrain"] == "test:4" and d["preset"] == "v4w"
+    assert f"{d['successes']}/6" in out
+    r = load_rollouts(npz)  # the viewer's format (vwarp.rollout), validated on load
+    F, N = r.pos.shape[:2]
+    assert N == 6 and r.actions.shape == (F - 1, 6, 2) and r.rewards.shape == (F - 1, 6) and r.wheels.shape == (F, 6, 4, 7)
+    assert r.method == "op" and r.preset == "v4w" and r.heights.shape == (1, 311, 131) and r.height_levels.tolist() == [4]
+    np.testing.assert_allclose(r.pos[0, :, 0], -1.2, atol=1e-4)  # the v4w course starts at x = -1.2 m
+    assert list(r.outcome) == d["outcomes"]
+    ok = r.outcome == "success"
+    assert ok.sum() == d["successes"]
+    times = []
+    for e in range(N):
+        L = r.length[e]
+        assert r.valid[: L + 1, e].all() and not r.valid[L + 1 :, e].any() and r.done[L - 1, e]
+        if ok[e]:  # the last recorded pose is the one that reached the goal (before the env's reset)
+            assert np.linalg.norm(r.pos[L, e, :2] - r.goal[e]) <= r.success_radius + 1e-4
+            times.append(L * r.dt)
+    if times:
+        assert np.mean(times) == pytest.approx(d["time_mean"], abs=1e-5)
+    roll = np.concatenate([np.abs(np.degrees(r.rpy[1 : r.length[e] + 1, e, 0])) for e in range(N)])
+    assert roll.mean() == pytest.approx(d["roll_mean"], rel=1e-4)  # the file agrees with the metrics
+    assert np.isfinite(r.speed).all() and (np.abs(r.actions) <= 1).all()
+
+
+def test_map_file_terrain(tmp_path, capsys):
+    h = np.zeros((63, 27), np.float32)
+    h[30:33, 12:15] = 0.05
+    f = tmp_path / "bump.npy"
+    np.save(f, h)
+    rc, out, err = _run(["--planner", "np", "--preset", "v4w", "--trials", "3", "--device", "cpu", "--terrain", str(f), "--extent", "3.1,1.3"], capsys)
+    assert rc == 0, err
+    assert "3/3" in out  # a 5 cm bump does not stop the naive planner
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--planner", "rrt"], "unknown planner 'rrt'"),
+        (["--planner", "op", "--terrain", "train:abc"], "level after ':' must be an integer"),
+        (["--planner", "op", "--terrain", "test:10"], "level 10 outside [0, 9]"),
+        (["--planner", "op", "--terrain", "no/such/map.png"], "unknown terrain 'no/such/map.png'"),
+        (["--planner", "op", "--trials", "0"], "--trials must be a positive integer"),
+        (["--planner", "op", "--preset", "tank"], "unknown preset 'tank'"),
+        (["--planner", "mppi", "--planner-opt", "samplez=3"], "unknown option(s) samplez"),
+        (["--planner", "mppi", "--planner-opt", "samples"], "KEY=VALUE"),
+        (["--planner", "op", "--device", "cuda:7"], "unknown or unavailable device"),
+        (["--policy", "no/such/run"], "no such run directory or checkpoint file"),
+    ],
+)
+def test_bad_input_is_reported_without_traceback(argv, message, capsys):
+    rc, out, err = _run(argv + (["--device", "cpu"] if "--device" not in argv else []), capsys)
+    assert rc == 2
+    assert message in err and err.startswith("error: ")
+    assert "Traceback" not in err + out
+
+
+def test_map_file_errors(tmp_path, capsys):
+    f = tmp_path / "m.npy"
+    np.save(f, np.zeros((20, 20), np.float32))
+    rc, _, err = _run(["--planner", "op", "--terrain", str(f), "--device", "cpu"], capsys)
+    assert rc == 2 and "--extent SX,SY" in err
+    rc, _, err = _run(["--planner", "op", "--terrain", str(f), "--extent", "10,10", "--device", "cpu"], capsys)
+    assert rc == 2 and "too small for the hmmwv task" in err
+    rc, _, err = _run(["--planner", "op", "--terrain", str(f), "--extent", "10,x", "--device", "cpu"], capsys)
+    assert rc == 2 and "--extent must be two comma-separated numbers" in err
+    png = tmp_path / "m.png"
+    png.write_bytes(b"not a png")
+    rc, _, err = _run(["--planner", "op", "--terrain", str(png), "--extent", "40,40", "--z-range", "0,5", "--device", "cpu"], capsys)
+    assert rc == 2 and err.startswith("error: cannot load terrain") and "Traceback" not in err
+
+
+def test_corrupt_and_empty_checkpoints(tmp_path, capsys):
+    bad = tmp_path / "model_3.pt"
+    bad.write_bytes(b"\x00garbage" * 100)
+    rc, _, err = _run(["--policy", str(bad), "--device", "cpu"], capsys)
+    assert rc == 2 and "corrupt" in err and "Traceback" not in err
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    rc, _, err = _run(["--policy", str(other), "--device", "cpu"], capsys)
+    assert rc == 2 and "not a vwarp checkpoint" in err
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    rc, _, err = _run(["--policy", str(run), "--device", "cpu"], capsys)
+    assert rc == 2 and "holds no checkpoints" in err
+
+
+@pytest.fixture
+def fresh_encoder(monkeypatch):
+    """Stand in a small, randomly initialised SWAE encoder for the shipped weights (which may not exist yet)."""
+    import vwarp.encoders.swae as S
+
+    torch.manual_seed(0)
+    enc = S.SWAEEncoder(channels=(4, 4, 4, 4, 4)).eval().requires_grad_(False)  # small: fast on the CPU
+    monkeypatch.setattr(S, "load_pretrained", lambda preset="v4w", device="cpu": enc.to(device))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny convolutions: intra-op threads only add overhead (20x on a busy 2-core machine)
+    yield enc
+    torch.set_num_threads(threads)
+
+
+def test_policy_from_run_directory(tmp_path, capsys, fresh_encoder):
+    import contextlib
+    import io
+
+    from vwarp.train import TrainSettings, build
+
+    s = TrainSettings(preset="v4w", num_envs=4, steps_per_env=4, device="cpu")
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    with contextlib.redirect_stdout(io.StringIO()):
+        env, runner = build(s, None)
+    (run / "config.json").write_text(json.dumps({"settings": s.__dict__}))
+    runner.save(str(run / "checkpoints" / "model_0.pt"))
+    js = tmp_path / "p.json"
+    rc, out, err = _run(["--policy", str(run), "--trials", "3", "--device", "cpu", "--json", str(js)], capsys)
+    assert rc == 0, err
+    d = json.loads(js.read_text())
+    assert d["method"] == "policy (vs)" and d["trials"] == 3 and d["preset"] == "v4w" and d["checkpoint"].endswith("model_0.pt")
+    # the same checkpoint by file, and a preset that contradicts it
+    rc, _, err = _run(["--policy", str(run / "checkpoints" / "model_0.pt"), "--trials", "2", "--device", "cpu"], capsys)
+    assert rc == 0, err
+    rc, _, err = _run(["--policy", str(run), "--preset", "hmmwv", "--device", "cpu"], capsys)
+    assert rc == 2 and "differs from the policy's preset v4w" in err

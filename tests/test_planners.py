@@ -1,0 +1,185 @@
+"""Planners (OP, NP, WMVCT, MPPI) and the Table I metrics, on the CPU device.
+
+Scenarios: flat ground (OP must always arrive); one tall rock whose footprint reaches the straight line
+from start to goal (OP drives into it, NP's column rule steers past); the v4w test terrain's evaluation
+level (MPPI with K = 16 rollouts beats OP); reproducibility of a whole evaluation for a fixed seed.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from vwarp.env.nav_env import TerrainNavEnv
+from vwarp.env.task import task_config
+from vwarp.eval.trials import metrics_from_trajectories, run_trials
+from vwarp.planners import PLANNERS, make_planner
+from vwarp.planners.naive import NaivePlanner, column_directions
+from vwarp.terrain import NAMED_TERRAINS, ElevationMap, TerrainSet, flat, named_terrain
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def test_metrics_from_trajectories_hand_computed():
+    r = metrics_from_trajectories("m", [True, False, True], [2.0, 20.0, 3.0], [[1, 2, 3], [4], [5, 6]], [[0, 0, 0], [10], [2, 2]])
+    assert (r.trials, r.successes) == (3, 2)
+    assert r.time_mean == pytest.approx(2.5) and r.time_std == pytest.approx(0.5)  # population std of {2, 3}
+    assert r.roll_mean == pytest.approx(3.5)
+    assert r.roll_var == pytest.approx(17.5 / 6)  # (2.5^2 + 1.5^2 + 0.5^2 + 0.5^2 + 1.5^2 + 2.5^2) / 6
+    # pitch {0, 0, 0, 10, 2, 2}: mean 14/6, var = mean(x^2) - mean^2 = 108/6 - (14/6)^2
+    assert r.pitch_mean == pytest.approx(14 / 6) and r.pitch_var == pytest.approx(108 / 6 - (14 / 6) ** 2)
+    none = metrics_from_trajectories("m", [False], [20.0], [[1.0]], [[1.0]])
+    assert none.successes == 0 and math.isnan(none.time_mean) and math.isnan(none.time_std)
+
+
+class ScriptedEnv:
+    """A stand-in env whose trials follow a script: per env, the end step, outcome and |roll|, |pitch| (deg)."""
+
+    def __init__(self, script, max_len=10):
+        self.script = script
+        self.num_envs = len(script)
+        self.device = torch.device("cpu")
+        self.max_episode_length = max_len
+        self.dt = 0.1
+        self.t = 0
+        n = self.num_envs
+        self.last_rpy = torch.zeros(n, 3)
+        self.timeout_buf = torch.zeros(n, dtype=torch.bool)
+        self.flipped_buf = torch.zeros(n, dtype=torch.bool)
+
+    def get_observations(self):
+        return {"policy": torch.zeros(self.num_envs, 66)}
+
+    def step(self, actions):
+        self.t += 1
+        n = self.num_envs
+        done = torch.zeros(n, dtype=torch.bool)
+        succ = torch.zeros(n, dtype=torch.bool)
+        self.timeout_buf.zero_()
+        self.flipped_buf.zero_()
+        for e, (end, outcome, roll, pitch) in enumerate(self.script):
+            if self.t <= end:
+                self.last_rpy[e, 0] = math.radians(roll[self.t - 1])
+                self.last_rpy[e, 1] = -math.radians(pitch[self.t - 1])
+            else:  # a later episode after the automatic reset: must not count
+                self.last_rpy[e, :2] = math.radians(80.0)
+            if self.t == end or (self.t > end and (self.t - end) % 3 == 0):
+                done[e] = True
+                succ[e] = outcome == "success"
+                self.timeout_buf[e] = outcome == "timeout"
+                self.flipped_buf[e] = outcome == "flipped"
+        return self.get_observations(), torch.zeros(n), done.long(), {"success": succ}
+
+
+def test_run_trials_on_scripted_trajectories():
+    script = [
+        (3, "success", [10, 20, 30], [1, 2, 3]),
+        (5, "flipped", [5, 5, 5, 5, 90], [0, 0, 0, 0, 0]),
+        (10, "timeout", [0] * 10, [4] * 10),
+        (4, "success", [2, 2, 2, 2], [1, 1, 1, 1]),
+    ]
+    res = run_trials(ScriptedEnv(script), lambda obs, env: torch.zeros(env.num_envs, 2), "scripted")
+    assert res.outcomes == ["success", "flipped", "timeout", "success"]
+    assert res.successes == 2 and res.trials == 4
+    assert res.time_mean == pytest.approx(0.35) and res.time_std == pytest.approx(0.05)
+    rolls = np.array([10, 20, 30, 5, 5, 5, 5, 90] + [0] * 10 + [2, 2, 2, 2], float)
+    pitches = np.array([1, 2, 3, 0, 0, 0, 0, 0] + [4] * 10 + [1, 1, 1, 1], float)
+    assert res.roll_mean == pytest.approx(rolls.mean(), rel=1e-5) and res.roll_var == pytest.approx(rolls.var(), rel=1e-4)
+    assert res.pitch_mean == pytest.approx(pitches.mean(), rel=1e-5) and res.pitch_var == pytest.approx(pitches.var(), rel=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------- scenarios
+def _rock_terrain(radius=1.1, height=2.0, offset=1.1):
+    """A 31.5 x 15 m flat map with one steep rock (super-ellipsoid, exponent 4) centred at (0, offset), m."""
+    sx, sy, nx, ny = 31.5, 15.0, 151, 73
+    gx, gy = np.meshgrid(np.linspace(-sx / 2, sx / 2, nx), np.linspace(-sy / 2, sy / 2, ny), indexing="ij")
+    r = np.hypot(gx, gy - offset) / radius
+    h = np.where(r < 1, height * np.clip(1 - r**4, 0, None) ** 0.25, 0.0).astype(np.float32)
+    m = ElevationMap(h, sx, sy)
+    return TerrainSet.from_maps(flat(sx, sy, nx, ny), m, num_levels=2, device="cpu")
+
+
+STRAIGHT = dict(layout="course", course_half_length=10.5, course_half_width=0.0, start_heading_noise=0.0)
+
+
+def test_op_reaches_goal_on_flat_ground():
+    fm = flat(3.1, 1.3, 63, 27)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=2, device="cpu")
+    env = TerrainNavEnv(12, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=1, seed=7)
+    res = run_trials(env, make_planner("op"), "op")
+    assert res.successes == res.trials == 12, res.outcomes
+    # 2.4 m at up to 1 m/s, with up to 15 deg of initial heading error and 0.25 m success radius
+    assert 2.0 < res.time_mean < 3.5
+
+
+def test_np_passes_a_rock_that_stops_op():
+    """The rock (2 m tall, radius 1.1 m) touches the start-goal line: OP's left wheels hit it and it stalls;
+    NP sees the rock in the centre/left columns of its patch and steers right past it."""
+    ts = _rock_terrain()
+    task = task_config("hmmwv", **STRAIGHT)
+    out = {}
+    for name in ("op", "np"):
+        env = TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=1, seed=1, task=task)
+        out[name] = run_trials(env, make_planner(name), name)
+    assert out["np"].successes > out["op"].successes, (out["np"].outcomes, out["op"].outcomes)
+    assert out["np"].successes == 2
+
+
+def test_np_column_rule():
+    """Hand-made patches: the column most level with the robot wins; ties go to low variance, then the goal side."""
+    dirs = column_directions()
+    np.testing.assert_allclose(np.degrees(dirs), [-57.89, -38.00, 0.0, 38.00, 57.89], atol=0.01)
+    # ground under the robot (centre pixels) at 0; changes start 2 rows ahead of it (rows 34..63)
+    p = torch.zeros(4, 1, 64, 64)
+    p[0, 0, 34:, 26:38] = 1.0  # obstacle ahead: the other four tie (flat) -> the one nearest the goal (+ left)
+    p[1, 0, 34:, 13:] = 1.0  # only the rightmost column is level
+    p[2, 0, 34:, 0:13] = 0.3
+    p[2, 0, 35::2, 51:64] = 0.6  # rows alternate 0 / 0.6: the same mean 0.3, a higher variance
+    p[2, 0, 34:, 13:51] = 1.0
+    goal = torch.tensor([0.5, 0.5, 0.0, 0.0])  # rad, to the left
+    col = NaivePlanner().choose_columns(p, goal)
+    assert col[0].item() == 3  # the +38 deg column, next to the blocked centre on the goal's side
+    assert col[1].item() == 0
+    assert col[2].item() == 0  # tie on the mean broken by the lower variance
+    assert col[3].item() == 2  # flat everywhere: straight ahead (the goal is straight ahead)
+
+
+def test_planners_return_finite_actions_in_range():
+    ts = named_terrain("test", "v4w", device="cpu")
+    lvl = NAMED_TERRAINS["test"].eval_level
+    for name in PLANNERS:
+        env = TerrainNavEnv(3, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=3)
+        opts = {"samples": 4, "horizon": 3} if name == "mppi" else {}
+        pl = make_planner(name, **opts)
+        obs = env.get_observations()
+        for _ in range(6):
+            a = pl(obs, env)
+            assert a.shape == (3, 2) and a.dtype == torch.float32 and a.device == env.device, name
+            assert torch.isfinite(a).all() and (a.abs() <= 1.0).all(), (name, a)
+            obs, *_ = env.step(a)
+
+
+def test_evaluation_is_reproducible():
+    from vwarp.evaluate import run_evaluation
+
+    for name, opts in (("np", {}), ("mppi", {"samples": 6, "horizon": 4})):
+        a = run_evaluation(planner=name, preset="v4w", trials=3, seed=5, device="cpu", planner_options=opts)["result"]
+        b = run_evaluation(planner=name, preset="v4w", trials=3, seed=5, device="cpu", planner_options=opts)["result"]
+        assert a == b, name
+    c = run_evaluation(planner="op", preset="v4w", trials=3, seed=6, device="cpu")["result"]
+    d = run_evaluation(planner="op", preset="v4w", trials=3, seed=5, device="cpu")["result"]
+    assert c != d  # the seed does change the trials
+
+
+def test_mppi_beats_op_on_rugged_terrain():
+    """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials (4/8 here),
+    MPPI with 16 rollouts of 2 s in the full simulator arrives in all of them (measured 8/8; seeds 1, 2: 8/8)."""
+    ts = named_terrain("test", "v4w", device="cpu")
+    lvl = NAMED_TERRAINS["test"].eval_level
+    res = {}
+    for name, opts in (("op", {}), ("mppi", {"samples": 16})):
+        env = TerrainNavEnv(8, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
+        res[name] = run_trials(env, make_planner(name, **opts), name)
+    assert res["mppi"].successes >= res["op"].successes + 2, (res["mppi"].outcomes, res["op"].outcomes)
+    assert res["mppi"].successes >= 7
+    assert res["mppi"].roll_mean < res["op"].roll_mean

@@ -1,0 +1,389 @@
+"""Evaluate a trained policy or a planner on a terrain level, as the paper's Table I: ``python -m vwarp.evaluate``.
+
+Examples::
+
+    python -m vwarp.evaluate --planner op                         # OP on the test terrain (hmmwv), 50 trials
+    python -m vwarp.evaluate --planner mppi --trials 10 --planner-opt samples=64
+    python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --json vs.json --save-rollouts vs.npz
+    python -m vwarp.evaluate --planner np --terrain train:40 --preset v4w
+    python -m vwarp.evaluate --planner wmvct --terrain mymap.png --extent 31.5,31.5 --z-range 0,7
+
+``--terrain``: ``test`` (the named test set at its evaluation level, as the paper), ``test:<level>``,
+``train`` / ``train:<level>`` (default level: the set's ``eval_level``), or an elevation-map file
+(``.npy`` heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
+``--extent SX,SY`` (m) and, for images, ``--z-range ZMIN,ZMAX`` (m). A file is played as the level
+``I_N`` of weight 1 (a two-level set with a flat ``I_0``).
+
+One trial = the first episode of one of ``--trials`` envs that start together (start/goal from ``--seed``;
+the default 12345 is the seed of the periodic test evaluation of ``python -m vwarp.train``). Prints the
+Table I row: successes/trials, traversal time of the successful trials (mean +- std, s), |roll| and
+|pitch| (mean +- variance, deg, over every step of every trial). ``--json`` writes those numbers (keys
+``method, trials, successes, time_mean, time_std, roll_mean, roll_var, pitch_mean, pitch_var``, NaN as
+null, plus ``outcomes`` and the set-up); ``--save-rollouts`` writes the trajectories
+in the viewer's format (:mod:`vwarp.rollout`; ``python -m vwarp.view --rollout PATH`` plays it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import zipfile
+from collections import Counter
+from dataclasses import fields
+from pathlib import Path
+
+PRESETS = ("hmmwv", "v4w")
+DEFAULT_SEED = 12345
+
+
+class EvaluateError(ValueError):
+    """Bad input to the evaluation (reported without a traceback by :func:`main`)."""
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+def _pair(text: str, name: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise EvaluateError(f"{name} must be two comma-separated numbers (e.g. 31.5,31.5), got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise EvaluateError(f"{name} must be finite, got {text!r}")
+    return a, b
+
+
+def _parse_value(v: str):
+    low = v.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return v
+
+
+def parse_planner_options(items) -> dict:
+    """``["samples=64", "lam=0.1"]`` -> ``{"samples": 64, "lam": 0.1}`` (ints, floats, true/false, none)."""
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise EvaluateError(f"--planner-opt takes KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = _parse_value(v.strip())
+    return out
+
+
+def build_terrain(spec: str, preset: str, device, extent=None, z_range=None):
+    """Parse a ``--terrain`` spec; returns ``(TerrainSet, level, description)``."""
+    from .terrain import NAMED_TERRAINS, TerrainSet, flat_like, load_map, named_terrain
+
+    spec = str(spec)
+    name, _, lv = spec.partition(":")
+    if name in NAMED_TERRAINS:
+        terrain = named_terrain(name, preset, device=device)
+        if lv == "":
+            level = NAMED_TERRAINS[name].eval_level
+        else:
+            try:
+                level = int(lv)
+            except ValueError:
+                raise EvaluateError(f"bad terrain spec {spec!r}: the level after ':' must be an integer") from None
+        if not 0 <= level < terrain.num_levels:
+            raise EvaluateError(f"bad terrain spec {spec!r}: level {level} outside [0, {terrain.num_levels - 1}] of the {name!r} set")
+        return terrain, level, f"{name}:{level}"
+    path = Path(spec)
+    if not path.is_file():
+        if path.exists():
+            raise EvaluateError(f"--terrain {spec!r} is not a file")
+        raise EvaluateError(f"unknown terrain {spec!r}: expected test, test:<level>, train, train:<level> or an elevation-map file (no such file)")
+    if extent is None:
+        raise EvaluateError(f"--terrain {spec} is a map file: give its size in metres with --extent SX,SY")
+    try:
+        m = load_map(path, extent=extent, z_range=z_range)
+    except ValueError as e:
+        raise EvaluateError(f"cannot load terrain {spec}: {e}") from None
+    return TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device), 1, str(path)
+
+
+def check_task_fits(task, terrain) -> None:
+    """Refuse a map too small for the preset's start/goal geometry."""
+    hx, hy = 0.5 * terrain.size_x, 0.5 * terrain.size_y
+    if task.layout == "circle":
+        need = task.circle_radius
+        if need >= min(hx, hy):
+            raise EvaluateError(
+                f"the map ({terrain.size_x:g} x {terrain.size_y:g} m) is too small for the {task.preset} task: starts and goals lie on a "
+                f"circle of radius {need:g} m around the centre, so both sides must exceed {2 * need:g} m"
+            )
+    else:
+        if task.course_half_length >= hx or task.course_half_width >= hy:
+            raise EvaluateError(
+                f"the map ({terrain.size_x:g} x {terrain.size_y:g} m) is too small for the {task.preset} course: starts and goals at "
+                f"x = +-{task.course_half_length:g} m, y within +-{task.course_half_width:g} m"
+            )
+
+
+def resolve_device(device: str | None) -> str:
+    import warp as wp
+
+    from .train import default_device
+
+    dev = device or default_device()
+    if dev == "cuda":
+        dev = "cuda:0"
+    try:
+        wp.get_device(dev)
+    except Exception:
+        raise EvaluateError(f"unknown or unavailable device {dev!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})") from None
+    return dev
+
+
+# ---------------------------------------------------------------------------------------------- policies
+def resolve_policy(path) -> tuple[Path, dict | None]:
+    """``RUN_DIR_OR_CHECKPOINT`` -> (checkpoint file, the run's config.json as a dict or None)."""
+    from .train import latest_checkpoint
+
+    p = Path(path)
+    if p.is_dir():
+        ck = latest_checkpoint(p)
+        if ck is None:
+            raise EvaluateError(f"{p} holds no checkpoints (expected {p / 'checkpoints' / 'model_<it>.pt'})")
+        cfg_path = p / "config.json"
+    elif p.is_file():
+        ck = p
+        cfg_path = next((c for c in (p.parent.parent / "config.json", p.parent / "config.json") if c.is_file()), None)
+    else:
+        raise EvaluateError(f"--policy {path}: no such run directory or checkpoint file")
+    cfg = None
+    if cfg_path is not None and cfg_path.is_file():
+        try:
+            cfg = json.loads(cfg_path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise EvaluateError(f"cannot read the run's configuration {cfg_path}: {e}") from None
+    return ck, cfg
+
+
+def policy_settings(blob: dict, cfg: dict | None):
+    """The :class:`~vwarp.train.TrainSettings` of a checkpoint (from config.json, else its metadata)."""
+    from .train import TrainSettings
+
+    names = {f.name for f in fields(TrainSettings)}
+    if cfg is not None and isinstance(cfg.get("settings"), dict):
+        s = TrainSettings(**{k: v for k, v in cfg["settings"].items() if k in names})
+    else:
+        meta = blob.get("meta") or {}
+        s = TrainSettings(preset=meta.get("preset", "hmmwv"), sampler=meta.get("sampler", "vs"))
+    return s
+
+
+def load_policy_actor(env, ckpt: Path, settings, blob: dict):
+    """Rebuild the actor with rsl-rl from ``settings`` on ``env`` and load the checkpoint's actor weights.
+
+    Only ``actor_state_dict`` is loaded (``VwarpRunner.load`` would also restore the training sampler and
+    score accumulator, whose shapes follow the training run's env count). Returns ``act(obs, env)``.
+    """
+    import contextlib
+    import io
+
+    from .eval.trials import policy_actor
+    from .learn.runner import VwarpRunner
+    from .train import rsl_rl_config
+
+    cfg = rsl_rl_config(settings)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = VwarpRunner(env, cfg, log_dir=None, device=str(env.device), meta={})
+    try:
+        runner.alg.load({"actor_state_dict": blob["actor_state_dict"]}, {"actor": True}, True)
+    except (RuntimeError, KeyError, TypeError) as e:
+        raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {str(e).splitlines()[0]}") from None
+    return policy_actor(runner.get_inference_policy(device=str(env.device)))
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+def run_evaluation(
+    planner: str | None = None,
+    policy: str | None = None,
+    terrain: str = "test",
+    trials: int = 50,
+    seed: int = DEFAULT_SEED,
+    device: str | None = None,
+    preset: str | None = None,
+    extent=None,
+    z_range=None,
+    save_rollouts=None,
+    planner_options: dict | None = None,
+    method: str | None = None,
+) -> dict:
+    """Evaluate one planner (by name) or one policy (run directory or checkpoint); the Python side of the CLI.
+
+    Returns a dict: ``result`` (:class:`~vwarp.eval.trials.TrialResult`), ``preset``, ``terrain``
+    (resolved spec), ``level``, ``seed``, ``device``, ``wall_s``, and ``planner`` (the planner object) or
+    ``checkpoint``. Raises :class:`EvaluateError` for bad input.
+    """
+    if (planner is None) == (policy is None):
+        raise EvaluateError("give exactly one of --policy and --planner")
+    if int(trials) != trials or trials < 1:
+        raise EvaluateError(f"--trials must be a positive integer, got {trials}")
+    if preset is not None and preset not in PRESETS:
+        raise EvaluateError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    from .env.nav_env import TerrainNavEnv
+    from .eval.rollouts import RolloutRecorder
+    from .eval.trials import run_trials
+    from .learn.checkpoint import CheckpointError, load_checkpoint
+
+    info: dict = {}
+    encoder = False
+    if planner is not None:
+        from .planners import PLANNERS, make_planner, planner_options as valid_options
+
+        key = str(planner).lower()
+        if key not in PLANNERS:
+            raise EvaluateError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        opts = dict(planner_options or {})
+        if "seed" in valid_options(key) and "seed" not in opts:
+            opts["seed"] = int(seed)
+        try:
+            plan = make_planner(key, **opts)
+        except (ValueError, TypeError) as e:
+            raise EvaluateError(str(e)) from None
+        preset = preset or "hmmwv"
+        name = method or key
+        info["planner"] = plan
+    else:
+        ckpt, cfg = resolve_policy(policy)
+        if not zipfile.is_zipfile(ckpt):  # torch.save writes zip archives; anything else is damaged or foreign
+            raise EvaluateError(f"cannot read checkpoint {ckpt}: the file is corrupt or truncated, or not a PyTorch checkpoint")
+        try:
+            blob = load_checkpoint(ckpt)
+        except CheckpointError as e:
+            raise EvaluateError(str(e)) from None
+        if "actor_state_dict" not in blob:
+            raise EvaluateError(f"{ckpt} holds no policy (no 'actor_state_dict'); is it a vwarp training checkpoint?")
+        settings = policy_settings(blob, cfg)
+        if preset is not None and preset != settings.preset:
+            raise EvaluateError(f"--preset {preset} differs from the policy's preset {settings.preset}")
+        preset = settings.preset
+        from .encoders.swae import load_pretrained
+
+        dev_t = wp.device_to_torch(resolve_device(device))
+        try:
+            encoder = load_pretrained(preset, device=dev_t)
+        except (FileNotFoundError, ValueError) as e:
+            raise EvaluateError(f"the policy needs the SWAE encoder of preset {preset!r}: {e}") from None
+        want = (blob.get("meta") or {}).get("swae_id")
+        have = (getattr(encoder, "meta", {}) or {}).get("id")
+        if want and have and want != have:
+            raise EvaluateError(f"{ckpt} was trained with SWAE encoder {want}, but the shipped {preset} encoder is {have}; its observations would differ")
+        name = method or f"policy ({settings.sampler})"
+        info["checkpoint"] = str(ckpt)
+    dev = resolve_device(device)
+    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range)
+    from .env.task import task_config
+
+    check_task_fits(task_config(preset), terrain_set)
+    env = TerrainNavEnv(int(trials), preset=preset, terrain=terrain_set, device=dev, encoder=encoder, fixed_level=level, seed=int(seed))
+    if planner is not None:
+        act = info["planner"]
+        try:
+            act.reset(env)  # loads what the planner needs (e.g. WMVCT's roll/pitch model) before the trials
+        except (FileNotFoundError, ValueError) as e:
+            raise EvaluateError(f"planner {act.name}: {e}") from None
+    else:
+        act = load_policy_actor(env, ckpt, settings, blob)
+    rec = RolloutRecorder(env) if save_rollouts else None
+    t0 = time.time()
+    try:
+        res = run_trials(env, rec.wrap(act) if rec else act, name, record=rec.record if rec else None)
+    finally:
+        if rec is not None:
+            rec.detach()
+    wall = time.time() - t0
+    if rec is not None:
+        info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
+    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, wall_s=wall)
+    return info
+
+
+def result_json(info: dict) -> dict:
+    """The ``--json`` content: the Table I numbers (NaN as null) plus the set-up."""
+    d = info["result"].to_dict()
+    d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+    d.update(preset=info["preset"], terrain=info["terrain"], level=info["level"], seed=info["seed"], device=info["device"])
+    if "planner" in info:
+        d["planner_options"] = info["planner"].options()
+    if "checkpoint" in info:
+        d["checkpoint"] = info["checkpoint"]
+    return d
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m vwarp.evaluate", description="Evaluate a policy or planner: the paper's Table I row.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
+    g.add_argument("--planner", help="op, np, wmvct or mppi")
+    ap.add_argument("--terrain", default="test", help="test | test:<level> | train | train:<level> | an elevation-map file")
+    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
+    ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")
+    ap.add_argument("--preset", default=None, help="hmmwv or v4w (default: the policy's, or hmmwv for planners)")
+    ap.add_argument("--extent", default=None, metavar="SX,SY", help="size of a map file in metres")
+    ap.add_argument("--z-range", default=None, metavar="ZMIN,ZMAX", help="heights in metres of pixel values 0 and max (image files)")
+    ap.add_argument("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="planner option (repeatable), e.g. samples=64")
+    ap.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
+    ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories (.npz)")
+    ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (1 is fastest for small batches on a busy CPU)")
+    ap.add_argument("--method", default=None, help="name of the row (default: the planner's name, or 'policy (<sampler>)')")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from .eval.trials import TABLE_HEADER
+    from .learn.checkpoint import CheckpointError
+
+    if args.torch_threads is not None:
+        if args.torch_threads < 1:
+            print(f"error: --torch-threads must be a positive integer, got {args.torch_threads}", file=sys.stderr)
+            return 2
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    try:
+        extent = _pair(args.extent, "--extent") if args.extent else None
+        z_range = _pair(args.z_range, "--z-range") if args.z_range else None
+        info = run_evaluation(
+            planner=args.planner, policy=args.policy, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device,
+            preset=args.preset, extent=extent, z_range=z_range, save_rollouts=args.save_rollouts,
+            planner_options=parse_planner_options(args.planner_opt), method=args.method,
+        )
+    except (EvaluateError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    res = info["result"]
+    print(f"{info['preset']} on {info['terrain']}, {res.trials} trials, seed {info['seed']}, {info['device']} ({info['wall_s']:.1f} s)")
+    print(TABLE_HEADER)
+    print(res.row())
+    print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common()))
+    if args.json:
+        p = Path(args.json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(result_json(info), indent=2))
+        print(f"metrics  : {p}")
+    if info.get("rollouts"):
+        print(f"rollouts : {info['rollouts']}  (python -m vwarp.view --rollout {info['rollouts']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

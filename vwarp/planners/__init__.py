@@ -1,0 +1,52 @@
+"""Baseline planners of the paper (OP, NP, WMVCT) and an MPPI planner on the full batched simulator.
+
+Every planner is a :class:`~vwarp.planners.base.Planner`: ``planner(obs, env) -> actions (N, 2)`` drives
+all envs of a :class:`~vwarp.env.nav_env.TerrainNavEnv` at once (torch, on ``env.device``), so it plugs
+into :func:`vwarp.eval.trials.run_trials` directly. Build one by name with :func:`make_planner`.
+
+=========  ==========================================================================================
+``op``     :class:`OptimisticPlanner` -- P control on the goal heading error, full speed (flat-world).
+``np``     :class:`NaivePlanner` -- the original's 5-column patch rule.
+``wmvct``  :class:`WMVCTPlanner` -- sampling over a bicycle model + learned roll/pitch on the footprint.
+``mppi``   :class:`MPPIPlanner` -- MPPI with rollouts in the 6-DoF simulator itself (beyond the paper).
+=========  ==========================================================================================
+"""
+
+from __future__ import annotations
+
+import inspect
+
+from .base import Planner
+from .mppi import MPPIPlanner
+from .naive import NaivePlanner
+from .optimistic import OptimisticPlanner
+from .wmvct import WMVCTPlanner
+
+#: Planner names -> classes.
+PLANNERS: dict[str, type[Planner]] = {"op": OptimisticPlanner, "np": NaivePlanner, "wmvct": WMVCTPlanner, "mppi": MPPIPlanner}
+
+
+def planner_options(name: str) -> dict:
+    """Constructor options of planner ``name`` and their defaults."""
+    cls = PLANNERS[name]
+    sig = inspect.signature(cls.__init__)
+    return {k: p.default for k, p in sig.parameters.items() if k != "self" and p.kind == p.POSITIONAL_OR_KEYWORD}
+
+
+def make_planner(name: str, **options) -> Planner:
+    """The planner called ``name`` (``op``, ``np``, ``wmvct``, ``mppi``) with constructor ``options``.
+
+    Raises:
+        ValueError: unknown name or option (the message lists the valid ones).
+    """
+    key = str(name).lower()
+    if key not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+    valid = planner_options(key)
+    bad = sorted(set(options) - set(valid))
+    if bad:
+        raise ValueError(f"unknown option(s) {', '.join(bad)} for planner {key!r}; valid: {', '.join(valid) or '(none)'}")
+    return PLANNERS[key](**options)
+
+
+__all__ = ["MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_options"]

@@ -1,0 +1,59 @@
+"""The common interface of the planners: ``Planner.reset(env)`` and ``planner(obs, env) -> actions``.
+
+A planner drives every env of a batched :class:`~vwarp.env.nav_env.TerrainNavEnv` at once. Its call
+takes the env's observation TensorDict and the env itself (planners read privileged state the policy does
+not see: ``env.heading_error``, ``env.state``, ``env.goals``, ``env.terrain``) and returns actions
+``(num_envs, 2)`` in ``[-1, 1]`` = [steering (+ = left, x max_steer rad), speed (x max_speed m/s)], a
+float32 torch tensor on ``env.device``. That is exactly the ``act(obs, env)`` that
+:func:`vwarp.eval.trials.run_trials` takes.
+
+``reset(env)`` binds the planner to an env (allocates buffers sized by ``num_envs``); a call with another
+env than the bound one resets automatically. Stateful planners (MPPI) also restart the plan of every env
+whose episode just began (``env.episode_length_buf == 0``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+class Planner:
+    """Base class. Subclasses set :attr:`name` and implement :meth:`plan`."""
+
+    name = "planner"
+
+    def __init__(self):
+        self._env = None
+
+    def reset(self, env) -> None:
+        """Bind to ``env`` (called automatically by the first :meth:`__call__` with that env)."""
+        self._env = env
+
+    def plan(self, obs, env) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, obs, env) -> torch.Tensor:
+        if self._env is not env:
+            self.reset(env)
+        a = self.plan(obs, env)
+        return a.to(device=env.device, dtype=torch.float32).clamp(-1.0, 1.0)
+
+    def options(self) -> dict:
+        """The planner's settings (for logs and result files)."""
+        return {}
+
+    def __repr__(self) -> str:
+        opts = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.options().items())
+        return f"{type(self).__name__}({opts})"
+
+
+def goal_heading_error(env) -> torch.Tensor:
+    """Heading error to the goal in radians, ``(N,)``, + = goal to the left (from ``env.heading_error``)."""
+    return env.heading_error * math.pi
+
+
+def steer_towards(angle: torch.Tensor, kp: float) -> torch.Tensor:
+    """P control: steering action ``clamp(kp * angle, -1, 1)`` for a relative heading ``angle`` (rad)."""
+    return (kp * angle).clamp(-1.0, 1.0)
