@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import os
 import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -45,6 +46,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint file at {path}")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"cannot read checkpoint {path}: the file is corrupt or truncated, or not a PyTorch checkpoint (not a zip archive)")
     try:
         blob = torch.load(path, weights_only=True, map_location=map_location)
     except pickle.UnpicklingError as e:

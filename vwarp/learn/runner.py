@@ -77,10 +77,16 @@ class VwarpRunner(OnPolicyRunner):
         if sampler is not None and blob.get("sampler") is not None:
             if blob.get("sampler_name") not in (None, getattr(sampler, "name", None)):
                 raise CheckpointError(f"{path} holds a {blob['sampler_name']!r} sampler, this run uses {sampler.name!r}")
-            sampler.load_state_dict(blob["sampler"])
+            try:
+                sampler.load_state_dict(blob["sampler"])
+            except ValueError as e:
+                raise CheckpointError(f"{path} does not match this run's sampler: {e}") from e
         acc = getattr(self.alg, "scores", None)
         if acc is not None and blob.get("score_accumulator") is not None:
-            acc.load_state_dict(blob["score_accumulator"])
+            try:
+                acc.load_state_dict(blob["score_accumulator"])
+            except ValueError as e:
+                raise CheckpointError(f"{path} does not match this run: {e}") from e
         return blob.get("infos")
 
     # ------------------------------------------------------------------ distributed
