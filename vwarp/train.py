@@ -116,7 +116,7 @@ def parse_args(argv=None):
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 4096 on CUDA, 64 on CPU)")
-    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 60 on CPU)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 50 on CPU)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
     ap.add_argument("--seed", type=int, default=0)
@@ -124,8 +124,8 @@ def parse_args(argv=None):
     ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
-    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default 10)")
-    ap.add_argument("--eval-trials", type=int, default=None, help="trials per periodic evaluation (default 50)")
+    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 25 on CPU)")
+    ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -288,12 +288,12 @@ def main(argv=None) -> int:
             sampler=args.sampler,
             preset=args.preset,
             num_envs=args.num_envs or (4096 if on_gpu else 64),
-            iterations=args.iterations or (300 if on_gpu else 60),
+            iterations=args.iterations or (300 if on_gpu else 50),
             steps_per_env=args.steps_per_env or 32,
             seed=args.seed,
             device=device,
-            eval_every=args.eval_every or 10,
-            eval_trials=args.eval_trials or 50,
+            eval_every=args.eval_every or (10 if on_gpu else 25),
+            eval_trials=args.eval_trials or (50 if on_gpu else 20),
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
