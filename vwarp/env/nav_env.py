@@ -234,13 +234,7 @@ class TerrainNavEnv(_VecEnvBase):
             device=dev,
         )
         self.prev_dist.copy_(self.dist)
-        wp.launch(
-            T.observe_scalars_kernel,
-            self.num_envs,
-            inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
-            outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
-            device=dev,
-        )
+        self._observe_scalars()
 
     def _finish_episodes(self, done: torch.Tensor) -> dict:
         """Statistics of the episodes that ended in this step (device ops only) and the extras dict."""
@@ -307,16 +301,21 @@ class TerrainNavEnv(_VecEnvBase):
         for buf in (self._sum_abs_roll, self._sum_abs_pitch, self.episode_return):
             buf.masked_fill_(mask, 0.0)
 
-    def _observe(self) -> None:
-        """Heading error, speed, roll/pitch/yaw, and the patch + latent of the current state."""
-        dev, w = self.wp_device, self._w
+    def _observe_scalars(self) -> None:
+        """Heading error, speed observation, roll/pitch/yaw and goal distance of the current state."""
+        w = self._w
         wp.launch(
             T.observe_scalars_kernel,
             self.num_envs,
             inputs=[self.tc, self.state.pos, self.state.rot, self.state.vel, w["goals"]],
             outputs=[w["heading_error"], w["speed_obs"], w["rpy"], w["dist"]],
-            device=dev,
+            device=self.wp_device,
         )
+
+    def _observe(self) -> None:
+        """Heading error, speed, roll/pitch/yaw, and the patch + latent of the current state."""
+        dev, w = self.wp_device, self._w
+        self._observe_scalars()
         pos = wp.to_torch(self.state.pos)
         self._px.copy_(pos[:, 0])
         self._py.copy_(pos[:, 1])

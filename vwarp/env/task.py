@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass, replace
 
 import warp as wp
 
+from ..vehicle.kernels import quat_to_rpy
+
 
 @dataclass(frozen=True)
 class RewardConfig:
@@ -200,19 +202,6 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
 def wrap_angle(a: float):
     """Angle wrapped to [-pi, pi)."""
     return a - 2.0 * wp.pi * wp.floor((a + wp.pi) / (2.0 * wp.pi))
-
-
-@wp.func
-def quat_to_rpy(q: wp.quat):
-    """Roll, pitch, yaw (rad, Z-Y-X convention) of a body -> world quaternion (x, y, z, w)."""
-    x = q[0]
-    y = q[1]
-    z = q[2]
-    w = q[3]
-    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = wp.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return wp.vec3(roll, pitch, yaw)
 
 
 @wp.func

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ..vehicle.hostmath import quat_axis_angle, quat_mul, quat_rotate
+from ..vehicle.kernels import ackermann_angle
 from ..terrain import reference as terrain_ref
 from ..terrain.elevation_map import ElevationMap
 from ..terrain.terrain_set import TerrainSet
@@ -351,13 +353,6 @@ class ControlConst:
     steer_kd: float
 
 
-@wp.func
-def _ackermann(steer: float, wheel: int, wheelbase: float, track: float):
-    side = wp.where(wheel == 0, 1.0, -1.0)
-    ts = wp.tan(steer)
-    return wp.atan(wheelbase * ts / (wheelbase - side * 0.5 * track * ts))
-
-
 @wp.kernel(enable_backward=False)
 def _control_kernel(
     c: ControlConst,
@@ -387,7 +382,7 @@ def _control_kernel(
     st = st + dt * wp.clamp((st_target - st) / c.steer_tau, -c.steer_rate, c.steer_rate)
     ctl_steer[e] = st
     for k in range(2):
-        delta = _ackermann(st, k, c.wheelbase, c.track)
+        delta = ackermann_angle(st, k, c.wheelbase, c.track)
         if c.force_drive == 0:
             target_q[steer_q[e, k]] = delta
         else:
@@ -722,15 +717,15 @@ class NewtonVehicleSim:
         h = _ground_height(m, wx, wy)
         pitch = math.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), p.wheelbase)
         roll = math.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), p.track)
-        q = _quat_mul(_quat_mul(_axis_angle([0, 0, 1], yaw), _axis_angle([0, 1, 0], pitch)), _axis_angle([1, 0, 0], roll))
-        cos_tilt = _quat_rotate(q, [0, 0, 1])[2]
+        q = quat_mul(quat_mul(quat_axis_angle([0, 0, 1], yaw), quat_axis_angle([0, 1, 0], pitch)), quat_axis_angle([1, 0, 0], roll))
+        cos_tilt = quat_rotate(q, [0, 0, 1])[2]
         rest = float(d["static_compression"].mean())
         pre = d["susp_preload"]
         comp = np.clip((rest + pre) * cos_tilt - pre, 0.0, p.susp_travel)
         pos = np.array([x, y, float(h.mean()) + (p.cg_height + rest - comp.mean()) / max(cos_tilt, 0.1)])
         lift = 0.0
         for i in range(4):
-            c = pos + _quat_rotate(q, mounts[i] + np.array([0.0, 0.0, comp[i]]))
+            c = pos + quat_rotate(q, mounts[i] + np.array([0.0, 0.0, comp[i]]))
             lift = max(lift, float(_ground_height(m, c[0], c[1])) - (c[2] - self.geom.wheel_radius))
         pos[2] += lift + drop
         return pos, q, comp
@@ -903,25 +898,3 @@ class NewtonVehicleSim:
     def steer_angle(self) -> np.ndarray:
         """Road-wheel angles of the front wheels (num_envs, 2), rad."""
         return self.states[0].joint_q.numpy()[self._steer_q]
-
-
-# ----------------------------------------------------------------------------------------- small quaternion helpers (xyzw)
-def _axis_angle(axis, angle):
-    a = np.asarray(axis, dtype=np.float64)
-    s = math.sin(0.5 * angle)
-    return np.array([a[0] * s, a[1] * s, a[2] * s, math.cos(0.5 * angle)])
-
-
-def _quat_mul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
-    )
-
-
-def _quat_rotate(q, v):
-    x, y, z, w = q
-    u = np.array([x, y, z])
-    v = np.asarray(v, dtype=np.float64)
-    return 2.0 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2.0 * w * np.cross(u, v)

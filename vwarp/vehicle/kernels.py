@@ -608,11 +608,9 @@ def monitor_kernel(
         min_clearance[e] = lowest
 
 
-@wp.kernel(enable_backward=False)
-def euler_kernel(state: StateArrays, rpy: wp.array(dtype=wp.vec3), body_vel: wp.array(dtype=wp.vec3)):
-    """Roll, pitch, yaw (rad, Z-Y-X convention) and the CG velocity in the chassis frame (m/s) per env."""
-    e = wp.tid()
-    q = state.rot[e]
+@wp.func
+def quat_to_rpy(q: wp.quat):
+    """Roll, pitch, yaw (rad, Z-Y-X convention) of a body -> world quaternion (x, y, z, w)."""
     x = q[0]
     y = q[1]
     z = q[2]
@@ -620,5 +618,13 @@ def euler_kernel(state: StateArrays, rpy: wp.array(dtype=wp.vec3), body_vel: wp.
     roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
     yaw = wp.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    rpy[e] = wp.vec3(roll, pitch, yaw)
+    return wp.vec3(roll, pitch, yaw)
+
+
+@wp.kernel(enable_backward=False)
+def euler_kernel(state: StateArrays, rpy: wp.array(dtype=wp.vec3), body_vel: wp.array(dtype=wp.vec3)):
+    """Roll, pitch, yaw (rad, Z-Y-X convention) and the CG velocity in the chassis frame (m/s) per env."""
+    e = wp.tid()
+    q = state.rot[e]
+    rpy[e] = quat_to_rpy(q)
     body_vel[e] = wp.quat_rotate_inv(q, state.vel[e])

@@ -15,6 +15,7 @@ import warp as wp
 
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
+from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
 # Wheel ray angles from straight down (rad), forward positive: the lower half of the rim.
@@ -267,38 +268,9 @@ class Simulator:
             q = s["rot"][e]
             for i in range(4):
                 local = mounts[i] + np.array([0.0, 0.0, s["susp"][e][i]])
-                out[e, i, :3] = s["pos"][e] + _quat_rotate(q, local)
-                delta = _ackermann(float(s["steer"][e]), i, p.wheelbase, p.track)
-                qs = _quat_axis_angle([0, 0, 1], delta)
-                qspin = _quat_axis_angle([0, 1, 0], float(s["spin_angle"][e]))
-                out[e, i, 3:] = _quat_mul(_quat_mul(q, qs), qspin)
+                out[e, i, :3] = s["pos"][e] + quat_rotate(q, local)
+                delta = ackermann(float(s["steer"][e]), i, p.wheelbase, p.track)
+                qs = quat_axis_angle([0, 0, 1], delta)
+                qspin = quat_axis_angle([0, 1, 0], float(s["spin_angle"][e]))
+                out[e, i, 3:] = quat_mul(quat_mul(q, qs), qspin)
         return out
-
-
-def _ackermann(steer: float, wheel: int, wheelbase: float, track: float) -> float:
-    if wheel >= 2:
-        return 0.0
-    side = 1.0 if wheel == 0 else -1.0
-    ts = math.tan(steer)
-    return math.atan(wheelbase * ts / (wheelbase - side * 0.5 * track * ts))
-
-
-def _quat_axis_angle(axis, angle):
-    a = np.asarray(axis, dtype=np.float64)
-    s = math.sin(0.5 * angle)
-    return np.array([a[0] * s, a[1] * s, a[2] * s, math.cos(0.5 * angle)])
-
-
-def _quat_mul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
-    )
-
-
-def _quat_rotate(q, v):
-    x, y, z, w = q
-    u = np.array([x, y, z])
-    v = np.asarray(v, dtype=np.float64)
-    return 2.0 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2.0 * w * np.cross(u, v)
