@@ -108,7 +108,7 @@ def test_exported_policy_agrees_with_in_process(vs_run):
     with torch.no_grad():
         expected = policy(obs).clamp(-1, 1).numpy()
     ts = torch.jit.load(str(vs_run / "export" / "policy.pt"))
-    patch, he, sp = obs["patch"], obs["policy"][:, 64:65], obs["policy"][:, 65:66]
+    patch, he, sp = env.patches.out_torch, obs["policy"][:, 64:65], obs["policy"][:, 65:66]
     np.testing.assert_allclose(ts(patch, he, sp).numpy(), expected, atol=1e-4)
     sess = ort.InferenceSession(str(vs_run / "export" / "policy.onnx"))
     got = sess.run(None, {"patch": patch.numpy(), "heading_error": he.numpy(), "speed": sp.numpy()})[0]

@@ -60,6 +60,8 @@ class TrainSettings:
     vs_beta: float = 0.1
     vs_rank_form: str = "temperature"
     save_interval: int = 20
+    encoder_precision: str = "fp32"
+    check_for_nan: bool = True
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
@@ -95,7 +97,7 @@ def rsl_rl_config(s: TrainSettings) -> dict:
         },
         "critic": {"class_name": "vwarp.learn.policy:VertiSelectorModel", "obs_normalization": False},
         "logger": "tensorboard",
-        "check_for_nan": True,
+        "check_for_nan": s.check_for_nan,
     }
 
 
@@ -126,6 +128,8 @@ def parse_args(argv=None):
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 25 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
+    ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
+    ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -161,8 +165,12 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return ck[-1] if ck else None
 
 
-def build(settings: TrainSettings, run_dir: Path | None):
-    """Build the env (training terrain, sampler), the runner and the evaluation env."""
+def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False):
+    """Build the env (training terrain, sampler) and the runner.
+
+    ``patch_obs`` adds the raw patch to the observations (and so to rsl-rl's rollout storage, 16 KiB per
+    env-step); the paper's policy reads only the ``"policy"`` group, so training leaves it out.
+    """
     import torch
     import warp as wp
 
@@ -182,7 +190,7 @@ def build(settings: TrainSettings, run_dir: Path | None):
     sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
     env = TerrainNavEnv(
         settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank,
-        reward_scale=settings.reward_scale, record_draws=world == 1,
+        reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
     )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
@@ -294,6 +302,8 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 25),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
+            encoder_precision=args.encoder_precision or "fp32",
+            check_for_nan=not args.no_nan_check,
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))

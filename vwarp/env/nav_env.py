@@ -64,6 +64,11 @@ class TerrainNavEnv(_VecEnvBase):
             uses 0.01 so that value targets are of order 1); episode statistics stay unscaled.
         record_draws: let the sampler record its draws (staleness) at each reset; multi-process
             training passes False and records every rank's draws at the end of each rollout.
+        patch_obs: include the ``"patch"`` group in the observations. Training passes False: rsl-rl's
+            rollout storage keeps every group of every step (16 KiB per env-step for the patch), which
+            the paper's policy never reads.
+        encoder_precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; latents differ by ~1e-2, see
+            ``benchmarks/gpu_lease.py``'s encoder section for the measured error).
     """
 
     num_actions = 2
@@ -85,6 +90,8 @@ class TerrainNavEnv(_VecEnvBase):
         vehicle_overrides: dict | None = None,
         reward_scale: float = 1.0,
         record_draws: bool = True,
+        patch_obs: bool = True,
+        encoder_precision: str = "fp32",
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -111,6 +118,10 @@ class TerrainNavEnv(_VecEnvBase):
         if not (math.isfinite(reward_scale) and reward_scale > 0):
             raise ValueError(f"reward_scale must be positive, got {reward_scale}")
         self.reward_scale = float(reward_scale)
+        if encoder_precision not in ("fp32", "bf16"):
+            raise ValueError(f"encoder_precision must be 'fp32' or 'bf16', got {encoder_precision!r}")
+        self.encoder_precision = encoder_precision
+        self.patch_obs = bool(patch_obs)
         p = self.params
         self.dt = p.control_dt
         self.max_episode_length = int(round(self.task.episode_time / p.control_dt))
@@ -182,9 +193,12 @@ class TerrainNavEnv(_VecEnvBase):
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        """Current observations: ``"policy"`` (N, 66) and ``"patch"`` (N, 1, 64, 64)."""
+        """Current observations: ``"policy"`` (N, 66) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
         policy = torch.cat([self.latent, self.heading_error[:, None], self.speed_obs[:, None]], dim=1)
-        return TensorDict({"policy": policy, "patch": self.patches.out_torch}, batch_size=[self.num_envs], device=self.device)
+        groups = {"policy": policy}
+        if self.patch_obs:
+            groups["patch"] = self.patches.out_torch
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
     def reset(self) -> TensorDict:
         """Reset every env; returns the observations."""
@@ -327,7 +341,7 @@ class TerrainNavEnv(_VecEnvBase):
         if self.encoder is not None:
             from ..encoders.swae import encode
 
-            self.latent.copy_(encode(self.encoder, self.patches.out_torch))
+            self.latent.copy_(encode(self.encoder, self.patches.out_torch, bf16=self.encoder_precision == "bf16"))
 
     # ------------------------------------------------------------------ helpers for users
     def level_success_rates(self) -> torch.Tensor:
