@@ -177,11 +177,51 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
     return row, phases
 
 
+def work_per_env_step(preset: str, steps_per_env: int, epochs: int = 5) -> dict:
+    """FLOPs and storage bytes per env-step of training, counted with torch's FLOP counter on the CPU.
+
+    encoder: one patch through the SWAE encoder (forward). policy_rollout: actor + critic forward once.
+    ppo_update: actor + critic forward and backward (~3x forward) for each of ``epochs`` passes.
+    storage_bytes: what rsl-rl stores per env-step with and without the patch group (float32).
+    """
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from vwarp.encoders.swae import SWAEEncoder
+    from vwarp.learn.policy import PaperNet
+
+    def flops(fn) -> int:
+        with FlopCounterMode(display=False) as fc:
+            fn()
+        return int(fc.get_total_flops())
+
+    enc = SWAEEncoder().eval()
+    x = torch.zeros(1, 1, 64, 64)
+    with torch.no_grad():
+        f_enc = flops(lambda: enc(x))
+    actor, critic = PaperNet(66, 2), PaperNet(66, 1)
+    o = torch.zeros(1, 66)
+    with torch.no_grad():
+        f_pol = flops(lambda: (actor(o), critic(o)))
+
+    def fwd_bwd():
+        (actor(o).sum() + critic(o).sum()).backward()
+
+    f_upd = flops(fwd_bwd) * epochs
+    policy_floats = 66 + 2 + 1 + 1 + 1 + 1 + 1 + 2 * 2  # obs, actions, reward, done, value, log-prob, return/adv, mean/std
+    return dict(encoder_flops=f_enc, policy_rollout_flops=f_pol, ppo_update_flops=f_upd, total_flops=f_enc + f_pol + f_upd,
+                storage_bytes=4 * policy_floats, storage_bytes_with_patch=4 * (policy_floats + 64 * 64), patch_bytes_written=4 * 64 * 64)
+
+
 def print_table(res: dict) -> None:
     print(f"train throughput, {res['preset']} on {res['device']}")
     print(f"{'variant':<18}{'envs':>8}{'rollout env-steps/s':>22}{'train env-steps/s':>20}")
     for r in res["results"]:
         print(f"{r['variant']:<18}{r['envs']:>8}{r['rollout_env_steps_per_s']:>22,.0f}{r['train_env_steps_per_s']:>20,.0f}")
+    w = res.get("work_per_env_step")
+    if w:
+        print(f"work per env-step: {w['total_flops'] / 1e6:.1f} MFLOP (encoder {w['encoder_flops'] / 1e6:.1f}, policy {w['policy_rollout_flops'] / 1e3:.0f} k, "
+              f"PPO update {w['ppo_update_flops'] / 1e3:.0f} k); rollout storage {w['storage_bytes']} B ({w['storage_bytes_with_patch']} B with the patch)")
     print("phases (s per iteration, synchronised):")
     for k, ph in res["phases"].items():
         print(f"  {k}: " + ", ".join(f"{n} {t:.3f}" for n, t in sorted(ph.items(), key=lambda kv: -kv[1])))
@@ -224,7 +264,8 @@ def main(argv=None) -> int:
         if v not in VARIANTS:
             print(f"error: unknown variant {v!r}; choose from {', '.join(VARIANTS)}", file=sys.stderr)
             return 2
-    res = dict(device=device_name(device), warp_device=device, preset=args.preset, results=[], phases={})
+    res = dict(device=device_name(device), warp_device=device, preset=args.preset, results=[], phases={},
+               work_per_env_step=work_per_env_step(args.preset, args.steps_per_env))
     for n in envs:
         for v in variants:
             try:

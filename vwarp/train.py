@@ -191,6 +191,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     env = TerrainNavEnv(
         settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank,
         reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
+        validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
     )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None

@@ -14,15 +14,16 @@ class NamedTerrain:
 
     Attributes:
         seed: seed of the rugged base map I_N.
-        amplitude: factor on the preset's ``max_height`` (the test terrain is more uneven).
-        rock_factor: factor on the preset's number of rocks.
+        amplitude: factor on the preset's ``max_height``; a float, or a dict preset -> factor.
+        rock_factor: factor on the preset's number of rocks (the test terrain is a denser, more uneven
+            rock field than the training terrain).
         num_levels: number of interpolated levels.
         eval_level: the level used for evaluation trials (the original evaluates a single test level,
             a = 0.44, i.e. level 4 of 10 with a = i / 9).
     """
 
     seed: int
-    amplitude: float
+    amplitude: float | dict
     rock_factor: float
     num_levels: int
     eval_level: int
@@ -30,8 +31,17 @@ class NamedTerrain:
 
 NAMED_TERRAINS: dict[str, NamedTerrain] = {
     "train": NamedTerrain(seed=0, amplitude=1.0, rock_factor=1.0, num_levels=100, eval_level=99),
-    "test": NamedTerrain(seed=1001, amplitude=1.25, rock_factor=1.3, num_levels=10, eval_level=4),
+    # Test amplitudes calibrated so that the straight-to-goal planner (OP) succeeds in about 14 of the 50
+    # evaluation trials, the paper's OP figure (Table I). Measured with 50 trials at level 4 (seed 12345):
+    # hmmwv 0.8 -> 12/50 (1.0 -> 1/50, 0.75 -> 19/50); v4w 1.6 -> 13/50 (1.5 -> 17/50, 1.25 -> 24/50).
+    "test": NamedTerrain(seed=1001, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
 }
+
+
+def amplitude_of(spec: NamedTerrain, preset: str) -> float:
+    """The height factor of ``spec`` for ``preset`` (1.0 where a per-preset table does not name it)."""
+    a = spec.amplitude
+    return float(a.get(preset, 1.0)) if isinstance(a, dict) else float(a)
 
 
 def named_terrain(name: str = "train", preset: str = "v4w", device=None, requires_grad: bool = False, **rock_overrides) -> TerrainSet:
@@ -46,7 +56,7 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
         raise ValueError(f"unknown terrain preset {preset!r}; choose one of {sorted(ROCK_PRESETS)}")
     spec = NAMED_TERRAINS[name]
     base = ROCK_PRESETS[preset]
-    kw = dict(max_height=base.max_height * spec.amplitude, num_rocks=int(round(base.num_rocks * spec.rock_factor)))
+    kw = dict(max_height=base.max_height * amplitude_of(spec, preset), num_rocks=int(round(base.num_rocks * spec.rock_factor)))
     kw.update(rock_overrides)
     rugged = rock_testbed(preset, seed=spec.seed, **kw)
     return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=spec.num_levels, device=device, requires_grad=requires_grad)
