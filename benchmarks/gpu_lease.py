@@ -10,6 +10,10 @@ Sections:
     env      the whole TerrainNavEnv step (simulator + reward + resets + patch + SWAE), env-steps/s
     train    short VertiSelector training runs: env-steps/s including PPO updates
     validate the physics validation checks on CUDA (do they pass on the GPU too?)
+    train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
+    ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
+             ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
+             (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds train arguments)
 If no shipped SWAE weights exist, a randomly initialised encoder of the same architecture is timed (same cost).
 """
 
@@ -178,7 +182,58 @@ def section_validate(quick):
     return out
 
 
-SECTIONS = {"sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+def section_train_throughput(quick):
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import train_throughput as T
+
+    envs = [1024, 16384] if quick else [1024, 4096, 16384, 65536]
+    variants = ["baseline", "tuned"] if quick else list(T.VARIANTS)
+    res = dict(work_per_env_step=T.work_per_env_step("hmmwv", 32), results=[], phases={})
+    for n in envs:
+        for v in variants:
+            try:
+                row, phases = T.measure(v, n, "hmmwv", "cuda:0", 3, 32)
+            except Exception as e:
+                res["results"].append(dict(variant=v, envs=n, error=f"{type(e).__name__}: {e}"[:400]))
+                print(f"train_throughput {v} {n}: {e}", file=sys.stderr, flush=True)
+                import torch
+
+                torch.cuda.empty_cache()
+                continue
+            res["results"].append(row)
+            res["phases"][f"{v}/{n}"] = phases
+            print(f"train_throughput {v} {n}: rollout {row['rollout_env_steps_per_s']:,.0f} train {row['train_env_steps_per_s']:,.0f} "
+                  f"phases {json.dumps({k: round(x, 4) for k, x in phases.items()})}", file=sys.stderr, flush=True)
+    return res
+
+
+def _time_to_result(sampler):
+    import csv
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import train_efficiency as E
+
+    minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
+    out = f"/tmp/ttr_{sampler}"
+    argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),
+            "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + os.environ.get("VWARP_TTR_ARGS", "").split()
+    E.main(argv)
+    summary = json.load(open(f"{out}/summary.json"))
+    run = f"{out}/hmmwv_{sampler}_s0"
+    rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
+    final = json.load(open(f"{run}/summary.json"))
+    return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})
+
+
+def section_ttr_vs(quick):
+    return _time_to_result("vs")
+
+
+def section_ttr_uniform(quick):
+    return _time_to_result("uniform")
+
+
+SECTIONS = {"train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
 
 
 def main():

@@ -27,8 +27,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iterations: int, eval_every: int, device: str, eval_trials: int = 50) -> dict:
-    """Train (or reuse) one run per (sampler, seed); returns {(sampler, seed): run_dir}."""
+def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iterations: int, eval_every: int, device: str, eval_trials: int = 50, extra_args=()) -> dict:
+    """Train (or reuse) one run per (sampler, seed); returns {(sampler, seed): run_dir}.
+
+    ``extra_args``: further ``python -m vwarp.train`` arguments (e.g. ``["--max-minutes", "5"]``).
+    """
     from vwarp import train
 
     runs = {}
@@ -37,7 +40,7 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
             run = out / f"{preset}_{sampler}_s{seed}"
             if not (run / "summary.json").is_file():
                 argv = ["--sampler", sampler, "--preset", preset, "--seed", str(seed), "--num-envs", str(num_envs), "--iterations", str(iterations),
-                        "--eval-every", str(eval_every), "--eval-trials", str(eval_trials), "--device", device, "--run-dir", str(run), "--quiet"]
+                        "--eval-every", str(eval_every), "--eval-trials", str(eval_trials), "--device", device, "--run-dir", str(run), "--quiet", *extra_args]
                 if run.exists():
                     argv.append("--overwrite")
                 rc = train.main(argv)
@@ -110,6 +113,14 @@ def plot(rows: list[dict], path: Path, target: int) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        import torch
+
+        return torch.cuda.get_device_name(torch.device(device))
+    return "CPU"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samplers", default="vs,uniform,manual")
@@ -122,6 +133,9 @@ def main(argv=None) -> int:
     ap.add_argument("--target", type=int, default=32, help="successes out of 50 (the paper's VS: 32)")
     ap.add_argument("--device", default=None)
     ap.add_argument("--out", default="benchmarks/results/train_efficiency")
+    ap.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per run (passed to vwarp.train)")
+    ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"))
+    ap.add_argument("--no-nan-check", action="store_true")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
     args = ap.parse_args(argv)
     if args.quick:
@@ -131,13 +145,15 @@ def main(argv=None) -> int:
     device = args.device or default_device()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials)
+    extra = (["--max-minutes", str(args.max_minutes)] if args.max_minutes else []) + (["--encoder-precision", args.encoder_precision] if args.encoder_precision else [])
+    extra += ["--no-nan-check"] if args.no_nan_check else []
+    runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
     rows = read_curves(runs)
     with (out / "curves.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    summary = dict(device=device, preset=args.preset, num_envs=args.num_envs, iterations=args.iterations, target=args.target, samplers=summarise(rows, args.target))
+    summary = dict(device=device, device_name=_device_name(device), preset=args.preset, extra_train_args=extra, num_envs=args.num_envs, iterations=args.iterations, target=args.target, samplers=summarise(rows, args.target))
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot(rows, out / "curves.png", args.target)
     print(json.dumps(summary, indent=2))

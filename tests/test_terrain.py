@@ -93,15 +93,27 @@ def test_rock_testbed_deterministic_per_seed(preset):
 
 
 def test_named_terrain_deterministic_and_test_is_rougher(device):
-    a = named_terrain("train", "v4w", device=device)
-    b = named_terrain("train", "v4w", device=device)
-    t = named_terrain("test", "v4w", device=device)
-    assert a.rugged_map.heights.tobytes() == b.rugged_map.heights.tobytes()
-    assert not np.array_equal(a.rugged_map.heights, t.rugged_map.heights)
-    assert np.all(a.flat_map.heights == 0.0)
-    assert a.num_levels == 100 and t.num_levels == 10
-    assert t.rugged_map.heights.max() == pytest.approx(1.25 * ROCK_PRESETS["v4w"].max_height, rel=1e-6)
-    assert t.rugged_map.heights.max() > a.rugged_map.heights.max()
+    from vwarp.terrain.named import NAMED_TERRAINS, amplitude_of
+
+    for preset in ("v4w", "hmmwv"):
+        a = named_terrain("train", preset, device=device)
+        b = named_terrain("train", preset, device=device)
+        t = named_terrain("test", preset, device=device)
+        assert a.rugged_map.heights.tobytes() == b.rugged_map.heights.tobytes()
+        assert not np.array_equal(a.rugged_map.heights, t.rugged_map.heights)
+        assert np.all(a.flat_map.heights == 0.0)
+        assert a.num_levels == 100 and t.num_levels == 10
+        amp = amplitude_of(NAMED_TERRAINS["test"], preset)
+        assert t.rugged_map.heights.max() == pytest.approx(amp * ROCK_PRESETS[preset].max_height, rel=1e-6)
+        # the test map is a denser rock field: more of its area is rock, and its slopes are steeper
+        # relative to its height
+        def coverage_and_rel_slope(m):
+            h = m.heights
+            gx, gy = np.gradient(h, m.size_x / (h.shape[0] - 1), m.size_y / (h.shape[1] - 1))
+            return np.mean(h > 0.2 * h.max()), np.mean(np.hypot(gx, gy)) / h.max()
+
+        (ca, sa), (ct, st) = coverage_and_rel_slope(a.rugged_map), coverage_and_rel_slope(t.rugged_map)
+        assert ct > ca + 0.02 and st > sa * 1.05, (preset, ca, ct, sa, st)
 
 
 @pytest.mark.parametrize("preset", sorted(ROCK_PRESETS))

@@ -120,6 +120,7 @@ def parse_args(argv=None):
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 4096 on CUDA, 64 on CPU)")
     ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 50 on CPU)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop at the first evaluation after this much training wall time (min)")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default=None, help="Warp/torch device: cpu, cuda, cuda:0 (default: CUDA if available)")
@@ -239,6 +240,8 @@ def main(argv=None) -> int:
         return _fail(f"unknown sampler {args.sampler!r}; choose one of {', '.join(SAMPLER_CHOICES)}")
     if args.preset not in PRESET_CHOICES:
         return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
+    if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
+        return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -336,7 +339,7 @@ def main(argv=None) -> int:
 
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
-    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
+    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet, max_minutes=args.max_minutes)
 
 
 def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
@@ -369,8 +372,11 @@ def _q(env):
     return s.probabilities().float().cpu().numpy() if s is not None else None
 
 
-def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False) -> int:
-    """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk."""
+def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False, max_minutes: float | None = None) -> int:
+    """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk.
+
+    ``max_minutes``: stop early at the first evaluation after this much wall time of this call (min).
+    """
     import torch
     from tqdm import tqdm
 
@@ -423,6 +429,9 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             bar.update(chunk)
             bar.set_postfix(test=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
             last = res
+            if max_minutes is not None and time.time() - t0 >= 60.0 * max_minutes and it < end_iter:
+                print(f"stopping after {it - start_iter} iterations: --max-minutes {max_minutes} reached", file=sys.stderr)
+                break
     bar.close()
     runner.current_learning_iteration = it - 1  # a checkpoint's "iter" is its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
