@@ -113,8 +113,10 @@ def test_original_rollover_form():
     assert out.numpy()[0] == pytest.approx(20.0 * (a / math.radians(30.0)) * (a - math.radians(30.0)), rel=1e-5)
 
 
-def test_flip_and_out_of_map_terminate(flat_env):
-    env = flat_env
+def test_flip_and_out_of_map_terminate():
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=10, device="cpu")
+    env = TerrainNavEnv(N, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3, task=T.task_config("hmmwv", reward=T.RewardConfig(early_end="rest_of_episode")))
     pos = np.zeros((N, 3), np.float32)
     pos[1, 0] = 25.0  # outside the 40 m map
     rot = np.stack([_quat_yaw(0.0)] * N)
@@ -128,6 +130,53 @@ def test_flip_and_out_of_map_terminate(flat_env):
     np.testing.assert_array_equal(env.flipped_buf.numpy()[:4], [1, 0, 1, 0])
     np.testing.assert_array_equal(env.out_buf.numpy()[:2], [0, 1])
     np.testing.assert_array_equal(env.done_buf.numpy(), [1, 1, 1, 0, 0, 0, 0, 0])
+    # an early end is charged the rest of the episode: stuck and tilted until the timeout, then the
+    # timeout penalty (the original has no flip / out-of-map termination)
+    r, rew = env.task.reward, env.reward_buf.numpy()
+    remaining = env.max_episode_length - 3
+    d = np.array([10.0, 15.0, 10.0, 10.0])
+    step = r.progress_weight * (10.0 - d) - r.stuck_penalty  # this step: no progress (stuck), moved away for env 1
+    def tilt(a):
+        return r.rollover_weight * max(abs(a) - r.rollover_threshold, 0.0)
+    rpy = [(math.radians(120.0), 0.0), (0.0, 0.0), (math.radians(80.0), 0.0), (0.0, math.radians(-70.0))]
+    exp = step - np.array([tilt(ro) + tilt(pi) for ro, pi in rpy])
+    for i in (0, 1, 2):
+        exp[i] -= remaining * (r.stuck_penalty + tilt(rpy[i][0]) + tilt(rpy[i][1])) + r.timeout_distance_weight * d[i] + r.timeout_penalty
+    np.testing.assert_allclose(rew[:4], exp, rtol=1e-4)
+    assert rew[0] < -1000 and rew[3] > -100  # flipped vs still on its wheels
+
+
+def test_early_end_default_charges_the_timeout_penalty(flat_env):
+    env = flat_env
+    r = env.task.reward
+    assert r.early_end == "timeout"
+    rot = np.stack([_quat_yaw(0.0)] * N)
+    rot[0] = _quat_rpy(math.radians(120.0), 0.0, 0.0)
+    _place(env, np.zeros((N, 3)), rot, goals=np.tile([[10.0, 0.0]], (N, 1)))
+    env.prev_dist.fill_(10.0)
+    env.episode_length_buf.fill_(3)
+    env._evaluate_step()
+    tilt = r.rollover_weight * (math.radians(120.0) - r.rollover_threshold)
+    expected = -r.stuck_penalty - tilt - (r.timeout_distance_weight * 10.0 + r.timeout_penalty)
+    assert env.reward_buf.numpy()[0] == pytest.approx(expected, rel=1e-5)
+    assert env.reward_buf.numpy()[1] == pytest.approx(-r.stuck_penalty, rel=1e-5)
+
+
+def test_early_end_none_charges_nothing_extra():
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")
+    task = T.task_config("hmmwv", reward=T.RewardConfig(early_end="none", flip_penalty=7.0))
+    env = TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, task=task)
+    rot = np.stack([_quat_rpy(math.radians(120.0), 0.0, 0.0), _quat_yaw(0.0)])
+    _place(env, np.zeros((2, 3)), rot, goals=np.tile([[10.0, 0.0]], (2, 1)))
+    env.prev_dist.fill_(10.0)
+    env.episode_length_buf.fill_(3)
+    env._evaluate_step()
+    r = task.reward
+    tilt = r.rollover_weight * (math.radians(120.0) - r.rollover_threshold)
+    np.testing.assert_allclose(env.reward_buf.numpy(), [-r.stuck_penalty - tilt - 7.0, -r.stuck_penalty], rtol=1e-5)
+    with pytest.raises(ValueError, match="early_end"):
+        T.RewardConfig(early_end="sometimes")
 
 
 def test_timeouts_reported_only_when_not_terminal():

@@ -16,7 +16,16 @@ rollover form, ``-w3 * (|angle| / alpha) * (|angle| - alpha)``, is ``rollover="o
 
 Termination: ``success`` (within ``success_radius`` of the goal), ``timeout`` (``t >= T``), ``flipped``
 (the chassis' up axis tilted more than ``flip_tilt``, 75 deg, from vertical: on its side or over),
-``out_of_map`` (the CG left the map's extent). The paper's timeout penalty is applied at the last step and the episode ends there
+``out_of_map`` (the CG left the map's extent). The original code has no flip or out-of-map
+termination: a flipped vehicle sits, stuck and tilted, until the timeout, paying the stuck and rollover
+penalties every step and the timeout penalty at the end. Ending such an episode early without a cost
+would make flipping the *cheapest* way to fail (PPO then learns to drive flat out). ``early_end`` sets
+what the step that flips or leaves the map is charged: ``"timeout"`` (default) the timeout penalty
+``w4 * d_remain + c``, as if the episode had timed out there; ``"rest_of_episode"`` what the original
+would still charge, ``remaining steps * (w2 + rollover penalty at the current angles) + w4 * d_remain + c``
+(thousands: it swamps the progress reward and made PPO's action noise grow in a CPU trial); ``"none"``
+nothing (plus the optional constants ``flip_penalty``/``out_of_map_penalty`` in every mode).
+The paper's timeout penalty is applied at the last step and the episode ends there
 as in the original code (a terminal outcome, not a truncation): with ``timeout_is_terminal=True``
 (default) ``extras["time_outs"]`` reports no time-outs, so PPO does not bootstrap over the penalty;
 with ``False`` the time-outs are reported and rsl-rl bootstraps the value of the last state.
@@ -56,10 +65,13 @@ class RewardConfig:
     goal_bonus: float = 0.0  # 3000 in the original code
     flip_penalty: float = 0.0
     out_of_map_penalty: float = 0.0
+    early_end: str = "timeout"
 
     def __post_init__(self):
         if self.rollover not in ("paper", "original"):
             raise ValueError(f"rollover must be 'paper' or 'original', got {self.rollover!r}")
+        if self.early_end not in ("timeout", "rest_of_episode", "none"):
+            raise ValueError(f"early_end must be 'timeout', 'rest_of_episode' or 'none', got {self.early_end!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -157,6 +169,7 @@ class TaskConst:
     goal_bonus: float
     flip_penalty: float
     out_of_map_penalty: float
+    early_end_mode: int  # cost of a flip / leaving the map: 0 none, 1 the timeout penalty, 2 the rest of the episode
 
 
 def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: float, size_x: float, size_y: float) -> TaskConst:
@@ -195,6 +208,7 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
     tc.goal_bonus = r.goal_bonus
     tc.flip_penalty = r.flip_penalty
     tc.out_of_map_penalty = r.out_of_map_penalty
+    tc.early_end_mode = {"none": 0, "timeout": 1, "rest_of_episode": 2}[r.early_end]
     return tc
 
 
@@ -211,6 +225,17 @@ def rollover_penalty(tc: TaskConst, angle: float):
     if tc.rollover_original == 1:
         return tc.w_rollover * (wp.abs(angle) / tc.rollover_threshold) * excess
     return tc.w_rollover * excess
+
+
+@wp.func
+def rest_of_episode_penalty(tc: TaskConst, d: float, rpy: wp.vec3, remaining_steps: int):
+    """What the original's episode would still cost a vehicle that flipped (or left the map) now: it has
+    no such termination, so the vehicle would sit there, stuck and tilted, until the timeout.
+
+    ``remaining_steps * (w2 + rollover penalty at the current roll and pitch) + w4 * d + c``.
+    """
+    per_step = tc.w_stuck + rollover_penalty(tc, rpy[0]) + rollover_penalty(tc, rpy[1])
+    return float(wp.max(remaining_steps, 0)) * per_step + tc.w_timeout_distance * d + tc.timeout_penalty
 
 
 @wp.kernel(enable_backward=False)
@@ -320,6 +345,11 @@ def reward_kernel(
         r = r - tc.flip_penalty
     if is_out and not is_success:
         r = r - tc.out_of_map_penalty
+    if (is_flipped or is_out) and not is_success and not is_timeout:
+        if tc.early_end_mode == 1:
+            r = r - (tc.w_timeout_distance * d + tc.timeout_penalty)
+        elif tc.early_end_mode == 2:
+            r = r - rest_of_episode_penalty(tc, d, rpy, tc.max_steps - wp.int32(steps[e]))
     reward[e] = r
     success[e] = is_success
     timeout[e] = is_timeout

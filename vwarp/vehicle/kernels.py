@@ -2,8 +2,9 @@
 
 The physics of one substep is written once (:func:`substep`) and called from
 
-* :data:`step_fused_kernel` — all substeps of a control step for one vehicle per thread, state in
-  registers (the fast forward path, no adjoint), and
+* :data:`vwarp.vehicle.fused.step_fused_kernel` — all substeps of a control step for one vehicle per
+  thread, state in registers (the fast forward path, no adjoint; its own module, compiled without loop
+  unrolling), and
 * :data:`substep_kernel` — one substep from one state buffer into another (the differentiable path
   for ``wp.Tape``; nothing is overwritten in place).
 
@@ -466,24 +467,6 @@ def store_vars(a: StateArrays, e: int, v: VehicleVars):
     a.steer[e] = v.steer
     a.integ[e] = v.integ
     a.load[e] = v.load
-
-
-@wp.kernel(enable_backward=False)
-def step_fused_kernel(
-    vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
-):
-    """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
-    e = wp.tid()
-    v = load_vars(state_in, e)
-    w = model.level_weight[e]
-    ms = model.mass_scale[e]
-    fs = model.friction_scale[e]
-    mo = model.motor_scale[e]
-    sp = control.speed[e]
-    st = control.steer[e]
-    for _k in range(vc.num_substeps):
-        v = substep(vc, t, w, ms, fs, mo, v, sp, st)
-    store_vars(state_out, e, v)
 
 
 @wp.kernel

@@ -15,6 +15,7 @@ import warp as wp
 
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
+from .fused import step_fused_kernel
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
@@ -228,7 +229,7 @@ class Simulator:
         m = self.model
         if not self.differentiable:
             wp.launch(
-                K.step_fused_kernel,
+                step_fused_kernel,
                 m.num_envs,
                 inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
                 device=m.device,

@@ -1,0 +1,42 @@
+"""Registers, stack frame and spills of the fused vehicle kernel on a CUDA architecture, without a GPU.
+
+    python benchmarks/kernel_resources.py [--arch 90] [--json]
+
+Compiles :mod:`vwarp.vehicle.fused` ahead of time to PTX (Warp's NVRTC) and runs ``ptxas -v`` on it.
+Needs ``ptxas`` (CUDA toolkit) on PATH. Large stack frames mean local-memory traffic on the GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--arch", type=int, default=90)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    from vwarp.vehicle.fused import ptxas_report
+
+    rep = ptxas_report(args.arch)
+    nums = dict(
+        registers=int(re.search(r"Used (\d+) registers", rep).group(1)),
+        stack_frame_bytes=int(re.search(r"(\d+) bytes stack frame", rep).group(1)),
+        spill_store_bytes=int(re.search(r"(\d+) bytes spill stores", rep).group(1)),
+    )
+    print(json.dumps(dict(arch=f"sm_{args.arch}", kernel="step_fused_kernel", **nums)) if args.json else rep)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
