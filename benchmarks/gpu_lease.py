@@ -59,40 +59,53 @@ def _encoder(preset, device):
 
 
 def section_sim(quick):
+    """Plain launches for every (preset, envs) first; then, per point, a CUDA graph of two steps on a
+    fresh model, released (and synchronised) before the next point. In lease 1 a measurement that
+    followed a graph capture never returned; the order keeps the plain figures safe from that."""
     import numpy as np
     import warp as wp
 
     from vwarp.terrain import named_terrain
     from vwarp.vehicle import Model, Simulator, vehicle_preset
 
-    out = []
     counts = [1024, 16384, 65536] if quick else [1024, 4096, 16384, 65536, 131072, 262144]
-    for preset in ("v4w", "hmmwv"):
-        ts = named_terrain("train", preset, device="cuda:0")
-        p = vehicle_preset(preset)
-        for n in counts:
-            model = Model(p, ts, n, device="cuda:0")
-            rng = np.random.default_rng(0)
-            model.set_levels(rng.integers(0, 100, n))
-            sim = Simulator(model)
-            s0, s1, c = model.state(), model.state(), model.control()
-            poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
-            sim.reset(s0, np.arange(n), poses)
-            c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
-            c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
 
-            def step():
-                sim.step(s0, s1, c)
-                sim.step(s1, s0, c)
+    def setup(preset, ts, p, n):
+        model = Model(p, ts, n, device="cuda:0")
+        rng = np.random.default_rng(0)
+        model.set_levels(rng.integers(0, 100, n))
+        sim = Simulator(model)
+        s0, s1, c = model.state(), model.state(), model.control()
+        poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+        sim.reset(s0, np.arange(n), poses)
+        c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
+        c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
 
-            dt = _timeit(step) / 2
-            with wp.ScopedCapture() as cap:
-                step()
-            g = cap.graph
-            dtg = _timeit(lambda: wp.capture_launch(g)) / 2
-            out.append(dict(preset=preset, envs=n, env_steps_per_s=n / dt, graph_env_steps_per_s=n / dtg, substeps=p.num_substeps))
-            print(f"sim {preset} {n}: {n / dt:,.0f} env-steps/s, graph {n / dtg:,.0f}", file=sys.stderr, flush=True)
-            del model, sim, s0, s1, c
+        def step():
+            sim.step(s0, s1, c)
+            sim.step(s1, s0, c)
+
+        return (model, sim, s0, s1, c), step
+
+    out = []
+    for graph in (False, True):
+        for preset in ("v4w", "hmmwv"):
+            ts = named_terrain("train", preset, device="cuda:0")
+            p = vehicle_preset(preset)
+            for n in counts:
+                keep, step = setup(preset, ts, p, n)
+                if graph:
+                    with wp.ScopedCapture() as cap:
+                        step()
+                    g = cap.graph
+                    dt = _timeit(lambda: wp.capture_launch(g)) / 2
+                    del g, cap
+                else:
+                    dt = _timeit(step) / 2
+                wp.synchronize_device()
+                out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=n / dt, substeps=p.num_substeps))
+                print(f"sim {preset} {n} {'graph' if graph else 'plain'}: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
+                del keep, step
     return out
 
 
@@ -241,7 +254,12 @@ def main():
     ap.add_argument("--out", default="gpu_lease.json")
     ap.add_argument("--sections", default="sim,encoder,env,train,validate")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--watchdog", type=float, default=0, help="dump all stacks and exit after this many seconds (0: off)")
     args = ap.parse_args()
+    if args.watchdog > 0:
+        import faulthandler
+
+        faulthandler.dump_traceback_later(args.watchdog, exit=True)
     import torch
     import warp as wp
 
