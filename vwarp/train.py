@@ -62,6 +62,7 @@ class TrainSettings:
     save_interval: int = 20
     encoder_precision: str = "fp32"
     check_for_nan: bool = True
+    obs_normalization: bool = False
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
@@ -92,10 +93,10 @@ def rsl_rl_config(s: TrainSettings) -> dict:
         },
         "actor": {
             "class_name": "vwarp.learn.policy:VertiSelectorModel",
-            "obs_normalization": False,
+            "obs_normalization": s.obs_normalization,
             "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": s.init_std},
         },
-        "critic": {"class_name": "vwarp.learn.policy:VertiSelectorModel", "obs_normalization": False},
+        "critic": {"class_name": "vwarp.learn.policy:VertiSelectorModel", "obs_normalization": s.obs_normalization},
         "logger": "tensorboard",
         "check_for_nan": s.check_for_nan,
     }
