@@ -62,7 +62,7 @@ class TrainSettings:
     save_interval: int = 20
     encoder_precision: str = "fp32"
     check_for_nan: bool = True
-    obs_normalization: bool = False
+    obs_normalization: bool = True
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
