@@ -118,8 +118,8 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 4096 on CUDA, 64 on CPU)")
-    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 50 on CPU)")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, where an H100 trains at ~500 k env-steps/s, 128 on CPU)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU: ~8 min on 2 cores)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop at the first evaluation after this much training wall time (min)")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
@@ -128,7 +128,7 @@ def parse_args(argv=None):
     ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
-    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 25 on CPU)")
+    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
@@ -300,12 +300,12 @@ def main(argv=None) -> int:
         settings = TrainSettings(
             sampler=args.sampler,
             preset=args.preset,
-            num_envs=args.num_envs or (4096 if on_gpu else 64),
-            iterations=args.iterations or (300 if on_gpu else 50),
+            num_envs=args.num_envs or (16384 if on_gpu else 128),
+            iterations=args.iterations or (300 if on_gpu else 150),
             steps_per_env=args.steps_per_env or 32,
             seed=args.seed,
             device=device,
-            eval_every=args.eval_every or (10 if on_gpu else 25),
+            eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
             encoder_precision=args.encoder_precision or "fp32",
             check_for_nan=not args.no_nan_check,
