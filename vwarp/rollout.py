@@ -376,6 +376,28 @@ def _np(t) -> np.ndarray:
     return np.asarray(t)
 
 
+def scene_fields(env, levels: np.ndarray) -> dict:
+    """The static fields of a rollout file for the envs' ``levels``: level ids and weights, the height maps
+    of the levels played, map size (m), control step (s), vehicle geometry (m), success radius (m), base maps."""
+    terrain, p = env.terrain, env.params
+    uniq = np.unique(levels)
+    return dict(
+        level=levels,
+        level_weight=np.asarray(terrain.level_weight(levels), dtype=np.float32),
+        heights=np.stack([terrain.level_map(int(l)).heights for l in uniq]).astype(np.float32),
+        height_levels=uniq.astype(np.int64),
+        terrain_size=np.array([terrain.size_x, terrain.size_y], dtype=np.float32),
+        num_levels=int(terrain.num_levels),
+        dt=float(env.dt),
+        body_size=np.array([p.body_length, p.body_width, p.body_height], dtype=np.float32),
+        body_offset=np.array([0.0, 0.0, p.ground_clearance + 0.5 * p.body_height - p.cg_height], dtype=np.float32),
+        wheel_size=np.array([p.wheel_radius, p.wheel_width], dtype=np.float32),
+        success_radius=float(env.task.success_radius) if hasattr(env, "task") else 0.0,
+        base_flat=np.asarray(terrain.flat_map.heights, dtype=np.float32) if hasattr(terrain, "flat_map") else None,
+        base_rugged=np.asarray(terrain.rugged_map.heights, dtype=np.float32) if hasattr(terrain, "rugged_map") else None,
+    )
+
+
 def record_rollout(
     env,
     act: Callable,
@@ -478,8 +500,6 @@ def record_rollout(
         valid[int(length[e]) + 1 :, e] = False
 
     terrain = env.terrain
-    uniq = np.unique(levels)
-    heights = np.stack([terrain.level_map(int(l)).heights for l in uniq]).astype(np.float32)
     p = env.params
     pos0 = frames[0]["pos"]
     start = np.stack([pos0[:, 0], pos0[:, 1], frames[0]["rpy"][:, 2]], axis=1).astype(np.float32)
@@ -510,22 +530,10 @@ def record_rollout(
         done=np.stack(dones) if dones else np.zeros((0, n), bool),
         length=length,
         outcome=np.array([OUTCOMES[int(c)] for c in outcome]),
-        level=levels,
-        level_weight=np.asarray(terrain.level_weight(levels), dtype=np.float32),
         goal=goals,
         start=start,
-        heights=heights,
-        height_levels=uniq.astype(np.int64),
-        terrain_size=np.array([terrain.size_x, terrain.size_y], dtype=np.float32),
-        num_levels=int(terrain.num_levels),
-        dt=float(env.dt),
-        body_size=np.array([p.body_length, p.body_width, p.body_height], dtype=np.float32),
-        body_offset=np.array([0.0, 0.0, p.ground_clearance + 0.5 * p.body_height - p.cg_height], dtype=np.float32),
-        wheel_size=np.array([p.wheel_radius, p.wheel_width], dtype=np.float32),
-        success_radius=float(env.task.success_radius) if hasattr(env, "task") else 0.0,
         meta=meta,
-        base_flat=np.asarray(terrain.flat_map.heights, dtype=np.float32) if hasattr(terrain, "flat_map") else None,
-        base_rugged=np.asarray(terrain.rugged_map.heights, dtype=np.float32) if hasattr(terrain, "rugged_map") else None,
+        **scene_fields(env, levels),
     )
     _validate(rollout.arrays(), "recorded rollout")
     if path is not None:

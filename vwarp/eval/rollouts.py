@@ -96,7 +96,7 @@ class RolloutRecorder:
 
     def rollout(self, result=None, method: str = "", terrain: str = ""):
         """The recorded trials as a :class:`vwarp.rollout.Rollout` (outcomes from ``result`` when given)."""
-        from ..rollout import FORMAT, OUTCOMES, Rollout
+        from ..rollout import FORMAT, OUTCOMES, Rollout, scene_fields
 
         env = self.env
         n = env.num_envs
@@ -110,7 +110,6 @@ class RolloutRecorder:
             outcome = np.array(["unfinished"] * n)
         outcome = np.array([o if o in OUTCOMES else "unfinished" for o in outcome])
         terrain_set = env.terrain
-        uniq = np.unique(self.levels)
         p = env.params
         pos0 = frames[0]["pos"]
         friction = np.asarray(getattr(terrain_set, "friction_map", 0.9))
@@ -142,22 +141,10 @@ class RolloutRecorder:
             done=np.stack(self.dones) if T else np.zeros((0, n), bool),
             length=self.length.copy(),
             outcome=outcome,
-            level=self.levels,
-            level_weight=np.asarray(terrain_set.level_weight(self.levels), dtype=np.float32),
             goal=self.goals,
             start=np.stack([pos0[:, 0], pos0[:, 1], frames[0]["rpy"][:, 2]], axis=1).astype(np.float32),
-            heights=np.stack([terrain_set.level_map(int(l)).heights for l in uniq]).astype(np.float32),
-            height_levels=uniq.astype(np.int64),
-            terrain_size=np.array([terrain_set.size_x, terrain_set.size_y], dtype=np.float32),
-            num_levels=int(terrain_set.num_levels),
-            dt=float(env.dt),
-            body_size=np.array([p.body_length, p.body_width, p.body_height], dtype=np.float32),
-            body_offset=np.array([0.0, 0.0, p.ground_clearance + 0.5 * p.body_height - p.cg_height], dtype=np.float32),
-            wheel_size=np.array([p.wheel_radius, p.wheel_width], dtype=np.float32),
-            success_radius=float(env.task.success_radius),
             meta=meta,
-            base_flat=np.asarray(terrain_set.flat_map.heights, dtype=np.float32),
-            base_rugged=np.asarray(terrain_set.rugged_map.heights, dtype=np.float32),
+            **scene_fields(env, self.levels),
         )
 
     def save(self, path, result=None, method: str = "", terrain: str = "") -> Path:
