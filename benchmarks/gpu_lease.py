@@ -33,15 +33,20 @@ def _sync():
     wp.synchronize_device()
 
 
-def _timeit(fn, min_time=1.0, min_iters=3):
+def _timeit(fn, min_time=1.0, min_iters=3, max_iters=1000):
+    """Mean seconds per call of ``fn``. The iteration count comes from one synchronised call, so the
+    host never queues more than about ``min_time`` of device work: an unthrottled loop of asynchronous
+    launches queued minutes of work in lease 2 (65,536 hmmwv envs) and looked like a hang."""
     fn()
     _sync()
-    n, t0 = 0, time.perf_counter()
-    while True:
+    t0 = time.perf_counter()
+    fn()
+    _sync()
+    one = max(time.perf_counter() - t0, 1e-6)
+    n = int(min(max_iters, max(min_iters, min_time / one)))
+    t0 = time.perf_counter()
+    for _ in range(n):
         fn()
-        n += 1
-        if n >= min_iters and time.perf_counter() - t0 >= min_time:
-            break
     _sync()
     return (time.perf_counter() - t0) / n
 
@@ -246,7 +251,57 @@ def section_ttr_uniform(quick):
     return _time_to_result("uniform")
 
 
-SECTIONS = {"train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+def section_sim_variants(quick):
+    """The fused kernel per register cap and block size (plain launches), and whether the final states
+    agree bit for bit with the default build."""
+    import numpy as np
+    import warp as wp
+
+    from vwarp.terrain import named_terrain
+    from vwarp.vehicle import Model, Simulator, vehicle_preset
+    from vwarp.vehicle.fused import REGISTER_CAPS
+
+    counts = [65536] if quick else [65536, 262144]
+    out = []
+    for preset in ("hmmwv", "v4w"):
+        ts = named_terrain("train", preset, device="cuda:0")
+        p = vehicle_preset(preset)
+        for n in counts:
+            rng = np.random.default_rng(0)
+            model = Model(p, ts, n, device="cuda:0")
+            model.set_levels(rng.integers(0, 100, n))
+            poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+            c = model.control()
+            c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
+            c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
+            ref = None
+            print(f"sim_variants {preset} {n}: model built", file=sys.stderr, flush=True)
+            for cap in REGISTER_CAPS:
+                for bd in (64, 128, 256):
+                    sim = Simulator(model, register_cap=cap, block_dim=bd)
+                    s0, s1 = model.state(), model.state()
+                    sim.reset(s0, np.arange(n), poses)
+                    for _ in range(3):  # the same 6 steps for every variant, then compare
+                        sim.step(s0, s1, c)
+                        sim.step(s1, s0, c)
+                    pos = s0.pos.numpy()
+                    print(f"sim_variants {preset} {n} cap={cap} block={bd}: 6 steps done", file=sys.stderr, flush=True)
+                    if ref is None:
+                        ref = pos
+                    same = bool(np.array_equal(pos, ref))
+
+                    def step():
+                        sim.step(s0, s1, c)
+                        sim.step(s1, s0, c)
+
+                    dt = _timeit(step) / 2
+                    out.append(dict(preset=preset, envs=n, register_cap=cap, block_dim=bd, env_steps_per_s=n / dt, identical_to_default=same))
+                    print(f"sim_variants {preset} {n} cap={cap} block={bd}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)
+            del model
+    return out
+
+
+SECTIONS = {"sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
 
 
 def main():
@@ -255,6 +310,7 @@ def main():
     ap.add_argument("--sections", default="sim,encoder,env,train,validate")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--watchdog", type=float, default=0, help="dump all stacks and exit after this many seconds (0: off)")
+    ap.add_argument("--verbose", action="store_true", help="Warp's module load/compile messages")
     args = ap.parse_args()
     if args.watchdog > 0:
         import faulthandler
@@ -263,8 +319,9 @@ def main():
     import torch
     import warp as wp
 
-    wp.config.log_level = wp.LOG_WARNING
-    wp.config.quiet = True
+    if not args.verbose:
+        wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = not args.verbose
     wp.init()
     res = dict(device=torch.cuda.get_device_name(0), warp=wp.__version__, torch=torch.__version__, date=time.strftime("%Y-%m-%d"))
     for name in args.sections.split(","):

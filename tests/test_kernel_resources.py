@@ -19,3 +19,14 @@ def test_fused_kernel_has_no_spills_on_sm90():
     stack = int(re.search(r"(\d+) bytes stack frame", rep).group(1))
     spills = int(re.search(r"(\d+) bytes spill stores", rep).group(1))
     assert stack <= 512 and spills == 0, rep
+
+
+@pytest.mark.skipif(shutil.which("ptxas") is None, reason="ptxas (CUDA toolkit) not on PATH")
+def test_register_caps_are_applied_on_sm90():
+    import re
+
+    from vwarp.vehicle.fused import REGISTER_CAPS, ptxas_report
+
+    for cap in REGISTER_CAPS[1:]:
+        regs = int(re.search(r"Used (\d+) registers", ptxas_report(90, cap)).group(1))
+        assert regs <= cap, (cap, regs)

@@ -110,6 +110,14 @@ def test_state_in_and_out_must_differ(device):
         sim.step(st, st, model.control())
 
 
+def test_bad_fused_kernel_options_are_refused(device):
+    p, ts, model, sim = _scene("v4w", 1, device)
+    with pytest.raises(ValueError, match="register_cap"):
+        Simulator(model, register_cap=100)
+    with pytest.raises(ValueError, match="block_dim"):
+        Simulator(model, block_dim=100)
+
+
 @pytest.mark.parametrize(
     "change, message",
     [(dict(mass=-1.0), "mass"), (dict(substep=0.003), "multiple"), (dict(cg_x=0.3), "between the axles"), (dict(susp_sag_fraction=1.5), "sag")],

@@ -24,8 +24,7 @@ from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load
 wp.set_module_options({"max_unroll": 1})
 
 
-@wp.kernel(enable_backward=False)
-def step_fused_kernel(
+def _step_fused(
     vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
 ):
     """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
@@ -42,17 +41,37 @@ def step_fused_kernel(
     store_vars(state_out, e, v)
 
 
+#: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (205 on sm_90)
+REGISTER_CAPS = (0, 168, 128)
 
-def ptxas_report(arch: int = 90) -> str:
+#: the fused kernel per register cap; identical code, only the CUDA register allocation differs. The
+#: capped variants live in modules of their own, so they are compiled only when used.
+FUSED_KERNELS = {
+    cap: wp.kernel(
+        _step_fused,
+        enable_backward=False,
+        name=f"step_fused_kernel_r{cap}",
+        cuda_max_registers=cap or None,
+        **({} if cap == 0 else dict(module="unique", module_options={"max_unroll": 1})),
+    )
+    for cap in REGISTER_CAPS
+}
+
+#: the default fused kernel (compiler's register choice)
+step_fused_kernel = FUSED_KERNELS[0]
+
+
+def ptxas_report(arch: int = 90, register_cap: int = 0) -> str:
     """Compile this module ahead of time to PTX for ``sm_<arch>`` and return ``ptxas -v``'s resource lines
-    for the fused kernel (registers, stack frame, spills). Needs ``ptxas`` on PATH; no GPU."""
+    for the fused kernel with ``register_cap`` (one of :data:`REGISTER_CAPS`): registers, stack frame,
+    spills. Needs ``ptxas`` on PATH; no GPU."""
     import re
     import subprocess
     import tempfile
     from pathlib import Path
 
     d = Path(tempfile.mkdtemp())
-    ptx = wp.compile_aot_module("vwarp.vehicle.fused", arch=arch, use_ptx=True, module_dir=str(d))[0]
+    ptx = wp.compile_aot_module(FUSED_KERNELS[register_cap].module, arch=arch, use_ptx=True, module_dir=str(d))[0]
     src = Path(ptx).read_bytes().replace(b"\x00", b"")
     # NVRTC may emit a newer PTX ISA than the local ptxas reads; the kernel uses nothing newer than 9.0
     src = re.sub(rb"^\.version 9\.\d+", b".version 9.0", src, flags=re.M)
@@ -61,7 +80,7 @@ def ptxas_report(arch: int = 90) -> str:
     if r.returncode != 0:
         raise RuntimeError(f"ptxas failed: {r.stderr.strip()[:500]}")
     lines = r.stderr.splitlines()
-    out = [ln.strip() for i, ln in enumerate(lines) if "step_fused" in "".join(lines[max(0, i - 2) : i + 1]) and ("stack frame" in ln or "registers" in ln)]
+    out = [ln.strip() for i, ln in enumerate(lines) if f"step_fused_kernel_r{register_cap}_" in "".join(lines[max(0, i - 2) : i + 1]) and ("stack frame" in ln or "registers" in ln)]
     return "\n".join(out)
 
 

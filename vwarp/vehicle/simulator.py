@@ -15,7 +15,7 @@ import warp as wp
 
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
-from .fused import step_fused_kernel
+from .fused import FUSED_KERNELS, REGISTER_CAPS
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
@@ -189,11 +189,21 @@ class Simulator:
         differentiable: run the substeps one kernel launch each into intermediate buffers so that a
             surrounding ``wp.Tape`` can differentiate the step (slower); otherwise all substeps of a
             control step run fused in one kernel (the fast path).
+        register_cap: CUDA only: registers per thread of the fused kernel, one of
+            :data:`vwarp.vehicle.fused.REGISTER_CAPS` (0 = the compiler's choice). Fewer registers mean
+            more resident threads but some spilling; the results are identical.
+        block_dim: CUDA threads per block of the fused kernel.
     """
 
-    def __init__(self, model: Model, differentiable: bool = False):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int = 0, block_dim: int = 256):
+        if register_cap not in REGISTER_CAPS:
+            raise ValueError(f"register_cap must be one of {REGISTER_CAPS}, got {register_cap!r}")
+        if not (isinstance(block_dim, int) and 32 <= block_dim <= 1024 and block_dim % 32 == 0):
+            raise ValueError(f"block_dim must be a multiple of 32 in [32, 1024], got {block_dim!r}")
         self.model = model
         self.differentiable = differentiable
+        self.register_cap = register_cap
+        self.block_dim = block_dim
         self._scratch: list[State] = []
 
     @property
@@ -229,10 +239,11 @@ class Simulator:
         m = self.model
         if not self.differentiable:
             wp.launch(
-                step_fused_kernel,
+                FUSED_KERNELS[self.register_cap],
                 m.num_envs,
                 inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
                 device=m.device,
+                block_dim=self.block_dim,
             )
             return
         n = m.params.num_substeps
