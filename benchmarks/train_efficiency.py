@@ -136,6 +136,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per run (passed to vwarp.train)")
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"))
     ap.add_argument("--no-nan-check", action="store_true")
+    ap.add_argument("--goal-bonus", type=float, default=None, help="passed to vwarp.train (default: its own)")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
     args = ap.parse_args(argv)
     if args.quick:
@@ -147,6 +148,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     extra = (["--max-minutes", str(args.max_minutes)] if args.max_minutes else []) + (["--encoder-precision", args.encoder_precision] if args.encoder_precision else [])
     extra += ["--no-nan-check"] if args.no_nan_check else []
+    extra += ["--goal-bonus", str(args.goal_bonus)] if args.goal_bonus is not None else []
     runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
     rows = read_curves(runs)
     with (out / "curves.csv").open("w", newline="") as f:

@@ -63,6 +63,18 @@ class TrainSettings:
     encoder_precision: str = "fp32"
     check_for_nan: bool = True
     obs_normalization: bool = True
+    goal_bonus: float | None = None  # None: the task's default (the paper's 0); the authors' code used 3000
+
+    def task(self):
+        """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
+        from .env.task import task_config
+
+        t = task_config(self.preset)
+        if self.goal_bonus is None:
+            return t
+        if not (math.isfinite(self.goal_bonus) and self.goal_bonus >= 0):
+            raise ValueError(f"goal_bonus must be a non-negative number, got {self.goal_bonus}")
+        return t.replace(reward=t.reward.__class__(**{**t.reward.to_dict(), "goal_bonus": float(self.goal_bonus)}))
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
@@ -132,6 +144,7 @@ def parse_args(argv=None):
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
+    ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; the paper's Table II: 0, the authors' code: 3000)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -191,7 +204,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     # each rank draws its own levels and episodes; the samplers' states are kept identical
     sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
     env = TerrainNavEnv(
-        settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank,
+        settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank, task=settings.task(),
         reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
     )
@@ -243,6 +256,8 @@ def main(argv=None) -> int:
         return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
+    if args.goal_bonus is not None and not (math.isfinite(args.goal_bonus) and args.goal_bonus >= 0):
+        return _fail(f"--goal-bonus must be a non-negative number, got {args.goal_bonus}")
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -309,16 +324,16 @@ def main(argv=None) -> int:
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
             encoder_precision=args.encoder_precision or "fp32",
             check_for_nan=not args.no_nan_check,
+            goal_bonus=args.goal_bonus,
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
 
     run_dir.mkdir(parents=True, exist_ok=True)
     if rank == 0 and not args.resume:
-        from .env.task import task_config
         from .vehicle import vehicle_preset
 
-        config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": task_config(settings.preset).to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
+        config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": settings.task().to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
         (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
     log_name = "rsl_rl.log" if rank == 0 else f"rsl_rl_rank{rank}.log"
     with (run_dir / log_name).open("a") as log, contextlib.redirect_stdout(log):

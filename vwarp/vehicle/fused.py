@@ -42,7 +42,7 @@ def _step_fused(
 
 
 #: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (205 on sm_90)
-REGISTER_CAPS = (0, 168, 128)
+REGISTER_CAPS = (0, 168, 128, 96)
 
 #: the fused kernel per register cap; identical code, only the CUDA register allocation differs. The
 #: capped variants live in modules of their own, so they are compiled only when used.
