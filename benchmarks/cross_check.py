@@ -1,6 +1,7 @@
 """Cross-check of vwarp's vehicle simulator against the Newton multibody reference (vwarp.newton_ref).
 
-``python benchmarks/cross_check.py [--json] [--preset v4w|hmmwv] [--device cpu] [--envs 1,16,64] [--level 30]``
+``python benchmarks/cross_check.py [--json] [--preset v4w|hmmwv] [--device cpu] [--envs 1,16,64] [--level 30]
+[--policy RUN_DIR_OR_CHECKPOINT [--trials 50] [--terrain test] [--seed 12345]] [--skip-maneuvers] [--skip-throughput]``
 
 Scripted manoeuvres run on both backends from the same start pose with the same commands (one env each):
 
@@ -19,8 +20,13 @@ the same. ``newton_hfield_overflow``: mujoco-warp met more than 50 heightfield p
 in some substep (it then drops the rest; see vwarp.newton_ref). Throughput: env-steps/s (one env-step = one 0.1 s control step) of both backends at equal
 world counts on the rugged terrain, constant commands.
 
-A sim-to-sim transfer of a trained policy (``--policy``) is not offered yet: it needs a trained policy
-and the env backend switch; the manoeuvres here are open-loop scripts.
+Sim-to-sim transfer (``--policy RUN_DIR_OR_CHECKPOINT``): the trained policy is evaluated as
+``python -m vwarp.evaluate --policy ...`` does, ``--trials`` trials (default 50) on ``--terrain``
+(default ``test``, the policy's preset at the set's evaluation level), once with the env on vwarp's
+simulator and once on the Newton model (``TerrainNavEnv(backend="newton")``), from the same start/goal
+draws (``--seed``). ``--json`` then also holds ``"transfer": {fast_successes, newton_successes, trials,
+preset, terrain, seed, outcomes: {vwarp: {...}, newton: {...}}, wall_s: {vwarp, newton}}``
+(``fast_successes``: on vwarp). Newton on the CPU is slow: 50 trials of a 20 s episode take minutes.
 """
 
 from __future__ import annotations
@@ -191,29 +197,66 @@ def throughput(p, level, counts, device, steps_newton=5, steps_vwarp=50) -> list
     return out
 
 
+def transfer(policy: str, trials: int, terrain: str, seed: int, device) -> dict:
+    """Successes of ``policy`` (run directory or checkpoint) out of ``trials`` on both backends (see the module docstring).
+
+    Raises :class:`vwarp.evaluate.EvaluateError` for bad input (no such policy, no newton, ...).
+    """
+    from collections import Counter
+
+    from vwarp.evaluate import run_evaluation
+
+    out = dict(fast_successes=None, newton_successes=None, trials=int(trials), outcomes={}, wall_s={})
+    for backend, key in (("vwarp", "fast_successes"), ("newton", "newton_successes")):
+        info = run_evaluation(policy=policy, terrain=terrain, trials=trials, seed=seed, device=device, backend=backend)
+        res = info["result"]
+        out[key] = int(res.successes)
+        out["outcomes"][backend] = dict(Counter(res.outcomes or []))
+        out["wall_s"][backend] = float(info["wall_s"])
+        out.update(preset=info["preset"], terrain=info["terrain"], seed=info["seed"], checkpoint=info["checkpoint"])
+    return out
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0],
-        epilog="--policy (sim-to-sim transfer of a trained policy) is not available yet: it needs a trained policy and the env backend switch.",
-    )
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    ap.add_argument("--preset", default="v4w", choices=["v4w", "hmmwv"])
+    ap.add_argument("--preset", default=None, choices=["v4w", "hmmwv"], help="vehicle of the manoeuvres (default: the --policy's preset, else v4w)")
     ap.add_argument("--device", default="cpu", help="Warp device (default cpu)")
     ap.add_argument("--level", type=int, default=30, help="training level of the rugged manoeuvre and the throughput runs (default 30)")
     ap.add_argument("--envs", default="1,16,64", help="world counts of the throughput runs (default 1,16,64)")
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--skip-maneuvers", action="store_true", help="no scripted manoeuvres (e.g. only the policy transfer)")
+    ap.add_argument("--policy", default=None, metavar="RUN_DIR_OR_CHECKPOINT", help="sim-to-sim transfer: evaluate this trained policy on both backends")
+    ap.add_argument("--trials", type=int, default=50, help="trials per backend of the policy transfer (default 50)")
+    ap.add_argument("--terrain", default="test", help="terrain of the policy transfer, as python -m vwarp.evaluate --terrain (default test)")
+    ap.add_argument("--seed", type=int, default=None, help="start/goal seed of the policy transfer (default: vwarp.evaluate's, 12345)")
     args = ap.parse_args(argv)
+    if args.trials < 1:
+        ap.error(f"--trials must be a positive integer, got {args.trials}")
     wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
     import warnings
 
     warnings.filterwarnings("ignore")
+    tr = None
+    if args.policy is not None:
+        from vwarp.evaluate import DEFAULT_SEED, EvaluateError
+
+        try:
+            tr = transfer(args.policy, args.trials, args.terrain, DEFAULT_SEED if args.seed is None else args.seed, args.device)
+        except EvaluateError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    args.preset = args.preset or (tr["preset"] if tr is not None else "v4w")
     p = vehicle_preset(args.preset)
-    res = [compare(*m[:1], p, *m[1:], args.device) for m in maneuvers(p, args.level, args.device)]
+    res = [] if args.skip_maneuvers else [compare(*m[:1], p, *m[1:], args.device) for m in maneuvers(p, args.level, args.device)]
     thr = [] if args.skip_throughput else throughput(p, args.level, [int(x) for x in args.envs.split(",")], args.device)
     if args.json:
-        print(json.dumps(dict(preset=args.preset, device=args.device, maneuvers=res, throughput=thr), indent=2))
+        out = dict(preset=args.preset, device=args.device, maneuvers=res, throughput=thr)
+        if tr is not None:
+            out["transfer"] = tr
+        print(json.dumps(out, indent=2))
         return 0
     print(f"vwarp vs Newton (SolverMuJoCo) cross-check, preset {args.preset}, device {args.device}")
     print(f"{'manoeuvre':<18}{'final err m':>12}{'path m':>9}{'err/path':>9}{'max droll':>11}{'max dpitch':>11}{'dyaw end':>10}")
@@ -229,6 +272,10 @@ def main(argv=None) -> int:
         print("throughput (env-steps/s, one env-step = 0.1 s):")
         for t in thr:
             print(f"  {t['backend']:<7} {t['envs']:>5} envs  {t['env_steps_per_s']:>12.1f}")
+    if tr is not None:
+        print(f"sim-to-sim transfer of {tr['checkpoint']} ({tr['preset']} on {tr['terrain']}, seed {tr['seed']}):")
+        print(f"  vwarp  {tr['fast_successes']:>3}/{tr['trials']}  {tr['outcomes']['vwarp']}  ({tr['wall_s']['vwarp']:.1f} s)")
+        print(f"  newton {tr['newton_successes']:>3}/{tr['trials']}  {tr['outcomes']['newton']}  ({tr['wall_s']['newton']:.1f} s)")
     return 0
 
 

@@ -124,3 +124,176 @@ def test_backends_agree_on_speed_and_turn_radius(newton_run, device):
     R = P.wheelbase / math.tan(TURN_STEER)
     assert abs(ra - R) / R < 0.10
     assert check_turn_radius(P, device).passed
+
+
+# ------------------------------------------------------------------ the env's newton backend (TerrainNavEnv(backend="newton"))
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+from vwarp.env.nav_env import BACKENDS, TerrainNavEnv  # noqa: E402
+from vwarp.env.task import task_config  # noqa: E402
+from vwarp.evaluate import EvaluateError, parse_args, run_evaluation  # noqa: E402
+from vwarp.newton_ref.backend import NewtonSimulator  # noqa: E402
+from vwarp.terrain import TerrainSet  # noqa: E402
+from vwarp.vehicle import Model  # noqa: E402
+
+ENV_STEPS = 12  # control steps of the scripted drive through the env
+ENV_SPEEDS = (0.6, 0.3)  # speed actions of the two envs (x max_speed = 1 m/s for the v4w)
+# straight course on flat ground: start (-1.2, 0, yaw 0), goal (1.2, 0)
+COURSE = task_config("v4w", start_heading_noise=0.0, course_half_width=0.0)
+
+
+def _flat_course_terrain():
+    m = flat(3.2, 1.4, 33, 15)
+    return TerrainSet.from_maps(m, m, num_levels=2, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def newton_env_run():
+    """A two-env TerrainNavEnv on Newton drives straight at two speeds; per step: host positions, rewards, observations."""
+    env = TerrainNavEnv(2, "v4w", terrain=_flat_course_terrain(), device="cpu", task=COURSE, fixed_level=1, backend="newton", reward_scale=0.01)
+    out = dict(env=env, obs0=env.get_observations().to_dict(), pos=[wp.to_torch(env.state.pos).clone()], reward=[], obs=[], dist=[], rpy=[], speed=[])
+    actions = torch.tensor([[0.0, s] for s in ENV_SPEEDS])
+    for _ in range(ENV_STEPS):
+        obs, r, done, _ = env.step(actions)
+        assert not bool(done.any())
+        out["pos"].append(wp.to_torch(env.state.pos).clone())
+        out["reward"].append(r.clone())
+        out["obs"].append(obs["policy"].clone())
+        out["dist"].append(env.dist.clone())
+        out["rpy"].append(env.rpy.clone())
+        out["speed"].append(env.speed_obs.clone())
+    for k in ("pos", "reward", "obs", "dist", "rpy", "speed"):
+        out[k] = torch.stack(out[k]).numpy()
+    return out
+
+
+def test_newton_env_observations_finite_and_shaped_as_vwarp(newton_env_run):
+    ref = TerrainNavEnv(2, "v4w", terrain=_flat_course_terrain(), device="cpu", task=COURSE, fixed_level=1, reward_scale=0.01)
+    a, b = ref.get_observations().to_dict(), newton_env_run["obs0"]
+    assert set(a) == set(b) == {"policy", "patch"}
+    for k in a:
+        assert tuple(a[k].shape) == tuple(b[k].shape), k
+        assert torch.isfinite(b[k]).all(), k
+    assert np.isfinite(newton_env_run["obs"]).all() and np.isfinite(newton_env_run["reward"]).all()
+    env = newton_env_run["env"]
+    assert env.backend == "newton" and isinstance(env.sim, NewtonSimulator)
+    # both backends place the car at the same start (x, y, yaw), CG at about the ride height
+    np.testing.assert_allclose(newton_env_run["pos"][0][:, :2], wp.to_torch(ref.state.pos)[:, :2].numpy(), atol=1e-5)
+    assert np.abs(newton_env_run["pos"][0][:, 2] - P.cg_height).max() < 0.015
+
+
+def test_newton_env_state_matches_newton_model(newton_env_run):
+    """The vwarp State the task kernels read is Newton's chassis state (pose, CG velocity, suspension, wheels, steering)."""
+    env = newton_env_run["env"]
+    ns = env.sim.newton
+    s = env.state.numpy()
+    np.testing.assert_allclose(s["pos"], ns.position(), atol=1e-6)
+    np.testing.assert_allclose(s["rot"], ns.quaternion(), atol=1e-6)
+    body_v = np.array([_rotate_inv(q, v) for q, v in zip(s["rot"], s["vel"])])
+    np.testing.assert_allclose(body_v, ns.body_velocity(), atol=1e-5)
+    np.testing.assert_allclose(s["omega"], ns.angular_velocity(), atol=1e-6)
+    np.testing.assert_allclose(s["susp"], ns.suspension(), atol=1e-6)
+    np.testing.assert_allclose(s["spin"], ns.wheel_speed().mean(axis=1), atol=1e-4)
+    assert np.all(s["spin"] > 0)  # rolling forward
+    assert np.all(s["load"] == 0) and np.all(s["integ"] == 0)
+
+
+def _rotate_inv(q, v):
+    x, y, z, w = q
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return R.T @ v
+
+
+def test_newton_env_straight_drive_speed_and_progress_reward(newton_env_run):
+    env = newton_env_run["env"]
+    pos, dist = newton_env_run["pos"], newton_env_run["dist"]
+    goals = env.goals.numpy()
+    dt = P.control_dt
+    for e, a in enumerate(ENV_SPEEDS):
+        v_cmd = a * P.max_speed
+        # towards the goal at about the commanded speed (mean over the last half of the drive)
+        k0 = ENV_STEPS // 2
+        v = (pos[-1, e, 0] - pos[k0, e, 0]) / ((ENV_STEPS - k0) * dt)
+        assert abs(v - v_cmd) / v_cmd < 0.12, (e, v, v_cmd)
+        d = np.linalg.norm(goals[e] - pos[:, e, :2], axis=1)
+        assert np.all(np.diff(d[k0:]) < -0.5 * v_cmd * dt)  # the goal distance falls every step
+        assert abs(pos[-1, e, 1]) < 0.02 * (pos[-1, e, 0] - pos[0, e, 0])
+        np.testing.assert_allclose(newton_env_run["speed"][-1, e], v_cmd / P.max_speed, rtol=0.12)
+        # the env's distance is the measured one, and the reward is the paper's closed form of it
+        np.testing.assert_allclose(dist[:, e], d[1:], atol=1e-5)
+        rw = COURSE.reward
+        assert np.abs(newton_env_run["rpy"][:, e, :2]).max() < rw.rollover_threshold  # no rollover term on flat ground
+        dd = d[:-1] - d[1:]
+        expected = 0.01 * (rw.progress_weight * dd - rw.stuck_penalty * (dd < rw.stuck_distance))
+        np.testing.assert_allclose(newton_env_run["reward"][:, e], expected, atol=1e-4)
+    # the progress term: summed rewards = scale * w1 * distance covered (no stuck steps once rolling)
+    assert np.all(newton_env_run["reward"][2:] > 0)
+
+
+def test_newton_backend_masked_reset_places_only_masked_envs(newton_env_run):
+    env = newton_env_run["env"]
+    before = env.state.numpy()
+    mask = wp.array([False, True], dtype=wp.bool, device="cpu")
+    poses = wp.array(np.array([[0.0, 0.0, 0.0], [0.5, 0.1, 0.3]], dtype=np.float32), dtype=wp.vec3, device="cpu")
+    env.sim.reset_masked(env.state, mask, poses)
+    after = env.state.numpy()
+    np.testing.assert_array_equal(after["pos"][0], before["pos"][0])
+    np.testing.assert_allclose(after["pos"][1][:2], [0.5, 0.1], atol=1e-6)
+    assert np.linalg.norm(after["vel"][1]) < 1e-6 and after["spin"][1] == 0.0
+    np.testing.assert_allclose(env.sim.newton.rpy()[1, 2], 0.3, atol=1e-5)
+    # a reset on another level than the one Newton was built on is refused
+    env.model.level_weight.assign(np.array([1.0, 0.0], dtype=np.float32))
+    with pytest.raises(ValueError, match="level"):
+        env.sim.reset_masked(env.state, mask, poses)
+    env.model.level_weight.assign(np.ones(2, dtype=np.float32))
+
+
+def test_backend_switch_refuses_bad_input(monkeypatch):
+    ts = _flat_course_terrain()
+    assert BACKENDS == ("vwarp", "newton")
+    with pytest.raises(ValueError, match="unknown backend 'bullet'"):
+        TerrainNavEnv(1, "v4w", terrain=ts, encoder=False, fixed_level=1, backend="bullet")
+    with pytest.raises(ValueError, match="fixed_level"):
+        TerrainNavEnv(1, "v4w", terrain=ts, encoder=False, backend="newton")
+    with pytest.raises(ValueError, match="backend_options"):
+        TerrainNavEnv(1, "v4w", terrain=ts, encoder=False, fixed_level=1, backend_options={"solver": "xpbd"})
+    with pytest.raises(ValueError, match="not differentiable"):
+        NewtonSimulator(Model(P, ts, 1), level=1, differentiable=True)
+    with pytest.raises(ValueError, match="not differentiable"):
+        NewtonSimulator(Model(P, ts, 1, requires_grad=True), level=1)
+    with pytest.raises(ValueError, match="taken from the vwarp model"):
+        NewtonSimulator(Model(P, ts, 1), level=1, num_envs=3)
+    with pytest.raises(EvaluateError, match="unknown backend"):
+        run_evaluation(planner="op", preset="v4w", trials=1, device="cpu", backend="bullet")
+    with pytest.raises(SystemExit):
+        parse_args(["--planner", "op", "--backend", "bullet"])
+    assert parse_args(["--planner", "op", "--backend", "newton"]).backend == "newton"
+    # without newton installed: a clear ImportError, not a NameError deep inside
+    monkeypatch.setitem(sys.modules, "newton", None)
+    with pytest.raises(ImportError, match="newton"):
+        TerrainNavEnv(1, "v4w", terrain=ts, encoder=False, fixed_level=1, backend="newton")
+
+
+def test_vwarp_backend_does_not_import_newton():
+    code = (
+        "import sys, warp as wp; wp.config.quiet = True\n"
+        "from vwarp.env.nav_env import TerrainNavEnv\n"
+        "from vwarp.terrain import TerrainSet, flat\n"
+        "m = flat(3.2, 1.4, 33, 15)\n"
+        "env = TerrainNavEnv(1, 'v4w', terrain=TerrainSet.from_maps(m, m, num_levels=2, device='cpu'), encoder=False, fixed_level=1)\n"
+        "env.step(__import__('torch').zeros(1, 2))\n"
+        "bad = [k for k in sys.modules if k.split('.')[0] in ('newton', 'mujoco_warp') or k.startswith('vwarp.newton_ref')]\n"
+        "assert env.backend == 'vwarp' and not bad, bad\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]

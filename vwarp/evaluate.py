@@ -7,6 +7,7 @@ Examples::
     python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --json vs.json --save-rollouts vs.npz
     python -m vwarp.evaluate --planner np --terrain train:40 --preset v4w
     python -m vwarp.evaluate --planner wmvct --terrain mymap.png --extent 31.5,31.5 --z-range 0,7
+    python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --backend newton --trials 10 --device cpu
 
 ``--terrain``: ``test`` (the named test set at its evaluation level, as the paper), ``test:<level>``,
 ``train`` / ``train:<level>`` (default level: the set's ``eval_level``), or an elevation-map file
@@ -21,6 +22,12 @@ Table I row: successes/trials, traversal time of the successful trials (mean +- 
 ``method, trials, successes, time_mean, time_std, roll_mean, roll_var, pitch_mean, pitch_var``, NaN as
 null, plus ``outcomes`` and the set-up); ``--save-rollouts`` writes the trajectories
 in the viewer's format (:mod:`vwarp.rollout`; ``python -m vwarp.view --rollout PATH`` plays it).
+
+``--backend newton`` runs the trials on the Newton multibody reference of the same vehicle
+(:mod:`vwarp.newton_ref`; needs newton and mujoco-warp) instead of vwarp's simulator: the same env,
+observations, reward and start/goal draws (sim-to-sim transfer). It is slow: 50 hmmwv trials of a trained
+policy on the test terrain took 141 s on a shared 2-core CPU (about 0.7 s per 0.1 s control step of all 50;
+vwarp: 6 s).
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from dataclasses import fields
 from pathlib import Path
 
 PRESETS = ("hmmwv", "v4w")
+BACKENDS = ("vwarp", "newton")  # as vwarp.env.nav_env.BACKENDS (not imported here: that pulls in torch and warp)
 DEFAULT_SEED = 12345
 
 
@@ -219,12 +227,14 @@ def run_evaluation(
     save_rollouts=None,
     planner_options: dict | None = None,
     method: str | None = None,
+    backend: str = "vwarp",
 ) -> dict:
     """Evaluate one planner (by name) or one policy (run directory or checkpoint); the Python side of the CLI.
 
     Returns a dict: ``result`` (:class:`~vwarp.eval.trials.TrialResult`), ``preset``, ``terrain``
-    (resolved spec), ``level``, ``seed``, ``device``, ``wall_s``, and ``planner`` (the planner object) or
-    ``checkpoint``. Raises :class:`EvaluateError` for bad input.
+    (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, and ``planner`` (the planner
+    object) or ``checkpoint``. ``backend``: ``"vwarp"`` or ``"newton"`` (the vehicle physics of the env, see
+    :class:`~vwarp.env.nav_env.TerrainNavEnv`). Raises :class:`EvaluateError` for bad input.
     """
     if (planner is None) == (policy is None):
         raise EvaluateError("give exactly one of --policy and --planner")
@@ -232,6 +242,8 @@ def run_evaluation(
         raise EvaluateError(f"--trials must be a positive integer, got {trials}")
     if preset is not None and preset not in PRESETS:
         raise EvaluateError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if backend not in BACKENDS:
+        raise EvaluateError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     import warp as wp
 
     wp.config.quiet = True
@@ -292,7 +304,10 @@ def run_evaluation(
     from .env.task import task_config
 
     check_task_fits(task_config(preset), terrain_set)
-    env = TerrainNavEnv(int(trials), preset=preset, terrain=terrain_set, device=dev, encoder=encoder, fixed_level=level, seed=int(seed))
+    try:
+        env = TerrainNavEnv(int(trials), preset=preset, terrain=terrain_set, device=dev, encoder=encoder, fixed_level=level, seed=int(seed), backend=backend)
+    except ImportError as e:
+        raise EvaluateError(str(e)) from None
     if planner is not None:
         act = info["planner"]
         try:
@@ -311,7 +326,7 @@ def run_evaluation(
     wall = time.time() - t0
     if rec is not None:
         info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
-    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, wall_s=wall)
+    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall)
     return info
 
 
@@ -319,7 +334,7 @@ def result_json(info: dict) -> dict:
     """The ``--json`` content: the Table I numbers (NaN as null) plus the set-up."""
     d = info["result"].to_dict()
     d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-    d.update(preset=info["preset"], terrain=info["terrain"], level=info["level"], seed=info["seed"], device=info["device"])
+    d.update(preset=info["preset"], terrain=info["terrain"], level=info["level"], seed=info["seed"], device=info["device"], backend=info.get("backend", "vwarp"))
     if "planner" in info:
         d["planner_options"] = info["planner"].options()
     if "checkpoint" in info:
@@ -344,6 +359,7 @@ def parse_args(argv=None):
     ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories (.npz)")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (1 is fastest for small batches on a busy CPU)")
     ap.add_argument("--method", default=None, help="name of the row (default: the planner's name, or 'policy (<sampler>)')")
+    ap.add_argument("--backend", default="vwarp", choices=BACKENDS, help="vehicle physics: vwarp's simulator or the Newton multibody reference (needs newton, mujoco-warp)")
     return ap.parse_args(argv)
 
 
@@ -365,13 +381,14 @@ def main(argv=None) -> int:
         info = run_evaluation(
             planner=args.planner, policy=args.policy, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device,
             preset=args.preset, extent=extent, z_range=z_range, save_rollouts=args.save_rollouts,
-            planner_options=parse_planner_options(args.planner_opt), method=args.method,
+            planner_options=parse_planner_options(args.planner_opt), method=args.method, backend=args.backend,
         )
     except (EvaluateError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     res = info["result"]
-    print(f"{info['preset']} on {info['terrain']}, {res.trials} trials, seed {info['seed']}, {info['device']} ({info['wall_s']:.1f} s)")
+    on = "" if info["backend"] == "vwarp" else f", {info['backend']} backend"
+    print(f"{info['preset']} on {info['terrain']}, {res.trials} trials, seed {info['seed']}, {info['device']}{on} ({info['wall_s']:.1f} s)")
     print(TABLE_HEADER)
     print(res.row())
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common()))

@@ -42,6 +42,18 @@ def _torch_device(device: wp.context.Device) -> torch.device:
     return torch.device(wp.device_to_torch(device))
 
 
+BACKENDS = ("vwarp", "newton")
+
+
+def _make_simulator(backend: str, model: Model, level: int | None, options: dict | None):
+    """The vehicle simulator of ``backend`` (see :data:`BACKENDS`); newton is imported only for ``"newton"``."""
+    if backend == "newton":
+        from ..newton_ref.backend import NewtonSimulator
+
+        return NewtonSimulator(model, level=level, **(options or {}))
+    return Simulator(model)
+
+
 class TerrainNavEnv(_VecEnvBase):
     """Batched navigation on vertically challenging terrain (rsl-rl ``VecEnv``).
 
@@ -69,6 +81,11 @@ class TerrainNavEnv(_VecEnvBase):
             the paper's policy never reads.
         encoder_precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; latents differ by ~1e-2, see
             ``benchmarks/gpu_lease.py``'s encoder section for the measured error).
+        backend: vehicle physics, ``"vwarp"`` (default; :class:`~vwarp.vehicle.Simulator`) or ``"newton"``
+            (the Newton multibody reference, :class:`vwarp.newton_ref.backend.NewtonSimulator`; needs
+            ``fixed_level``, newton and mujoco-warp; slow: tens of env-steps/s on a CPU core). Observations,
+            rewards and termination are computed by the same kernels from the same :class:`~vwarp.vehicle.State`.
+        backend_options: keyword arguments of the newton backend (``solver``, ``hfield_cell``, ...).
     """
 
     num_actions = 2
@@ -92,9 +109,16 @@ class TerrainNavEnv(_VecEnvBase):
         record_draws: bool = True,
         patch_obs: bool = True,
         encoder_precision: str = "fp32",
+        backend: str = "vwarp",
+        backend_options: dict | None = None,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        if backend_options and backend != "newton":
+            raise ValueError(f"backend_options are options of the newton backend, not of {backend!r}")
+        self.backend = backend
         self.num_envs = int(num_envs)
         self.preset = preset
         self.params = vehicle_preset(preset, **(vehicle_overrides or {}))
@@ -129,7 +153,7 @@ class TerrainNavEnv(_VecEnvBase):
 
         n, dev = self.num_envs, self.wp_device
         self.model = Model(p, self.terrain, n, device=dev)
-        self.sim = Simulator(self.model)
+        self.sim = _make_simulator(backend, self.model, fixed_level, backend_options)
         self.state, self._next = self.model.state(), self.model.state()
         self.control = self.model.control()
         self.tc = T.task_const(self.task, p.max_speed, p.max_steer, p.control_dt, self.terrain.size_x, self.terrain.size_y)

@@ -13,6 +13,23 @@ API (close to :class:`vwarp.vehicle.Simulator`, host arrays)::
     sim.rpy(), sim.body_velocity()       # Z-Y-X roll/pitch/yaw; CG velocity in the chassis frame
     sim.angular_velocity(), sim.suspension(), sim.wheel_speed(), sim.steer_angle(), sim.overflow_flags()
 
+The same model behind vwarp's :class:`~vwarp.vehicle.Simulator` interface (:mod:`vwarp.newton_ref.backend`),
+so that the navigation env, its observations, rewards and termination, the planners and the evaluation run
+on it unchanged::
+
+    env = TerrainNavEnv(num_envs, preset, terrain=..., fixed_level=L, backend="newton",
+                        backend_options=dict(solver="mujoco"))     # env.sim is a NewtonSimulator
+    python -m vwarp.evaluate --policy RUN_DIR --backend newton      # or --planner op|np|wmvct|mppi
+    python benchmarks/cross_check.py --policy RUN_DIR --trials 50   # sim-to-sim transfer, both backends
+
+``NewtonSimulator(model, level, solver="mujoco", **NewtonVehicleSim kwargs)``: ``step(state_in,
+state_out, control)`` runs one Newton control step with ``control.speed`` (m/s) / ``control.steer``
+(rad) and a Warp kernel copies each world's chassis state into the vwarp ``State`` (``pos`` m, ``rot``
+xyzw, ``vel`` m/s of the CG, ``omega`` rad/s, ``susp`` m, ``spin`` rad/s, ``steer`` rad; no host round
+trip); ``reset`` / ``reset_masked`` re-place the Newton joints on the host. One terrain level for all
+envs, fixed at construction (no curriculum); not differentiable; the model's domain-randomisation scales
+are not applied. The vwarp backend never imports newton.
+
 The model (:func:`build_vehicle`, one Newton world per env via ``ModelBuilder.replicate``):
 
 * chassis: a link on a free joint; a box ``body_length x body_width x body_height`` (its underside at
@@ -94,6 +111,7 @@ Coulomb friction), the motor's torque-speed curve, the separate brake torque and
 velocity drives hold the wheels at a zero command), and the per-env domain-randomisation scales.
 """
 
+from .backend import NewtonSimulator
 from .vehicle import (
     SOLVERS,
     NewtonVehicleGeometry,
@@ -107,6 +125,7 @@ from .vehicle import (
 
 __all__ = [
     "SOLVERS",
+    "NewtonSimulator",
     "NewtonVehicleGeometry",
     "NewtonVehicleSim",
     "build_vehicle",
