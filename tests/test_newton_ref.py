@@ -1,5 +1,7 @@
 """The Newton multibody reference (vwarp.newton_ref) on the CPU: heightfield convention, settling,
-straight driving, and agreement with vwarp's own simulator on flat ground (speed and turn radius).
+straight driving, and agreement with vwarp's own simulator on flat ground (speed and turn radius);
+the env's newton backend (TerrainNavEnv(backend="newton")): observations, state copy, a scripted
+straight drive with its progress reward, masked resets, and the refusal of bad backend input.
 
 Newton on the CPU is slow (about 10 ms per vehicle per 0.1 s control step), so the scenarios are
 short and share one two-world Newton model; skipped when newton or mujoco-warp is not installed.
