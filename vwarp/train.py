@@ -458,7 +458,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal
     policy = runner.get_inference_policy(device=str(env.device))
-    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level)
+    # 50 trials at least (the paper's count): with 20, a 55 % and a 60 % controller are indistinguishable
+    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=max(50, settings.eval_trials))
     res_easy = easy(policy_actor(policy), "policy")
     res_easy_op = easy(straight_to_goal, "straight-to-goal")
     res_test_op = evaluator(straight_to_goal, "straight-to-goal")
@@ -482,9 +483,11 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     if last:
         print(last.row())
     print(res_test_op.row())
-    print(f"Easy training level {settings.easy_level}:")
+    print(f"Easy training level {settings.easy_level} ({res_easy.trials} trials):")
     print(res_easy.row())
     print(res_easy_op.row())
+    verdict = "beats" if res_easy.successes > res_easy_op.successes else ("ties with" if res_easy.successes == res_easy_op.successes else "does not beat")
+    print(f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials})")
     print()
     print(f"run directory : {run_dir}")
     print(f"  config      : {run_dir / 'config.json'}")

@@ -6,7 +6,7 @@ ray with its 4-segment march) gives one straight-line body so large that on sm_9
 registers *and a 6,544-byte stack frame per thread* (832 B of spills; ptxas 13.0). Without unrolling
 it needs 205 registers, a 176-byte stack frame and no spills (the same ptxas). The loops compute the
 same thing either way (the CPU results are bit-identical; the CPU speed is unchanged within noise).
-The differentiable :data:`vwarp.vehicle.kernels.substep_kernel` keeps Warp's default (its adjoint
+The differentiable :data:`vwarp.vehicle.differentiable.substep_kernel` keeps Warp's default (its adjoint
 relies on the unrolled loops).
 
 Inspect the register and stack use without a GPU (needs ``ptxas`` of a CUDA toolkit on PATH)::

@@ -5,8 +5,10 @@ The physics of one substep is written once (:func:`substep`) and called from
 * :data:`vwarp.vehicle.fused.step_fused_kernel` — all substeps of a control step for one vehicle per
   thread, state in registers (the fast forward path, no adjoint; its own module, compiled without loop
   unrolling), and
-* :data:`substep_kernel` — one substep from one state buffer into another (the differentiable path
-  for ``wp.Tape``; nothing is overwritten in place).
+* :data:`vwarp.vehicle.differentiable.substep_kernel` — one substep from one state buffer into another
+  (the differentiable path for ``wp.Tape``; nothing is overwritten in place). Its own module: the
+  adjoint of the unrolled substep takes NVRTC minutes to build for CUDA, so the forward-only kernels
+  here (reset, monitor) must not wait for it.
 
 Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
@@ -467,19 +469,6 @@ def store_vars(a: StateArrays, e: int, v: VehicleVars):
     a.steer[e] = v.steer
     a.integ[e] = v.integ
     a.load[e] = v.load
-
-
-@wp.kernel
-def substep_kernel(
-    vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
-):
-    """One substep from ``state_in`` into ``state_out`` (differentiable)."""
-    e = wp.tid()
-    v = load_vars(state_in, e)
-    v = substep(
-        vc, t, model.level_weight[e], model.mass_scale[e], model.friction_scale[e], model.motor_scale[e], v, control.speed[e], control.steer[e]
-    )
-    store_vars(state_out, e, v)
 
 
 @wp.func

@@ -15,6 +15,7 @@ import warp as wp
 
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
+from .differentiable import substep_kernel
 from .fused import FUSED_KERNELS, REGISTER_CAPS
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
@@ -252,7 +253,7 @@ class Simulator:
         for k in range(n):
             nxt = state_out if k == n - 1 else State(m.num_envs, m.device, m.requires_grad)
             wp.launch(
-                K.substep_kernel,
+                substep_kernel,
                 m.num_envs,
                 inputs=[m.const, m.terrain.data, m.arrays, control.arrays, prev.arrays, nxt.arrays],
                 device=m.device,
