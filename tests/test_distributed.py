@@ -20,7 +20,7 @@ def test_two_ranks_stay_identical(tmp_path):
     cmd = [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
         "-m", "vwarp.train", "--distributed", "--preset", "v4w", "--sampler", "vs", "--num-envs", "12", "--steps-per-env", "32",
-        "--iterations", "2", "--eval-every", "2", "--eval-trials", "4", "--device", "cpu", "--run-dir", str(run), "--quiet",
+        "--iterations", "2", "--eval-every", "2", "--eval-trials", "4", "--easy-trials", "4", "--device", "cpu", "--run-dir", str(run), "--quiet",
     ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)

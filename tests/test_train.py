@@ -13,7 +13,7 @@ from vwarp import train
 from vwarp.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from vwarp.learn.policy import PaperNet
 
-TINY = ["--preset", "v4w", "--num-envs", "16", "--steps-per-env", "32", "--eval-every", "3", "--eval-trials", "4", "--device", "cpu", "--quiet"]
+TINY = ["--preset", "v4w", "--num-envs", "16", "--steps-per-env", "32", "--eval-every", "3", "--eval-trials", "4", "--easy-trials", "4", "--device", "cpu", "--quiet"]
 
 
 def test_paper_network_shapes_and_trainable_mapper():
@@ -54,8 +54,20 @@ def test_run_directory_contents(vs_run):
     summary = json.loads((vs_run / "summary.json").read_text())
     assert summary["iterations"] == 3 and summary["env_steps"] == 3 * 16 * 32
     assert summary["test"]["policy"]["trials"] == 4
+    assert summary["easy"]["policy"]["trials"] == 4 and summary["easy"]["straight_to_goal"]["trials"] == 4
+    # the training reward carries the goal bonus of the authors' code by default
+    assert cfg["settings"]["goal_bonus"] == 3000.0 and cfg["task"]["reward"]["goal_bonus"] == 3000.0
     rows = _rows(vs_run)
     assert [int(r["iteration"]) for r in rows] == [3]
+
+
+def test_goal_bonus_setting_reaches_the_task():
+    assert train.TrainSettings(preset="v4w", goal_bonus=0.0).task().reward.goal_bonus == 0.0
+    assert train.TrainSettings(preset="v4w", goal_bonus=None).task().reward.goal_bonus == 0.0  # the task's own (paper) value
+    t = train.TrainSettings(preset="hmmwv", goal_bonus=250.0).task()
+    assert t.reward.goal_bonus == 250.0 and t.reward.progress_weight == 50.0
+    with pytest.raises(ValueError, match="goal_bonus"):
+        train.TrainSettings(goal_bonus=-1.0).task()
 
 
 def test_vertiselector_moves_q_away_from_uniform(vs_run):

@@ -47,6 +47,7 @@ class TrainSettings:
     eval_every: int = 10
     eval_trials: int = 50
     easy_level: int = 30
+    easy_trials: int = 50
     learning_rate: float = 5e-4
     entropy_coef: float = 0.005
     num_learning_epochs: int = 5
@@ -63,7 +64,11 @@ class TrainSettings:
     encoder_precision: str = "fp32"
     check_for_nan: bool = True
     obs_normalization: bool = True
-    goal_bonus: float | None = None  # None: the task's default (the paper's 0); the authors' code used 3000
+    # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
+    # produced the paper's numbers, pays 3000. Without it success is worth no more than the progress
+    # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
+    # "Learning on the CPU: the goal bonus"). None: the task's own value (0).
+    goal_bonus: float | None = 3000.0
 
     def task(self):
         """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
@@ -142,9 +147,10 @@ def parse_args(argv=None):
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
+    ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
-    ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; the paper's Table II: 0, the authors' code: 3000)")
+    ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -258,7 +264,7 @@ def main(argv=None) -> int:
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
     if args.goal_bonus is not None and not (math.isfinite(args.goal_bonus) and args.goal_bonus >= 0):
         return _fail(f"--goal-bonus must be a non-negative number, got {args.goal_bonus}")
-    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials"):
+    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
@@ -304,7 +310,8 @@ def main(argv=None) -> int:
 
     if args.resume:
         saved = json.loads((run_dir / "config.json").read_text())
-        settings = TrainSettings(**saved["settings"])
+        # runs from before the goal-bonus setting trained with the task's own reward: keep it
+        settings = TrainSettings(**{"goal_bonus": None, **saved["settings"]})
         for name, flag in (("sampler", args.sampler), ("preset", args.preset)):
             if flag != getattr(settings, name) and flag != {"sampler": "vs", "preset": "hmmwv"}[name]:
                 return _fail(f"--{name} {flag} differs from the run's {getattr(settings, name)}")
@@ -322,9 +329,10 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
+            easy_trials=args.easy_trials or 50,
             encoder_precision=args.encoder_precision or "fp32",
             check_for_nan=not args.no_nan_check,
-            goal_bonus=args.goal_bonus,
+            goal_bonus=3000.0 if args.goal_bonus is None else args.goal_bonus,
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
@@ -458,8 +466,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal
     policy = runner.get_inference_policy(device=str(env.device))
-    # 50 trials at least (the paper's count): with 20, a 55 % and a 60 % controller are indistinguishable
-    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=max(50, settings.eval_trials))
+    # 50 trials by default (the paper's count): with 20, a 55 % and a 60 % controller are indistinguishable
+    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=settings.easy_trials)
     res_easy = easy(policy_actor(policy), "policy")
     res_easy_op = easy(straight_to_goal, "straight-to-goal")
     res_test_op = evaluator(straight_to_goal, "straight-to-goal")
