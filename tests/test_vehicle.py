@@ -153,3 +153,26 @@ def test_mass_scale_changes_the_sag(device):
     d = p.derived()
     spring = s0.susp.numpy() + d["susp_preload"]
     np.testing.assert_allclose(spring[1] / spring[0], 1.5, rtol=0.02)
+
+
+@pytest.mark.parametrize("preset", ["v4w", "hmmwv"])
+def test_reset_starts_a_heavier_car_in_equilibrium(preset, device):
+    """With mass_scale 1.6 the reset compresses the springs for the scaled weight: standing still for
+    0.5 s changes the suspension by < 15 % of the nominal static compression (the nominal car itself
+    drifts ~4 % from the front/rear load split; before the fix the heavy car drifted ~90 %)."""
+    p = vehicle_preset(preset)
+    L = 12.0 if preset == "hmmwv" else 3.0
+    ts = TerrainSet.from_maps(flat(L, L, 41, 41), flat(L, L, 41, 41), 2, device=device)
+    model = Model(p, ts, 2, device=device)
+    model.mass_scale.assign(np.array([1.0, 1.6], dtype=np.float32))
+    sim = Simulator(model)
+    s0, s1 = model.state(), model.state()
+    sim.reset(s0, [0, 1], np.zeros((2, 3)))
+    start = s0.susp.numpy().copy()
+    for _ in range(5):
+        sim.step(s0, s1, model.control())
+        s0, s1 = s1, s0
+    end = s0.susp.numpy()
+    static = p.derived()["static_compression"]
+    assert np.all(np.abs(end - start) < 0.15 * np.asarray(static)), (start, end, static)
+    assert start[1].mean() > start[0].mean() * 1.3  # and it does start lower

@@ -472,8 +472,11 @@ def store_vars(a: StateArrays, e: int, v: VehicleVars):
 
 
 @wp.func
-def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, pose: wp.vec3, drop: float):
+def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, mass_scale: float, pose: wp.vec3, drop: float):
     """A vehicle at rest at ``pose = (x, y, yaw)`` on level weight ``w``, ``drop`` m above the ground.
+
+    ``mass_scale`` is the env's mass multiplier: the static suspension compression is that of the
+    scaled weight (a heavier car starts lower, in equilibrium).
 
     Roll and pitch follow the plane through the ground heights under the four wheels; the CG sits above
     (x, y) at the ride height along that plane's normal, raised so that no wheel starts below ground, and
@@ -493,7 +496,7 @@ def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, pose: wp.vec3, dro
     cos_tilt = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))[2]
     comp = wp.vec4(0.0, 0.0, 0.0, 0.0)
     for i in range(4):
-        f_rest = vc.susp_k[i] * (vc.rest_compression + vc.susp_preload[i])
+        f_rest = vc.susp_k[i] * (vc.rest_compression + vc.susp_preload[i]) * mass_scale
         comp = vec4_set(comp, i, wp.clamp(f_rest * cos_tilt / vc.susp_k[i] - vc.susp_preload[i], 0.0, vc.susp_travel))
     mean_comp = 0.25 * (comp[0] + comp[1] + comp[2] + comp[3])
     # the CG sits above (x, y), at the ride height measured along the plane's normal
@@ -534,7 +537,7 @@ def reset_kernel(
     """Place env ``env_ids[k]`` at ``poses[k] = (x, y, yaw)`` at rest (see :func:`place_vehicle`)."""
     k = wp.tid()
     e = env_ids[k]
-    store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], poses[k], drop))
+    store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], model.mass_scale[e], poses[k], drop))
 
 
 @wp.kernel(enable_backward=False)
@@ -550,7 +553,7 @@ def reset_masked_kernel(
     """Place every env ``e`` with ``mask[e]`` at ``poses[e]`` at rest; other envs are untouched."""
     e = wp.tid()
     if mask[e]:
-        store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], poses[e], drop))
+        store_vars(state, e, place_vehicle(vc, t, model.level_weight[e], model.mass_scale[e], poses[e], drop))
 
 
 @wp.kernel(enable_backward=False)
