@@ -150,3 +150,20 @@ def test_shipped_weights(preset):
     s = z.std(0)
     assert 0.2 < s.mean() < 3.0 and z.mean(0).abs().mean() < 1.0
     assert sliced_wasserstein(z, generator=torch.Generator().manual_seed(0), num_projections=500) < 0.5
+
+
+def test_plot_reconstructions_leaves_the_matplotlib_backend_alone(tmp_path):
+    import matplotlib
+    import torch
+
+    from vwarp.encoders.swae import SWAE, plot_reconstructions
+
+    original = matplotlib.get_backend()
+    matplotlib.use("svg")  # a backend other than Agg, as a notebook's inline one would be
+    try:
+        torch.manual_seed(0)
+        out = plot_reconstructions(SWAE(), torch.rand(3, 1, 64, 64) * 2 - 1, tmp_path / "r.png", num=3)
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(original)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000

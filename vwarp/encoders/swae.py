@@ -462,11 +462,12 @@ def train_swae(cfg: TrainConfig, train_patches: torch.Tensor | None = None, held
 
 
 def plot_reconstructions(model: SWAE, patches: torch.Tensor, path, num: int = 8, title: str = "") -> Path:
-    """Save a PNG: ``num`` patches (top row) over their reconstructions (bottom row), forward pointing up."""
-    import matplotlib
+    """Save a PNG: ``num`` patches (top row) over their reconstructions (bottom row), forward pointing up.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Uses matplotlib's pyplot-free :class:`~matplotlib.figure.Figure`, so the caller's backend (a
+    notebook's inline one, say) is left as it is.
+    """
+    from matplotlib.figure import Figure
 
     was = model.training
     model.eval()
@@ -476,7 +477,8 @@ def plot_reconstructions(model: SWAE, patches: torch.Tensor, path, num: int = 8,
         r, _ = model(x)
     model.train(was)
     x, r = x.cpu().numpy()[:, 0], r.cpu().numpy()[:, 0]
-    fig, axes = plt.subplots(2, len(x), figsize=(1.6 * len(x), 3.6), squeeze=False)
+    fig = Figure(figsize=(1.6 * len(x), 3.6))
+    axes = fig.subplots(2, len(x), squeeze=False)
     for k in range(len(x)):
         for row, img, name in ((0, x[k], "input"), (1, r[k], "recon")):
             ax = axes[row, k]
@@ -490,7 +492,6 @@ def plot_reconstructions(model: SWAE, patches: torch.Tensor, path, num: int = 8,
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=80)
-    plt.close(fig)
     return path
 
 
