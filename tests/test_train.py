@@ -180,3 +180,29 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert (other / "notes.txt").read_text() == "mine"
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
+
+
+def test_warm_start_clones_straight_to_goal():
+    """After cloning, the actor's deterministic actions on observations it has not seen match the
+    straight-to-goal rule (they did not before), and the action noise is the requested one."""
+    from vwarp.learn.warmstart import clone_teacher
+
+    settings = train.TrainSettings(preset="v4w", num_envs=16, device="cpu", steps_per_env=8)
+    env, runner = train.build(settings, None)
+    actor = runner.alg.actor
+
+    def gap():
+        obs = env.get_observations()
+        with torch.no_grad():
+            return float((actor(obs) - train.straight_to_goal(obs, env)).abs().mean())
+
+    before = gap()
+    info = clone_teacher(runner, env, train.straight_to_goal, steps=24, updates=300, std=0.3)
+    for _ in range(5):  # new states the regression did not see
+        env.step(train.straight_to_goal(env.get_observations(), env))
+    after = gap()
+    assert info["samples"] == 16 * 24 and info["loss_last"] < 0.1 * info["loss_first"]
+    assert before > 0.3 and after < 0.1, (before, after)
+    assert torch.allclose(actor.distribution.std_param, torch.full_like(actor.distribution.std_param, 0.3))
+    with pytest.raises(ValueError, match="positive"):
+        clone_teacher(runner, env, train.straight_to_goal, steps=0)

@@ -48,6 +48,8 @@ class TrainSettings:
     eval_trials: int = 50
     easy_level: int = 30
     easy_trials: int = 50
+    warm_start_steps: int = 0  # >0: clone straight-to-goal for this many control steps before PPO (vwarp.learn.warmstart)
+    warm_start_std: float = 0.4
     learning_rate: float = 5e-4
     entropy_coef: float = 0.005
     num_learning_epochs: int = 5
@@ -147,6 +149,7 @@ def parse_args(argv=None):
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
+    ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone straight-to-goal from this many control steps of every env (0: off)")
     ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
@@ -330,6 +333,7 @@ def main(argv=None) -> int:
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
             easy_trials=args.easy_trials or 50,
+            warm_start_steps=args.warm_start_steps or 0,
             encoder_precision=args.encoder_precision or "fp32",
             check_for_nan=not args.no_nan_check,
             goal_bonus=3000.0 if args.goal_bonus is None else args.goal_bonus,
@@ -361,6 +365,12 @@ def main(argv=None) -> int:
         start_iter = runner.current_learning_iteration
         print(f"resuming {run_dir} from {ck.name} (iteration {start_iter})")
 
+    if settings.warm_start_steps > 0 and not args.resume:
+        from .learn.warmstart import clone_teacher
+
+        ws = clone_teacher(runner, env, straight_to_goal, steps=settings.warm_start_steps, std=settings.warm_start_std, seed=settings.seed)
+        if rank == 0:
+            print(f"warm start: cloned straight-to-goal from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
     return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet, max_minutes=args.max_minutes)
