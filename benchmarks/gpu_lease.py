@@ -63,6 +63,36 @@ def _encoder(preset, device):
         return e, "random-init (no shipped weights)"
 
 
+def _sim_scene(preset, n):
+    """A CUDA model of ``n`` envs on random training levels, random poses (rows x, y, yaw) and constant random
+    commands (seed 0), for the simulator sections. Returns ``(model, poses, control)``."""
+    import numpy as np
+
+    from vwarp.terrain import named_terrain
+    from vwarp.vehicle import Model, vehicle_preset
+
+    ts = named_terrain("train", preset, device="cuda:0")
+    p = vehicle_preset(preset)
+    rng = np.random.default_rng(0)
+    model = Model(p, ts, n, device="cuda:0")
+    model.set_levels(rng.integers(0, 100, n))
+    poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+    c = model.control()
+    c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
+    c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
+    return model, poses, c
+
+
+def _two_steps(sim, s0, s1, c):
+    """A callable advancing ``s0`` by two control steps through ``s1`` (double buffering)."""
+
+    def step():
+        sim.step(s0, s1, c)
+        sim.step(s1, s0, c)
+
+    return step
+
+
 def section_sim(quick):
     """Plain launches for every (preset, envs) first; then, per point, a CUDA graph of two steps on a
     fresh model, released (and synchronised) before the next point. In lease 1 a measurement that
@@ -70,35 +100,18 @@ def section_sim(quick):
     import numpy as np
     import warp as wp
 
-    from vwarp.terrain import named_terrain
-    from vwarp.vehicle import Model, Simulator, vehicle_preset
+    from vwarp.vehicle import Simulator
 
     counts = [1024, 16384, 65536] if quick else [1024, 4096, 16384, 65536, 131072, 262144]
-
-    def setup(preset, ts, p, n):
-        model = Model(p, ts, n, device="cuda:0")
-        rng = np.random.default_rng(0)
-        model.set_levels(rng.integers(0, 100, n))
-        sim = Simulator(model)
-        s0, s1, c = model.state(), model.state(), model.control()
-        poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
-        sim.reset(s0, np.arange(n), poses)
-        c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
-        c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
-
-        def step():
-            sim.step(s0, s1, c)
-            sim.step(s1, s0, c)
-
-        return (model, sim, s0, s1, c), step
-
     out = []
     for graph in (False, True):
         for preset in ("v4w", "hmmwv"):
-            ts = named_terrain("train", preset, device="cuda:0")
-            p = vehicle_preset(preset)
             for n in counts:
-                keep, step = setup(preset, ts, p, n)
+                model, poses, c = _sim_scene(preset, n)
+                sim = Simulator(model)
+                s0, s1 = model.state(), model.state()
+                sim.reset(s0, np.arange(n), poses)
+                step = _two_steps(sim, s0, s1, c)
                 if graph:
                     with wp.ScopedCapture() as cap:
                         step()
@@ -108,9 +121,9 @@ def section_sim(quick):
                 else:
                     dt = _timeit(step) / 2
                 wp.synchronize_device()
-                out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=n / dt, substeps=p.num_substeps))
+                out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=n / dt, substeps=model.params.num_substeps))
                 print(f"sim {preset} {n} {'graph' if graph else 'plain'}: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
-                del keep, step
+                del model, sim, s0, s1, c, step
     return out
 
 
@@ -255,25 +268,15 @@ def section_sim_variants(quick):
     """The fused kernel per register cap and block size (plain launches), and whether the final states
     agree bit for bit with the default build."""
     import numpy as np
-    import warp as wp
 
-    from vwarp.terrain import named_terrain
-    from vwarp.vehicle import Model, Simulator, vehicle_preset
+    from vwarp.vehicle import Simulator
     from vwarp.vehicle.fused import REGISTER_CAPS
 
     counts = [65536] if quick else [65536, 262144]
     out = []
     for preset in ("hmmwv", "v4w"):
-        ts = named_terrain("train", preset, device="cuda:0")
-        p = vehicle_preset(preset)
         for n in counts:
-            rng = np.random.default_rng(0)
-            model = Model(p, ts, n, device="cuda:0")
-            model.set_levels(rng.integers(0, 100, n))
-            poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
-            c = model.control()
-            c.speed.assign((rng.uniform(-1, 1, n) * p.max_speed).astype(np.float32))
-            c.steer.assign((rng.uniform(-1, 1, n) * p.max_steer).astype(np.float32))
+            model, poses, c = _sim_scene(preset, n)
             ref = None
             print(f"sim_variants {preset} {n}: model built", file=sys.stderr, flush=True)
             for cap in REGISTER_CAPS:
@@ -281,19 +284,14 @@ def section_sim_variants(quick):
                     sim = Simulator(model, register_cap=cap, block_dim=bd)
                     s0, s1 = model.state(), model.state()
                     sim.reset(s0, np.arange(n), poses)
+                    step = _two_steps(sim, s0, s1, c)
                     for _ in range(3):  # the same 6 steps for every variant, then compare
-                        sim.step(s0, s1, c)
-                        sim.step(s1, s0, c)
-                    pos = s0.pos.numpy()
+                        step()
+                    pos = s0.pos.numpy().copy()  # on the CPU numpy() is a view of the state the timing steps on
                     print(f"sim_variants {preset} {n} cap={cap} block={bd}: 6 steps done", file=sys.stderr, flush=True)
                     if ref is None:
                         ref = pos
                     same = bool(np.array_equal(pos, ref))
-
-                    def step():
-                        sim.step(s0, s1, c)
-                        sim.step(s1, s0, c)
-
                     dt = _timeit(step) / 2
                     out.append(dict(preset=preset, envs=n, register_cap=cap, block_dim=bd, env_steps_per_s=n / dt, identical_to_default=same))
                     print(f"sim_variants {preset} {n} cap={cap} block={bd}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)

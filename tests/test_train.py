@@ -167,6 +167,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(["--sampler", "curious"]) == 2
     assert "unknown sampler" in capsys.readouterr().err
     assert train.main(["--preset", "tank"]) == 2
+    assert train.main(["--warm-start-steps", "-1"]) == 2
+    assert train.main(["--goal-bonus", "-5"]) == 2
     assert "unknown preset" in capsys.readouterr().err
     # an existing run is never overwritten without --overwrite
     before = (vs_run / "config.json").read_text()

@@ -26,10 +26,15 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 SAMPLER_CHOICES = ("vs", "uniform", "manual")
+
+
+def _goal_bonus_error(v) -> str | None:
+    """Why ``v`` is not a valid goal bonus (None when it is)."""
+    return None if math.isfinite(v) and v >= 0 else f"goal_bonus must be a non-negative number, got {v}"
 PRESET_CHOICES = ("hmmwv", "v4w")
 
 
@@ -79,9 +84,10 @@ class TrainSettings:
         t = task_config(self.preset)
         if self.goal_bonus is None:
             return t
-        if not (math.isfinite(self.goal_bonus) and self.goal_bonus >= 0):
-            raise ValueError(f"goal_bonus must be a non-negative number, got {self.goal_bonus}")
-        return t.replace(reward=t.reward.__class__(**{**t.reward.to_dict(), "goal_bonus": float(self.goal_bonus)}))
+        err = _goal_bonus_error(self.goal_bonus)
+        if err:
+            raise ValueError(err)
+        return t.replace(reward=replace(t.reward, goal_bonus=float(self.goal_bonus)))
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
@@ -265,8 +271,10 @@ def main(argv=None) -> int:
         return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
-    if args.goal_bonus is not None and not (math.isfinite(args.goal_bonus) and args.goal_bonus >= 0):
-        return _fail(f"--goal-bonus must be a non-negative number, got {args.goal_bonus}")
+    if args.warm_start_steps is not None and args.warm_start_steps < 0:
+        return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
+    if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus):
+        return _fail(_goal_bonus_error(args.goal_bonus).replace("goal_bonus", "--goal-bonus", 1))
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -332,11 +340,10 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
-            easy_trials=args.easy_trials or 50,
-            warm_start_steps=args.warm_start_steps or 0,
             encoder_precision=args.encoder_precision or "fp32",
             check_for_nan=not args.no_nan_check,
-            goal_bonus=3000.0 if args.goal_bonus is None else args.goal_bonus,
+            # flags left out keep the TrainSettings defaults
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
