@@ -262,7 +262,9 @@ def test_newton_backend_masked_reset_places_only_masked_envs(newton_env_run):
 
 def test_backend_switch_refuses_bad_input(monkeypatch):
     ts = _flat_course_terrain()
-    assert BACKENDS == ("vwarp", "newton")
+    from vwarp import evaluate
+
+    assert BACKENDS == ("vwarp", "newton") == evaluate.BACKENDS  # evaluate keeps its own copy (no torch import)
     with pytest.raises(ValueError, match="unknown backend 'bullet'"):
         TerrainNavEnv(1, "v4w", terrain=ts, encoder=False, fixed_level=1, backend="bullet")
     with pytest.raises(ValueError, match="fixed_level"):
