@@ -245,7 +245,7 @@ def _time_to_result(sampler):
     import train_efficiency as E
 
     minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
-    out = f"/tmp/ttr_{sampler}"
+    out = os.path.join(os.environ.get("OUT", "/tmp"), f"ttr_{sampler}")  # under the lease's $OUT the run comes back even if cut off
     argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),
             "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + os.environ.get("VWARP_TTR_ARGS", "").split()
     E.main(argv)
