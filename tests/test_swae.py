@@ -167,3 +167,31 @@ def test_plot_reconstructions_leaves_the_matplotlib_backend_alone(tmp_path):
     finally:
         matplotlib.use(original)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000
+
+
+def test_bf16_latents_of_shipped_encoder_match_fp32():
+    """The bf16 default (encoder precision "auto" where bf16 is native) changes the shipped encoder's
+    latents of real terrain patches by well under 1 % RMS."""
+    ts = named_terrain("train", "hmmwv", device="cpu")
+    patches = random_patches(ts, 256, size="hmmwv", seed=5)
+    enc = load_pretrained("hmmwv", "cpu")
+    z = encode(enc, patches)
+    zb = encode(enc, patches, bf16=True)
+    rel_rms = float(((zb - z).pow(2).mean() / z.pow(2).mean()).sqrt())
+    assert rel_rms < 0.01, rel_rms
+    assert not torch.equal(z, zb)  # bf16 really ran
+
+
+def test_resolve_precision(monkeypatch):
+    from vwarp.encoders import swae
+
+    assert swae.resolve_precision("auto", "cuda:0") == "bf16"
+    assert swae.resolve_precision("fp32", "cuda:0") == "fp32"
+    assert swae.resolve_precision("bf16", "cpu") == "bf16"
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    assert swae.resolve_precision("auto", "cpu") == "fp32"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    assert swae.resolve_precision("auto", "cpu") == "bf16"
+    with pytest.raises(ValueError, match="fp16"):
+        swae.resolve_precision("fp16", "cpu")

@@ -57,6 +57,10 @@ def test_run_directory_contents(vs_run):
     assert summary["easy"]["policy"]["trials"] == 4 and summary["easy"]["straight_to_goal"]["trials"] == 4
     # the training reward carries the goal bonus of the authors' code by default
     assert cfg["settings"]["goal_bonus"] == 3000.0 and cfg["task"]["reward"]["goal_bonus"] == 3000.0
+    # the default encoder precision "auto" is recorded as what it resolved to on this CPU
+    from vwarp.encoders.swae import native_bf16
+
+    assert cfg["settings"]["encoder_precision"] == ("bf16" if native_bf16("cpu") else "fp32")
     rows = _rows(vs_run)
     assert [int(r["iteration"]) for r in rows] == [3]
 
@@ -112,7 +116,9 @@ def test_exported_policy_agrees_with_in_process(vs_run):
 
     from vwarp.learn.export import OnboardPolicy, patch_from_map
 
-    settings = train.TrainSettings(**json.loads((vs_run / "config.json").read_text())["settings"])
+    # the exported encoder runs in fp32 (what an onboard computer runs); compare with fp32 latents
+    saved = json.loads((vs_run / "config.json").read_text())["settings"]
+    settings = train.TrainSettings(**{**saved, "encoder_precision": "fp32"})
     env, runner = train.build(settings, None)
     runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
     policy = runner.get_inference_policy(device="cpu")

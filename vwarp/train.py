@@ -68,7 +68,7 @@ class TrainSettings:
     vs_beta: float = 0.1
     vs_rank_form: str = "temperature"
     save_interval: int = 20
-    encoder_precision: str = "fp32"
+    encoder_precision: str = "auto"  # "auto": bf16 on CUDA and on CPUs with native bf16, else fp32 (vwarp.encoders.swae.resolve_precision)
     check_for_nan: bool = True
     obs_normalization: bool = True
     # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
@@ -132,6 +132,12 @@ def _rank_world() -> tuple[int, int]:
     return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
 
 
+def _resolved_precision(precision: str, device: str) -> str:
+    from .encoders.swae import resolve_precision
+
+    return resolve_precision(precision, device)
+
+
 def default_device() -> str:
     """``"cuda:0"`` when Warp sees a GPU, else ``"cpu"``."""
     import warp as wp
@@ -157,7 +163,7 @@ def parse_args(argv=None):
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone straight-to-goal from this many control steps of every env (0: off)")
     ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
-    ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"), help="SWAE encoder inference precision (bf16: faster on GPUs, latents within ~1e-2)")
+    ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -220,7 +226,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
     env = TerrainNavEnv(
         settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank, task=settings.task(),
-        reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
+        reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=_resolved_precision(settings.encoder_precision, settings.device),
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
     )
     cfg = rsl_rl_config(settings)
@@ -340,7 +346,7 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
-            encoder_precision=args.encoder_precision or "fp32",
+            encoder_precision=_resolved_precision(args.encoder_precision or "auto", device),
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
             **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus") if getattr(args, k) is not None},

@@ -173,6 +173,28 @@ def _to_torch(patches) -> torch.Tensor:
     return torch.as_tensor(np.asarray(patches), dtype=torch.float32)
 
 
+def native_bf16(device: str) -> bool:
+    """True where bf16 encoder inference is both fast and accurate enough to be the default on ``device``:
+    every CUDA device (tensor cores), and CPUs with native bf16 matrix units (AVX512-BF16 or AMX), where
+    autocast runs the SWAE 2.7x faster than fp32 (128 envs on 2 cores: 0.63 s vs 1.70 s of encoder time per
+    training iteration, RESULTS.md) with latents within 0.25 % relative RMS of fp32 (max abs error 0.014
+    at latent std 0.92). Other CPUs emulate bf16 and are slower with it."""
+    if str(device).startswith("cuda"):
+        return True
+    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None), getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return any(bool(f()) for f in probe if f is not None)
+
+
+def resolve_precision(precision: str, device: str) -> str:
+    """``"fp32"`` or ``"bf16"`` for a requested encoder ``precision`` (``"auto"``, ``"fp32"`` or ``"bf16"``):
+    ``"auto"`` is bf16 where :func:`native_bf16` holds, else fp32."""
+    if precision not in ("auto", "fp32", "bf16"):
+        raise ValueError(f"encoder precision must be 'auto', 'fp32' or 'bf16', got {precision!r}")
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
+
+
 def encode(encoder: SWAEEncoder, patches, batch_size: int | None = None, bf16: bool = False, channels_last: bool = False) -> torch.Tensor:
     """Latents ``(B, latent_dim)`` float32 of patches ``(B, 1, 64, 64)`` (torch tensor, wp.array or numpy).
 
