@@ -116,6 +116,11 @@ def test_bad_fused_kernel_options_are_refused(device):
         Simulator(model, register_cap=100)
     with pytest.raises(ValueError, match="block_dim"):
         Simulator(model, block_dim=100)
+    # the default register cap: the measured CUDA choice on a GPU, the compiler's (0, no extra module) on the CPU
+    from vwarp.vehicle.fused import CUDA_DEFAULT_REGISTER_CAP
+
+    assert Simulator(model).register_cap == (CUDA_DEFAULT_REGISTER_CAP if wp.get_device(device).is_cuda else 0)
+    assert CUDA_DEFAULT_REGISTER_CAP in (168, 128, 96)
 
 
 @pytest.mark.parametrize(

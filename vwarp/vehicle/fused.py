@@ -60,6 +60,13 @@ FUSED_KERNELS = {
 #: the default fused kernel (compiler's register choice)
 step_fused_kernel = FUSED_KERNELS[0]
 
+#: the register cap a CUDA :class:`~vwarp.vehicle.Simulator` uses unless told otherwise. Measured on an
+#: H100 at 65,536 envs (``gpu_lease.py --sections sim_variants``, 2026-12-14): caps 0 / 168 / 128 / 96 gave
+#: 4.31 / 4.23 / 5.27 / 4.86 M env-steps/s (hmmwv) and 4.05 / 3.96 / 5.09 / 4.70 M (v4w), with final
+#: states bit-identical to cap 0; block size 64-256 changed nothing. The CPU ignores register caps and
+#: keeps cap 0 (no extra module to compile).
+CUDA_DEFAULT_REGISTER_CAP = 128
+
 
 def ptxas_report(arch: int = 90, register_cap: int = 0) -> str:
     """Compile this module ahead of time to PTX for ``sm_<arch>`` and return ``ptxas -v``'s resource lines

@@ -16,7 +16,7 @@ import warp as wp
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
 from .differentiable import substep_kernel
-from .fused import FUSED_KERNELS, REGISTER_CAPS
+from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, REGISTER_CAPS
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
@@ -192,11 +192,15 @@ class Simulator:
             control step run fused in one kernel (the fast path).
         register_cap: CUDA only: registers per thread of the fused kernel, one of
             :data:`vwarp.vehicle.fused.REGISTER_CAPS` (0 = the compiler's choice). Fewer registers mean
-            more resident threads but some spilling; the results are identical.
+            more resident threads but some spilling; the results are identical. ``None`` (default):
+            :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 22-26 % faster than 0 on an H100)
+            on CUDA, 0 on the CPU.
         block_dim: CUDA threads per block of the fused kernel.
     """
 
-    def __init__(self, model: Model, differentiable: bool = False, register_cap: int = 0, block_dim: int = 256):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256):
+        if register_cap is None:
+            register_cap = CUDA_DEFAULT_REGISTER_CAP if wp.get_device(model.device).is_cuda else 0
         if register_cap not in REGISTER_CAPS:
             raise ValueError(f"register_cap must be one of {REGISTER_CAPS}, got {register_cap!r}")
         if not (isinstance(block_dim, int) and 32 <= block_dim <= 1024 and block_dim % 32 == 0):
