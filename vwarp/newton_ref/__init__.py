@@ -84,6 +84,12 @@ semi_implicit  NaN within 10 substeps even with no control at all: its joints ar
                at 0.2 ms with gains scaled to the masses).
 =============  =====================================================================================
 
+On the GPU (one H100, 2026-12-14, ``benchmarks/cross_check.py --device cuda:0``) only ``mujoco`` was
+run, the solver every comparison uses: hmmwv on training level 30, 2,069 / 13,420 env-steps/s at 1,024 /
+16,384 worlds (671 k world-steps/s of 2 ms) against vwarp's 0.23 / 2.8 M in the same run
+(``benchmarks/RESULTS.md``, "GPU lease 3"); model build 32-58 s, and the first run on a fresh machine
+also compiles mujoco-warp's kernels (over 150 s).
+
 Problems found in Newton 1.8 / mujoco-warp 4.0.0 and how this module avoids them:
 
 * Warp's CPU graph capture records, but does not run, the bodies of ``wp.capture_while`` loops
