@@ -25,6 +25,7 @@ import os
 import sys
 import time
 import traceback
+from pathlib import Path
 
 
 def _sync():
@@ -253,7 +254,26 @@ def _time_to_result(sampler):
     run = f"{out}/hmmwv_{sampler}_s0"
     rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
     final = json.load(open(f"{run}/summary.json"))
+    _bring_back(run, os.path.join(os.environ.get("OUT", "/tmp"), f"ttr_{sampler}_run"))
     return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})
+
+
+def _bring_back(run, dest):
+    """Copy what the lease can return of a run directory (files at most 3 levels under $OUT, few files)
+    into one flat folder: config, metrics, summary and the latest checkpoint, so that the trained policy
+    can be evaluated afterwards (e.g. ``cross_check.py --policy``)."""
+    import shutil
+
+    from vwarp.train import latest_checkpoint
+
+    os.makedirs(dest, exist_ok=True)
+    for name in ("config.json", "metrics.csv", "summary.json"):
+        if os.path.exists(os.path.join(run, name)):
+            shutil.copy(os.path.join(run, name), dest)
+    ck = latest_checkpoint(Path(run))
+    if ck is not None:
+        os.makedirs(os.path.join(dest, "checkpoints"), exist_ok=True)
+        shutil.copy(ck, os.path.join(dest, "checkpoints", ck.name))
 
 
 def section_ttr_vs(quick):
