@@ -246,7 +246,8 @@ def _time_to_result(sampler):
     import train_efficiency as E
 
     minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
-    out = os.path.join(os.environ.get("OUT", "/tmp"), f"ttr_{sampler}")  # under the lease's $OUT the run comes back even if cut off
+    lease_out = os.environ.get("OUT", "/tmp")  # under the lease's $OUT the run comes back even if cut off
+    out = os.path.join(lease_out, f"ttr_{sampler}")
     argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),
             "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + os.environ.get("VWARP_TTR_ARGS", "").split()
     E.main(argv)
@@ -254,7 +255,7 @@ def _time_to_result(sampler):
     run = f"{out}/hmmwv_{sampler}_s0"
     rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
     final = json.load(open(f"{run}/summary.json"))
-    _bring_back(run, os.path.join(os.environ.get("OUT", "/tmp"), f"ttr_{sampler}_run"))
+    _bring_back(run, os.path.join(lease_out, f"ttr_{sampler}_run"))
     return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})
 
 

@@ -30,12 +30,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 SAMPLER_CHOICES = ("vs", "uniform", "manual")
-
-
-def _goal_bonus_error(v) -> str | None:
-    """Why ``v`` is not a valid goal bonus (None when it is)."""
-    return None if math.isfinite(v) and v >= 0 else f"goal_bonus must be a non-negative number, got {v}"
 PRESET_CHOICES = ("hmmwv", "v4w")
+
+
+def _goal_bonus_error(v, name: str = "goal_bonus") -> str | None:
+    """Why ``v`` is not a valid goal bonus (None when it is); ``name`` is how the message calls it."""
+    return None if math.isfinite(v) and v >= 0 else f"{name} must be a non-negative number, got {v}"
 
 
 @dataclass
@@ -132,12 +132,6 @@ def _rank_world() -> tuple[int, int]:
     return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
 
 
-def _resolved_precision(precision: str, device: str) -> str:
-    from .encoders.swae import resolve_precision
-
-    return resolve_precision(precision, device)
-
-
 def default_device() -> str:
     """``"cuda:0"`` when Warp sees a GPU, else ``"cpu"``."""
     import warp as wp
@@ -226,7 +220,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
     env = TerrainNavEnv(
         settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank, task=settings.task(),
-        reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=_resolved_precision(settings.encoder_precision, settings.device),
+        reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
     )
     cfg = rsl_rl_config(settings)
@@ -279,8 +273,8 @@ def main(argv=None) -> int:
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
-    if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus):
-        return _fail(_goal_bonus_error(args.goal_bonus).replace("goal_bonus", "--goal-bonus", 1))
+    if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
+        return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -336,6 +330,8 @@ def main(argv=None) -> int:
         if args.iterations:
             settings.iterations = args.iterations
     else:
+        from .encoders.swae import resolve_precision
+
         settings = TrainSettings(
             sampler=args.sampler,
             preset=args.preset,
@@ -346,7 +342,7 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
-            encoder_precision=_resolved_precision(args.encoder_precision or "auto", device),
+            encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
             **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus") if getattr(args, k) is not None},

@@ -79,8 +79,8 @@ class TerrainNavEnv(_VecEnvBase):
         patch_obs: include the ``"patch"`` group in the observations. Training passes False: rsl-rl's
             rollout storage keeps every group of every step (16 KiB per env-step for the patch), which
             the paper's policy never reads.
-        encoder_precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; latents differ by ~1e-2, see
-            ``benchmarks/gpu_lease.py``'s encoder section for the measured error).
+        encoder_precision: ``"fp32"`` (default), ``"bf16"`` (autocast; latents within 0.25 % RMS of fp32)
+            or ``"auto"`` (bf16 where it is native, see :func:`vwarp.encoders.swae.resolve_precision`).
         backend: vehicle physics, ``"vwarp"`` (default; :class:`~vwarp.vehicle.Simulator`) or ``"newton"``
             (the Newton multibody reference, :class:`vwarp.newton_ref.backend.NewtonSimulator`; needs
             ``fixed_level``, newton and mujoco-warp; slow: tens of env-steps/s on a CPU core). Observations,
@@ -142,9 +142,9 @@ class TerrainNavEnv(_VecEnvBase):
         if not (math.isfinite(reward_scale) and reward_scale > 0):
             raise ValueError(f"reward_scale must be positive, got {reward_scale}")
         self.reward_scale = float(reward_scale)
-        if encoder_precision not in ("fp32", "bf16"):
-            raise ValueError(f"encoder_precision must be 'fp32' or 'bf16', got {encoder_precision!r}")
-        self.encoder_precision = encoder_precision
+        from ..encoders.swae import resolve_precision
+
+        self.encoder_precision = resolve_precision(encoder_precision, str(self.device))  # "fp32" or "bf16"
         self.patch_obs = bool(patch_obs)
         p = self.params
         self.dt = p.control_dt
