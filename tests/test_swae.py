@@ -7,6 +7,7 @@ import torch
 import warp as wp
 
 from vwarp.encoders.swae import (
+    fused_for_inference,
     SWAE,
     SWAEDecoder,
     SWAEEncoder,
@@ -180,6 +181,40 @@ def test_bf16_latents_of_shipped_encoder_match_fp32():
     rel_rms = float(((zb - z).pow(2).mean() / z.pow(2).mean()).sqrt())
     assert rel_rms < 0.01, rel_rms
     assert not torch.equal(z, zb)  # bf16 really ran
+
+
+def test_fused_encoder_matches_the_original():
+    """Folding BatchNorm into the convolutions (the env's inference copy) keeps the latents of real
+    patches (fp32: to float rounding; bf16: no further from fp32 than the original's bf16), leaves the
+    original untouched, and has no BatchNorm left."""
+    ts = named_terrain("train", "hmmwv", device="cpu")
+    patches = random_patches(ts, 128, size="hmmwv", seed=6)
+    enc = load_pretrained("hmmwv", "cpu")
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    fused = fused_for_inference(enc)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules())
+    assert all(torch.equal(before[k], v) for k, v in enc.state_dict().items())
+    assert fused.meta == enc.meta and not fused.training
+    z = encode(enc, patches)
+    zf = encode(fused, patches)
+    rel = lambda a: float(((a - z).pow(2).mean() / z.pow(2).mean()).sqrt())
+    assert rel(zf) < 1e-5, rel(zf)
+    assert rel(encode(fused, patches, bf16=True)) < 1.5 * rel(encode(enc, patches, bf16=True))
+    # a non-trivial BatchNorm: a fresh encoder with random running statistics
+    torch.manual_seed(1)
+    e2 = SWAEEncoder()
+    for m in e2.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+    e2.train()
+    f2 = fused_for_inference(e2)
+    assert e2.training  # mode restored
+    e2.eval()
+    x = patches[:8]
+    assert torch.allclose(encode(f2, x), encode(e2, x), rtol=1e-4, atol=1e-5)
 
 
 def test_resolve_precision(monkeypatch):

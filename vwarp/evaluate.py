@@ -179,11 +179,11 @@ def resolve_policy(path) -> tuple[Path, dict | None]:
 
 def policy_settings(blob: dict, cfg: dict | None):
     """The :class:`~vwarp.train.TrainSettings` of a checkpoint (from config.json, else its metadata)."""
-    from .train import TrainSettings
+    from .train import LEGACY_SETTINGS, TrainSettings
 
     names = {f.name for f in fields(TrainSettings)}
     if cfg is not None and isinstance(cfg.get("settings"), dict):
-        s = TrainSettings(**{k: v for k, v in cfg["settings"].items() if k in names})
+        s = TrainSettings(**{**LEGACY_SETTINGS, **{k: v for k, v in cfg["settings"].items() if k in names}})
     else:
         meta = blob.get("meta") or {}
         s = TrainSettings(preset=meta.get("preset", "hmmwv"), sampler=meta.get("sampler", "vs"))

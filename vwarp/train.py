@@ -71,6 +71,9 @@ class TrainSettings:
     encoder_precision: str = "auto"  # "auto": bf16 on CUDA and on CPUs with native bf16, else fp32 (vwarp.encoders.swae.resolve_precision)
     check_for_nan: bool = True
     obs_normalization: bool = True
+    # asymmetric actor-critic: the critic also reads the env's "privileged" group (goal distance, time
+    # left, roll, pitch); the actor keeps the paper's observation. False: the paper's critic.
+    privileged_critic: bool = False
     # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
     # produced the paper's numbers, pays 3000. Without it success is worth no more than the progress
     # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
@@ -95,12 +98,16 @@ class TrainSettings:
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
 
+#: Values of settings added after the first runs, for configs that lack them (those runs trained so).
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False}
+
+
 def rsl_rl_config(s: TrainSettings) -> dict:
     """The rsl-rl training dict: CurriculumPPO with the paper's actor-critic (vwarp.learn.policy)."""
     return {
         "num_steps_per_env": s.steps_per_env,
         "save_interval": s.save_interval,
-        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"] if s.privileged_critic else ["policy"]},
         "algorithm": {
             "class_name": "vwarp.learn.ppo:CurriculumPPO",
             "learning_rate": s.learning_rate,
@@ -160,6 +167,7 @@ def parse_args(argv=None):
     ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
+    ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll and pitch (the actor keeps the paper's observation)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -321,8 +329,8 @@ def main(argv=None) -> int:
 
     if args.resume:
         saved = json.loads((run_dir / "config.json").read_text())
-        # runs from before the goal-bonus setting trained with the task's own reward: keep it
-        settings = TrainSettings(**{"goal_bonus": None, **saved["settings"]})
+        # runs from before the goal-bonus / privileged-critic settings trained without them: keep it so
+        settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
         for name, flag in (("sampler", args.sampler), ("preset", args.preset)):
             if flag != getattr(settings, name) and flag != {"sampler": "vs", "preset": "hmmwv"}[name]:
                 return _fail(f"--{name} {flag} differs from the run's {getattr(settings, name)}")
@@ -345,7 +353,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))

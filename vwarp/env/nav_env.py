@@ -9,6 +9,9 @@ masked kernels) -> observations: heading error, speed, the 64 x 64 heading-align
 Observation groups (TensorDict):
     ``"policy"``: ``(N, 66)`` = [64-d SWAE latent, heading error / pi, forward speed / max speed]
     ``"patch"``:  ``(N, 1, 64, 64)`` the normalised patch (for CNN users)
+    ``"privileged"``: ``(N, 4)`` = [goal distance (m), time left in the episode (s), roll, pitch (rad)]:
+        what the actor cannot see but the return depends on (the timeout penalty, the progress still to
+        be paid); for an asymmetric critic (``vwarp.train --privileged-critic``), never for the actor.
 Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + = left), speed x max_speed (m/s).
 Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
 
@@ -211,15 +214,21 @@ class TerrainNavEnv(_VecEnvBase):
             if meta.get("normalisation") not in (None, normalisation):
                 raise ValueError(f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches")
         self.latent_dim = self.encoder.latent_dim if self.encoder is not None else 64
+        if self.encoder is not None:
+            from ..encoders.swae import fused_for_inference
+
+            self._inference_encoder = fused_for_inference(self.encoder)  # BatchNorm folded: same latents, faster
         self.latent = tz(n, self.latent_dim)
         self._all = torch.ones(n, dtype=torch.bool, device=self.device)
         self.reset()
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        """Current observations: ``"policy"`` (N, 66) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
+        """Current observations: ``"policy"`` (N, 66), ``"privileged"`` (N, 4) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
         policy = torch.cat([self.latent, self.heading_error[:, None], self.speed_obs[:, None]], dim=1)
-        groups = {"policy": policy}
+        time_left = (self.max_episode_length - self.episode_length_buf).float() * self.dt
+        privileged = torch.stack([self.dist, time_left, self.rpy[:, 0], self.rpy[:, 1]], dim=1)
+        groups = {"policy": policy, "privileged": privileged}
         if self.patch_obs:
             groups["patch"] = self.patches.out_torch
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
@@ -365,7 +374,7 @@ class TerrainNavEnv(_VecEnvBase):
         if self.encoder is not None:
             from ..encoders.swae import encode
 
-            self.latent.copy_(encode(self.encoder, self.patches.out_torch, bf16=self.encoder_precision == "bf16"))
+            self.latent.copy_(encode(self._inference_encoder, self.patches.out_torch, bf16=self.encoder_precision == "bf16"))
 
     # ------------------------------------------------------------------ helpers for users
     def level_success_rates(self) -> torch.Tensor:
