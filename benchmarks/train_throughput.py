@@ -22,6 +22,14 @@ Variants (each a change measured against ``baseline`` in the same run):
 * ``bf16``: ``no_patch_storage`` + the encoder under bf16 autocast;
 * ``tuned``: ``bf16`` + no per-step NaN check (its syncs).
 
+The env runs the SWAE through an inference copy with BatchNorm folded into the convolutions
+(:func:`vwarp.encoders.swae.fused_for_inference`; every variant above). Encoder variants of ``tuned``:
+
+* ``tuned_unfused``: the encoder as loaded (Conv, BatchNorm, LeakyReLU): the state before folding;
+* ``tuned_channels_last``: the folded encoder's weights in channels-last (NHWC) memory format;
+* ``tuned_compiled``: the folded encoder through ``torch.compile`` (mode ``max-autotune-no-cudagraphs``;
+  its compilation falls in the warm-up iteration).
+
 ``--json`` prints ``{"device", "preset", "results": [{variant, envs, rollout_env_steps_per_s,
 train_env_steps_per_s, ...}], "phases": {"<variant>/<envs>": {phase: s}}}``; ``--out`` also writes it to a file.
 """
@@ -43,7 +51,27 @@ VARIANTS = {
     "no_patch_storage": dict(patch_obs=False, encoder_precision="fp32", check_for_nan=True),
     "bf16": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=True),
     "tuned": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False),
+    "tuned_unfused": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="unfused"),
+    "tuned_channels_last": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="channels_last"),
+    "tuned_compiled": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="compiled"),
 }
+
+
+def _swap_encoder(env, kind: str) -> None:
+    """Replace the env's inference encoder by the variant ``kind`` (see the module docstring)."""
+    import torch
+
+    if kind == "unfused":
+        env._inference_encoder = env.encoder
+    elif kind == "channels_last":
+        env._inference_encoder = env._inference_encoder.to(memory_format=torch.channels_last)
+    elif kind == "compiled":
+        fused = env._inference_encoder
+        compiled = torch.compile(fused, mode="max-autotune-no-cudagraphs")
+        compiled.latent_dim = fused.latent_dim
+        env._inference_encoder = compiled
+    elif kind != "fused":
+        raise ValueError(f"unknown encoder variant {kind!r}")
 
 
 def _sync(device: str) -> None:
@@ -128,6 +156,8 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink):
         env, runner = train.build(settings, None, patch_obs=v["patch_obs"])
+    if env.encoder is not None:
+        _swap_encoder(env, v.get("encoder", "fused"))
     with contextlib.redirect_stdout(sink):
         runner.learn(num_learning_iterations=1)  # warm-up: compilation, autotuning, allocator
     steps_per_iter = num_envs * steps_per_env
@@ -158,7 +188,7 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
     timer.wrap(env, "_observe_scalars", "env_observe_scalars")
     timer.wrap(env, "_observe", "env_patch")  # self time: the patch kernels
     if env.encoder is not None:
-        timer.wrap(env.encoder, "forward", "env_encoder")
+        timer.wrap(env._inference_encoder, "forward", "env_encoder")
     timer.enabled = True
     _sync(device)
     t = time.perf_counter()
@@ -172,7 +202,7 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
     timer.unwrap()
     row = dict(variant=variant, envs=num_envs, steps_per_env=steps_per_env, iterations=iterations,
                rollout_env_steps_per_s=steps_per_iter / rollout_s, train_env_steps_per_s=steps_per_iter / train_s,
-               rollout_s_per_iteration=rollout_s, train_s_per_iteration=train_s, **{k: v[k] for k in v})
+               rollout_s_per_iteration=rollout_s, train_s_per_iteration=train_s, **{k: v[k] for k in v if k != "encoder"}, encoder=v.get("encoder", "fused"))
     del env, runner
     return row, phases
 
