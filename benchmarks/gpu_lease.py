@@ -6,11 +6,14 @@ one script"). Each section is timed after warm-up with device synchronisation an
 Sections:
     sim      fused vehicle step (env-steps/s, one env-step = one 0.1 s control step), plain launches and a
              CUDA graph of the step, v4w and hmmwv, 1k..256k envs
-    encoder  the SWAE encoder alone: patches/s fp32, bf16, bf16 channels-last, and the latent error of bf16
+    encoder  the SWAE encoder alone: patches/s fp32 and bf16, as loaded and with BatchNorm folded (the env's
+             inference copy; also channels-last), and each variant's latent error against fp32 as loaded
     env      the whole TerrainNavEnv step (simulator + reward + resets + patch + SWAE), env-steps/s
     train    short VertiSelector training runs: env-steps/s including PPO updates
     validate the physics validation checks on CUDA (do they pass on the GPU too?)
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
+    paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
+             ``$OUT/paper_table``); every run's config, metrics and summary are copied to ``$OUT/pt_runs/``
     ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
              ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
              (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds train arguments)
@@ -140,12 +143,12 @@ def section_encoder(quick):
         x = torch.rand(n, 1, 64, 64, device="cuda") * 2 - 1
         ref = S.encode(enc, x)
         row = dict(patches=n)
-        for name, kw in (("fp32", {}), ("bf16", dict(bf16=True)), ("bf16_channels_last", dict(bf16=True, channels_last=True))):
-            if name == "bf16_channels_last":
-                enc_cl = enc.to(memory_format=torch.channels_last)
-                f = lambda: S.encode(enc_cl, x, **kw)  # noqa: E731
-            else:
-                f = lambda: S.encode(enc, x, **kw)  # noqa: E731
+        fused = S.fused_for_inference(enc)  # BatchNorm folded (what the env runs)
+        fused_cl = S.fused_for_inference(enc).to(memory_format=torch.channels_last)
+        variants = (("fp32", enc, {}), ("bf16", enc, dict(bf16=True)), ("fused_fp32", fused, {}), ("fused_bf16", fused, dict(bf16=True)),
+                    ("fused_bf16_channels_last", fused_cl, dict(bf16=True, channels_last=True)))
+        for name, model, kw in variants:
+            f = lambda: S.encode(model, x, **kw)  # noqa: E731
             t = _timeit(f)
             row[f"{name}_patches_per_s"] = n / t
             if name != "fp32":
@@ -277,6 +280,32 @@ def _bring_back(run, dest):
         shutil.copy(ck, os.path.join(dest, "checkpoints", ck.name))
 
 
+def section_paper_table(quick):
+    import shlex
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import paper_table as P
+
+    lease_out = os.environ.get("OUT", "/tmp")
+    argv = shlex.split(os.environ.get("VWARP_PT_ARGS", ""))
+    if "--out" not in argv:
+        argv += ["--out", os.path.join(lease_out, "paper_table")]
+    if quick:
+        argv.append("--quick")
+    t0 = time.perf_counter()
+    rc = P.main(argv)
+    args = P.parse_args(argv)
+    copied = []
+    for run in sorted(Path(args.runs_dir).glob("*")) if Path(args.runs_dir).is_dir() else []:
+        dest = Path(lease_out) / "pt_runs" / run.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in ("config.json", "metrics.csv", "summary.json"):
+            if (run / name).is_file():
+                dest.joinpath(name).write_bytes((run / name).read_bytes())
+        copied.append(run.name)
+    return dict(argv=argv, rc=rc, wall_s=time.perf_counter() - t0, runs=copied)
+
+
 def section_ttr_vs(quick):
     return _time_to_result("vs")
 
@@ -320,7 +349,7 @@ def section_sim_variants(quick):
     return out
 
 
-SECTIONS = {"sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+SECTIONS = {"paper_table": section_paper_table, "sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
 
 
 def main():

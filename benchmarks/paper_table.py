@@ -28,6 +28,7 @@ import argparse
 import csv
 import json
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -66,6 +67,7 @@ def parse_args(argv=None):
     ap.add_argument("--terrain", default="test", help="evaluation terrain spec (see python -m vwarp.evaluate)")
     ap.add_argument("--eval-seed", type=int, default=12345)
     ap.add_argument("--mppi-opt", action="append", default=[], metavar="KEY=VALUE", help="MPPI option (repeatable), e.g. samples=256")
+    ap.add_argument("--train-args", default="", help="extra arguments for every vwarp.train run, e.g. \"--no-nan-check --privileged-critic\" (use a separate --runs-dir per setting)")
     ap.add_argument("--runs-dir", default="runs/paper_table")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--skip-training", action="store_true", help="only evaluate runs that already exist")
@@ -99,6 +101,7 @@ def train_runs(args, log=print) -> dict:
             for flag, v in (("--iterations", args.iterations), ("--env-steps", args.env_steps), ("--num-envs", args.num_envs), ("--device", args.device), ("--eval-every", args.eval_every), ("--eval-trials", args.trials)):
                 if v is not None:
                     argv += [flag, str(v)]
+            argv += shlex.split(args.train_args)
             log(f"[{key} seed {seed}] training: python -m vwarp.train {' '.join(argv)}")
             t0 = time.time()
             rc = vtrain.main(argv)
