@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
 from vwarp import train
 from vwarp.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -111,34 +112,70 @@ def test_resume_continues_the_iteration_count(vs_run, tmp_path):
     assert load_checkpoint(run / "checkpoints" / "model_5.pt")["iter"] == 5
 
 
-def test_exported_policy_agrees_with_in_process(vs_run):
+def _check_export_agrees(run, relief: bool):
     import onnxruntime as ort
 
-    from vwarp.learn.export import OnboardPolicy, patch_from_map
+    from vwarp.learn.export import OnboardPolicy, patch_from_map, resample_map
 
     # the exported encoder runs in fp32 (what an onboard computer runs); compare with fp32 latents
-    saved = json.loads((vs_run / "config.json").read_text())["settings"]
+    saved = json.loads((run / "config.json").read_text())["settings"]
     settings = train.TrainSettings(**{**saved, "encoder_precision": "fp32"})
     env, runner = train.build(settings, None)
-    runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
+    runner.load(str(train.latest_checkpoint(run)))
     policy = runner.get_inference_policy(device="cpu")
     obs = env.get_observations()
     with torch.no_grad():
         expected = policy(obs).clamp(-1, 1).numpy()
-    ts = torch.jit.load(str(vs_run / "export" / "policy.pt"))
-    patch, he, sp = env.patches.out_torch, obs["policy"][:, 64:65], obs["policy"][:, 65:66]
-    np.testing.assert_allclose(ts(patch, he, sp).numpy(), expected, atol=1e-4)
-    sess = ort.InferenceSession(str(vs_run / "export" / "policy.onnx"))
-    got = sess.run(None, {"patch": patch.numpy(), "heading_error": he.numpy(), "speed": sp.numpy()})[0]
+    ts = torch.jit.load(str(run / "export" / "policy.pt"))
+    inputs = {"patch": env.patches.out_torch, "heading_error": obs["policy"][:, 64:65], "speed": obs["policy"][:, 65:66]}
+    if relief:
+        inputs["relief"] = obs["relief"]
+    assert json.loads((run / "export" / "policy.json").read_text())["inputs"] == list(inputs)
+    np.testing.assert_allclose(ts(*inputs.values()).numpy(), expected, atol=1e-4)
+    sess = ort.InferenceSession(str(run / "export" / "policy.onnx"))
+    got = sess.run(None, {k: v.numpy() for k, v in inputs.items()})[0]
     np.testing.assert_allclose(got, expected, atol=1e-4)
-    # the onboard helper builds the same patch from a raw elevation map
-    onboard = OnboardPolicy(vs_run / "export" / "policy.pt")
+    # the onboard helper builds the same patch (and height range) from a raw elevation map
+    onboard = OnboardPolicy(run / "export" / "policy.pt")
     heights = np.random.default_rng(0).uniform(0, 0.3, (33, 33))
     steer, speed = onboard(heights, heading_error=0.3, speed=0.2)
-    p = torch.from_numpy(patch_from_map(heights))[None, None]
-    a = ts(p, torch.tensor([[0.3 / np.pi]]), torch.tensor([[0.2 / env.params.max_speed]]))[0]
+    args = [torch.from_numpy(patch_from_map(heights))[None, None], torch.tensor([[0.3 / np.pi]]), torch.tensor([[0.2 / env.params.max_speed]])]
+    if relief:
+        r = resample_map(heights)
+        args.append(torch.tensor([[float(r.max() - r.min())]], dtype=torch.float32))
+    a = ts(*args)[0]
     assert steer == pytest.approx(float(a[0]) * env.params.max_steer, abs=1e-5)
     assert speed == pytest.approx(float(a[1]) * env.params.max_speed, abs=1e-5)
+    return env
+
+
+def test_exported_policy_agrees_with_in_process(vs_run):
+    _check_export_agrees(vs_run, relief=False)
+
+
+def test_relief_observation_and_privileged_critic(tmp_path):
+    """--relief-obs gives the actor the patch's height range in metres (what the min-max patch hides) and
+    --privileged-critic gives the critic goal distance, time left, roll, pitch and level weight; both
+    reach the networks, and the exported policy takes the height range as a fourth input."""
+    from vwarp.env.patch import cut_patches
+
+    run = tmp_path / "relief"
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "2", "--relief-obs", "--privileged-critic", "--run-dir", str(run)]) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["rsl_rl"]["obs_groups"] == {"actor": ["policy", "relief"], "critic": ["policy", "relief", "privileged"]}
+    blob = load_checkpoint(train.latest_checkpoint(run))
+    assert blob["actor_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 3
+    assert blob["critic_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 3 + 5
+    env = _check_export_agrees(run, relief=True)
+    # the relief group is the raw patch's height range, the privileged group what the env knows
+    obs = env.get_observations()
+    raw = cut_patches(env.terrain, env._px, env._py, env._pyaw, env._level_weight_t, env.patches.out_torch.clone(), size=env.patch_size, normalisation="none")
+    raw = wp.to_torch(raw) if not isinstance(raw, torch.Tensor) else raw
+    rng = raw.flatten(1).amax(1) - raw.flatten(1).amin(1)
+    assert torch.allclose(obs["relief"][:, 0], rng, atol=1e-5) and float(rng.max()) > 0.05
+    priv = obs["privileged"]
+    assert torch.allclose(priv[:, 0], env.dist) and torch.allclose(priv[:, 4], env.levels.float() / (env.terrain.num_levels - 1))
+    assert torch.allclose(priv[:, 1], (env.max_episode_length - env.episode_length_buf).float() * env.dt)
 
 
 class _Evil:

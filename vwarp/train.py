@@ -72,8 +72,11 @@ class TrainSettings:
     check_for_nan: bool = True
     obs_normalization: bool = True
     # asymmetric actor-critic: the critic also reads the env's "privileged" group (goal distance, time
-    # left, roll, pitch); the actor keeps the paper's observation. False: the paper's critic.
+    # left, roll, pitch, level weight); the actor keeps the paper's observation. False: the paper's critic.
     privileged_critic: bool = False
+    # beyond the paper: actor and critic also read the env's "relief" group (the patch's height range in m,
+    # which the min-max normalised patch hides). False: the paper's 18-d observation.
+    relief_obs: bool = False
     # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
     # produced the paper's numbers, pays 3000. Without it success is worth no more than the progress
     # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
@@ -99,7 +102,13 @@ class TrainSettings:
 
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False}
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False}
+
+
+def obs_groups(s: TrainSettings) -> dict:
+    """rsl-rl's observation groups of actor and critic (env groups: see :mod:`vwarp.env.nav_env`)."""
+    actor = ["policy", "relief"] if s.relief_obs else ["policy"]
+    return {"actor": actor, "critic": actor + ["privileged"] if s.privileged_critic else list(actor)}
 
 
 def rsl_rl_config(s: TrainSettings) -> dict:
@@ -107,7 +116,7 @@ def rsl_rl_config(s: TrainSettings) -> dict:
     return {
         "num_steps_per_env": s.steps_per_env,
         "save_interval": s.save_interval,
-        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"] if s.privileged_critic else ["policy"]},
+        "obs_groups": obs_groups(s),
         "algorithm": {
             "class_name": "vwarp.learn.ppo:CurriculumPPO",
             "learning_rate": s.learning_rate,
@@ -167,7 +176,8 @@ def parse_args(argv=None):
     ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
-    ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll and pitch (the actor keeps the paper's observation)")
+    ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll, pitch and the level weight (the actor keeps the paper's observation)")
+    ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -353,7 +363,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
@@ -508,7 +518,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     from .learn.export import export_policy
 
     try:
-        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size)
+        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size, relief=settings.relief_obs)
     except Exception as e:  # export is a convenience: report, never lose the trained run over it
         summary["export"] = {"error": f"{type(e).__name__}: {e}"}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

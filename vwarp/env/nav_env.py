@@ -9,9 +9,13 @@ masked kernels) -> observations: heading error, speed, the 64 x 64 heading-align
 Observation groups (TensorDict):
     ``"policy"``: ``(N, 66)`` = [64-d SWAE latent, heading error / pi, forward speed / max speed]
     ``"patch"``:  ``(N, 1, 64, 64)`` the normalised patch (for CNN users)
-    ``"privileged"``: ``(N, 4)`` = [goal distance (m), time left in the episode (s), roll, pitch (rad)]:
-        what the actor cannot see but the return depends on (the timeout penalty, the progress still to
-        be paid); for an asymmetric critic (``vwarp.train --privileged-critic``), never for the actor.
+    ``"privileged"``: ``(N, 5)`` = [goal distance (m), time left in the episode (s), roll, pitch (rad),
+        level weight w of Eq. 1]: what the actor cannot see but the return depends on (the timeout penalty,
+        the progress still to be paid, the terrain's amplitude, to which the min-max patch is blind); for an
+        asymmetric critic (``vwarp.train --privileged-critic``), never for the actor.
+    ``"relief"``: ``(N, 1)`` the patch's height range before normalisation (m): the amplitude the min-max
+        patch hides (a 5 cm and a 2 m rock give the same normalised patch); an optional actor input
+        (``vwarp.train --relief-obs``), beyond the paper's observation.
 Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + = left), speed x max_speed (m/s).
 Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
 
@@ -219,16 +223,17 @@ class TerrainNavEnv(_VecEnvBase):
 
             self._inference_encoder = fused_for_inference(self.encoder)  # BatchNorm folded: same latents, faster
         self.latent = tz(n, self.latent_dim)
+        self.relief = tz(n)
         self._all = torch.ones(n, dtype=torch.bool, device=self.device)
         self.reset()
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        """Current observations: ``"policy"`` (N, 66), ``"privileged"`` (N, 4) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
+        """Current observations: ``"policy"`` (N, 66), ``"privileged"`` (N, 5), ``"relief"`` (N, 1) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
         policy = torch.cat([self.latent, self.heading_error[:, None], self.speed_obs[:, None]], dim=1)
         time_left = (self.max_episode_length - self.episode_length_buf).float() * self.dt
-        privileged = torch.stack([self.dist, time_left, self.rpy[:, 0], self.rpy[:, 1]], dim=1)
-        groups = {"policy": policy, "privileged": privileged}
+        privileged = torch.stack([self.dist, time_left, self.rpy[:, 0], self.rpy[:, 1], self._level_weight_t], dim=1)
+        groups = {"policy": policy, "privileged": privileged, "relief": self.relief[:, None]}
         if self.patch_obs:
             groups["patch"] = self.patches.out_torch
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
@@ -371,6 +376,7 @@ class TerrainNavEnv(_VecEnvBase):
         if self.normalisation == "relative":
             z = pos[:, 2].contiguous()
         self.patches(self._px, self._py, self._pyaw, self._level_weight_t, z=z)
+        self.relief.copy_(self.patches.height_range())
         if self.encoder is not None:
             from ..encoders.swae import encode
 

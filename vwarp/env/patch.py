@@ -337,6 +337,16 @@ class PatchSampler:
             self._torch = wp.to_torch(self.out)
         return self._torch
 
+    def height_range(self):
+        """Height range (max - min, m) of each env's last patch before normalisation: a ``(num_envs,)`` torch
+        tensor on the device (from the row extrema for ``"minmax"``, else from :attr:`out` and the scale)."""
+        if self.row_stats is not None:
+            lo, hi = (wp.to_torch(a) for a in self.row_stats)
+            return hi.amax(dim=1) - lo.amin(dim=1)
+        flat = self.out_torch.flatten(1)
+        k = self.scale if self.normalisation == "relative" else 1.0
+        return (flat.amax(dim=1) - flat.amin(dim=1)) * k
+
     def __call__(self, x, y, yaw, w, z=None, out=None):
         """Cut the patches of robots at ``(x, y, yaw)`` (m, m, rad; ``(num_envs,)`` each) on levels ``w``.
 

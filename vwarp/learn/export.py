@@ -3,7 +3,8 @@ onboard inference helper that needs neither Warp nor the simulator.
 
 The exported model maps ``(patch (B, 1, 64, 64), heading_error (B, 1), speed (B, 1))`` — the patch
 normalised as in training (min-max to [-1, 1]), heading error / pi and speed / max speed in [-1, 1] —
-to the deterministic action ``(B, 2)`` = [steering, speed] in [-1, 1] (the mean of the Gaussian).
+to the deterministic action ``(B, 2)`` = [steering, speed] in [-1, 1] (the mean of the Gaussian). A policy
+trained with ``--relief-obs`` takes a fourth input ``relief (B, 1)``: the patch's height range in metres.
 
 :class:`OnboardPolicy` is what a robot's computer (e.g. a Jetson on the physical car) runs: give it an
 elevation map around the robot in the robot frame (any resolution, metric side ``patch_size``), the
@@ -25,16 +26,22 @@ from torch import nn
 class DeployedPolicy(nn.Module):
     """Encoder + actor network (+ observation normaliser) -> deterministic action, export-friendly."""
 
-    def __init__(self, encoder: nn.Module, actor_mlp: nn.Module, obs_normalizer: nn.Module | None = None, clip: bool = True):
+    def __init__(self, encoder: nn.Module, actor_mlp: nn.Module, obs_normalizer: nn.Module | None = None, clip: bool = True, relief: bool = False):
         super().__init__()
+        self.relief = bool(relief)
         self.encoder = encoder
         self.actor = actor_mlp
         self.obs_normalizer = obs_normalizer if obs_normalizer is not None else nn.Identity()
         self.clip = clip
 
-    def forward(self, patch: torch.Tensor, heading_error: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+    def forward(self, patch: torch.Tensor, heading_error: torch.Tensor, speed: torch.Tensor, relief: torch.Tensor | None = None) -> torch.Tensor:
         z = self.encoder(patch)
-        x = torch.cat([z, heading_error, speed], dim=-1)
+        parts = [z, heading_error, speed]
+        if self.relief:
+            if relief is None:
+                raise ValueError("this policy reads the patch's height range: pass relief (B, 1) in metres")
+            parts.append(relief)
+        x = torch.cat(parts, dim=-1)
         a = self.actor(self.obs_normalizer(x))
         a = a[..., :2]
         if self.clip:
@@ -42,22 +49,28 @@ class DeployedPolicy(nn.Module):
         return a
 
 
-def deployed_from_runner(runner, encoder: nn.Module) -> DeployedPolicy:
-    """Build a :class:`DeployedPolicy` (on the CPU, eval mode) from a trained runner and the env's encoder."""
+def deployed_from_runner(runner, encoder: nn.Module, relief: bool = False) -> DeployedPolicy:
+    """Build a :class:`DeployedPolicy` (on the CPU, eval mode) from a trained runner and the env's encoder;
+    ``relief``: the policy reads the patch's height range (trained with ``--relief-obs``)."""
     import copy
 
     actor = runner.alg.get_policy()
     mlp = copy.deepcopy(actor.mlp).cpu().eval()
     norm = copy.deepcopy(actor.obs_normalizer).cpu().eval()
     enc = copy.deepcopy(encoder).cpu().float().eval()
-    m = DeployedPolicy(enc, mlp, norm).eval()
+    m = DeployedPolicy(enc, mlp, norm, relief=relief).eval()
     for p in m.parameters():
         p.requires_grad_(False)
     return m
 
 
-def _dummy(batch: int = 1):
-    return (torch.zeros(batch, 1, 64, 64), torch.zeros(batch, 1), torch.zeros(batch, 1))
+def input_names(model: DeployedPolicy) -> list[str]:
+    """Names of the model's inputs, in order."""
+    return ["patch", "heading_error", "speed"] + (["relief"] if model.relief else [])
+
+
+def _dummy(model: DeployedPolicy, batch: int = 2):
+    return (torch.zeros(batch, 1, 64, 64),) + tuple(torch.zeros(batch, 1) for _ in input_names(model)[1:])
 
 
 def export_torchscript(model: DeployedPolicy, path) -> Path:
@@ -65,7 +78,7 @@ def export_torchscript(model: DeployedPolicy, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with torch.no_grad():
-        traced = torch.jit.trace(model, _dummy(2))
+        traced = torch.jit.trace(model, _dummy(model))
     traced.save(str(path))
     return path
 
@@ -74,39 +87,36 @@ def export_onnx(model: DeployedPolicy, path) -> Path:
     """Export ``model`` to ONNX at ``path`` (dynamic batch size); needs the ``onnx`` package."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    names = input_names(model)
     torch.onnx.export(
         model,
-        _dummy(2),
+        _dummy(model),
         str(path),
-        input_names=["patch", "heading_error", "speed"],
+        input_names=names,
         output_names=["action"],
-        dynamic_axes={"patch": {0: "batch"}, "heading_error": {0: "batch"}, "speed": {0: "batch"}, "action": {0: "batch"}},
+        dynamic_axes={name: {0: "batch"} for name in names + ["action"]},
         opset_version=18,
         dynamo=False,
     )
     return path
 
 
-def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True) -> dict:
+def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True, relief: bool = False) -> dict:
     """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``."""
     out = Path(out_dir)
-    model = deployed_from_runner(runner, encoder)
+    model = deployed_from_runner(runner, encoder, relief=relief)
     files = {"torchscript": str(export_torchscript(model, out / "policy.pt"))}
     if onnx:
         files["onnx"] = str(export_onnx(model, out / "policy.onnx"))
-    meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=["patch", "heading_error", "speed"])
+    meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=input_names(model))
     (out / "policy.json").write_text(json.dumps(meta, indent=2))
     files["meta"] = str(out / "policy.json")
     return files
 
 
-def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5) -> np.ndarray:
-    """Resample a robot-frame elevation map (axis 0 forward, axis 1 left, vertices spanning its extent)
-    to ``pixels`` x ``pixels`` pixel centres by bilinear interpolation and min-max normalise it to [-1, 1].
-
-    The patch covers the same metric square as the map; a map whose height range is at most ``flat_eps``
-    becomes zeros (as in training).
-    """
+def resample_map(heights: np.ndarray, pixels: int = 64) -> np.ndarray:
+    """Heights (m) of a robot-frame elevation map (axis 0 forward, axis 1 left, vertices spanning its
+    extent) at ``pixels`` x ``pixels`` pixel centres of the same metric square, bilinear (float64)."""
     h = np.asarray(heights, dtype=np.float64)
     if h.ndim != 2 or h.shape[0] < 2 or h.shape[1] < 2:
         raise ValueError(f"the elevation map must be 2-D and at least 2 x 2, got shape {h.shape}")
@@ -121,7 +131,16 @@ def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5
     a = (fi - i0)[:, None]
     b = (fj - j0)[None, :]
     I0, J0 = i0[:, None], j0[None, :]
-    p = (1 - a) * (1 - b) * h[I0, J0] + a * (1 - b) * h[I0 + 1, J0] + (1 - a) * b * h[I0, J0 + 1] + a * b * h[I0 + 1, J0 + 1]
+    return (1 - a) * (1 - b) * h[I0, J0] + a * (1 - b) * h[I0 + 1, J0] + (1 - a) * b * h[I0, J0 + 1] + a * b * h[I0 + 1, J0 + 1]
+
+
+def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5) -> np.ndarray:
+    """The map resampled to pixel centres (:func:`resample_map`) and min-max normalised to [-1, 1].
+
+    The patch covers the same metric square as the map; a map whose height range is at most ``flat_eps``
+    becomes zeros (as in training).
+    """
+    p = resample_map(heights, pixels)
     lo, hi = p.min(), p.max()
     if hi - lo <= flat_eps:
         return np.zeros((pixels, pixels), dtype=np.float32)
@@ -149,6 +168,10 @@ class OnboardPolicy:
         patch = torch.from_numpy(patch_from_map(elevation_map, self.meta["pixels"]))[None, None]
         he = torch.tensor([[((heading_error + math.pi) % (2 * math.pi) - math.pi) / math.pi]], dtype=torch.float32)
         sp = torch.tensor([[max(-1.0, min(1.0, speed / self.meta["max_speed"]))]], dtype=torch.float32)
+        inputs = [patch, he, sp]
+        if "relief" in self.meta.get("inputs", ()):
+            p = resample_map(elevation_map, self.meta["pixels"])
+            inputs.append(torch.tensor([[float(p.max() - p.min())]], dtype=torch.float32))
         with torch.no_grad():
-            a = self.model(patch, he, sp)[0].numpy()
+            a = self.model(*inputs)[0].numpy()
         return float(a[0]) * self.meta["max_steer"], float(a[1]) * self.meta["max_speed"]
