@@ -140,10 +140,14 @@ def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5
     The patch covers the same metric square as the map; a map whose height range is at most ``flat_eps``
     becomes zeros (as in training).
     """
-    p = resample_map(heights, pixels)
+    return minmax_normalise(resample_map(heights, pixels), flat_eps)
+
+
+def minmax_normalise(p: np.ndarray, flat_eps: float = 1e-5) -> np.ndarray:
+    """``2 (p - min) / (max - min) - 1`` as float32; zeros where the range is at most ``flat_eps`` (m)."""
     lo, hi = p.min(), p.max()
     if hi - lo <= flat_eps:
-        return np.zeros((pixels, pixels), dtype=np.float32)
+        return np.zeros(p.shape, dtype=np.float32)
     return (2.0 * (p - lo) / (hi - lo) - 1.0).astype(np.float32)
 
 
@@ -165,13 +169,13 @@ class OnboardPolicy:
             heading_error: angle from the robot's heading to the goal direction, rad (+ = goal to the left).
             speed: forward speed, m/s.
         """
-        patch = torch.from_numpy(patch_from_map(elevation_map, self.meta["pixels"]))[None, None]
+        heights = resample_map(elevation_map, self.meta["pixels"])
+        patch = torch.from_numpy(minmax_normalise(heights))[None, None]
         he = torch.tensor([[((heading_error + math.pi) % (2 * math.pi) - math.pi) / math.pi]], dtype=torch.float32)
         sp = torch.tensor([[max(-1.0, min(1.0, speed / self.meta["max_speed"]))]], dtype=torch.float32)
         inputs = [patch, he, sp]
         if "relief" in self.meta.get("inputs", ()):
-            p = resample_map(elevation_map, self.meta["pixels"])
-            inputs.append(torch.tensor([[float(p.max() - p.min())]], dtype=torch.float32))
+            inputs.append(torch.tensor([[float(heights.max() - heights.min())]], dtype=torch.float32))
         with torch.no_grad():
             a = self.model(*inputs)[0].numpy()
         return float(a[0]) * self.meta["max_steer"], float(a[1]) * self.meta["max_speed"]
