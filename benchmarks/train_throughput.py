@@ -23,10 +23,11 @@ Variants (each a change measured against ``baseline`` in the same run):
 * ``tuned``: ``bf16`` + no per-step NaN check (its syncs).
 
 The env runs the SWAE through an inference copy with BatchNorm folded into the convolutions
-(:func:`vwarp.encoders.swae.fused_for_inference`; every variant above). Encoder variants of ``tuned``:
+(:func:`vwarp.encoders.swae.fused_for_inference`), under bf16 with its weights channels-last (NHWC), in
+every variant above. Encoder variants of ``tuned``:
 
-* ``tuned_unfused``: the encoder as loaded (Conv, BatchNorm, LeakyReLU): the state before folding;
-* ``tuned_channels_last``: the folded encoder's weights in channels-last (NHWC) memory format;
+* ``tuned_unfused``: the encoder as loaded (Conv, BatchNorm, LeakyReLU, NCHW): the state before both;
+* ``tuned_nchw``: folded, weights in the default (NCHW) memory format: the state before channels-last;
 * ``tuned_compiled``: the folded encoder through ``torch.compile`` (mode ``max-autotune-no-cudagraphs``;
   its compilation falls in the warm-up iteration).
 
@@ -52,7 +53,7 @@ VARIANTS = {
     "bf16": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=True),
     "tuned": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False),
     "tuned_unfused": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="unfused"),
-    "tuned_channels_last": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="channels_last"),
+    "tuned_nchw": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="nchw"),
     "tuned_compiled": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="compiled"),
 }
 
@@ -63,8 +64,8 @@ def _swap_encoder(env, kind: str) -> None:
 
     if kind == "unfused":
         env._inference_encoder = env.encoder
-    elif kind == "channels_last":
-        env._inference_encoder = env._inference_encoder.to(memory_format=torch.channels_last)
+    elif kind == "nchw":
+        env._inference_encoder = env._inference_encoder.to(memory_format=torch.contiguous_format)
     elif kind == "compiled":
         fused = env._inference_encoder
         compiled = torch.compile(fused, mode="max-autotune-no-cudagraphs")

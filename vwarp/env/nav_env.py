@@ -221,7 +221,13 @@ class TerrainNavEnv(_VecEnvBase):
         if self.encoder is not None:
             from ..encoders.swae import fused_for_inference
 
-            self._inference_encoder = fused_for_inference(self.encoder)  # BatchNorm folded: same latents, faster
+            # BatchNorm folded (same latents); under bf16 its weights channels-last, so cuDNN / oneDNN run
+            # NHWC kernels (the 1-channel input is both layouts at once; bf16 latents unchanged). Together
+            # +37 % training throughput on an H100; on this project's CPU +45 % bf16 encoder speed (fp32: -4 %,
+            # so fp32 stays NCHW). benchmarks/RESULTS.md, session 5.
+            self._inference_encoder = fused_for_inference(self.encoder)
+            if self.encoder_precision == "bf16":
+                self._inference_encoder = self._inference_encoder.to(memory_format=torch.channels_last)
         self.latent = tz(n, self.latent_dim)
         self.relief = tz(n)
         self._all = torch.ones(n, dtype=torch.bool, device=self.device)
