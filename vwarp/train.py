@@ -159,7 +159,7 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, where an H100 trains at ~500 k env-steps/s (695 k at 65536), 128 on CPU)")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, where an H100 trained at ~500 k env-steps/s before the encoder's channels-last change (984 k at 65536 after it), 128 on CPU)")
     ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU: ~5.5 min on 2 cores with the bf16 encoder, ~7 min in fp32)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop at the first evaluation after this much training wall time (min)")
