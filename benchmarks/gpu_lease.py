@@ -16,7 +16,8 @@ Sections:
              ``$OUT/paper_table``); every run's config, metrics and summary are copied to ``$OUT/pt_runs/``
     ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
              ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
-             (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds train arguments)
+             (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds its arguments, e.g.
+             ``--train-args=--relief-obs``; ``VWARP_TTR_TAG`` suffixes the output names)
 If no shipped SWAE weights exist, a randomly initialised encoder of the same architecture is timed (same cost).
 """
 
@@ -248,17 +249,27 @@ def _time_to_result(sampler):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import train_efficiency as E
 
+    import shlex
+    import shutil
+
     minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
-    lease_out = os.environ.get("OUT", "/tmp")  # under the lease's $OUT the run comes back even if cut off
-    out = os.path.join(lease_out, f"ttr_{sampler}")
+    tag = f"ttr_{sampler}{os.environ.get('VWARP_TTR_TAG', '')}"
+    lease_out = os.environ.get("OUT", "/tmp")
+    # the run lives outside $OUT: its tensorboard files (one per learn() chunk) would use up the lease's
+    # file count and crowd out the summary (lease 4); the files that matter are copied to $OUT below
+    out = os.path.join("/tmp/vwarp_ttr", tag)
     argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),
-            "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + os.environ.get("VWARP_TTR_ARGS", "").split()
+            "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + shlex.split(os.environ.get("VWARP_TTR_ARGS", ""))
     E.main(argv)
+    os.makedirs(os.path.join(lease_out, tag), exist_ok=True)
+    for name in ("summary.json", "curves.csv", "curves.png"):
+        if os.path.exists(os.path.join(out, name)):
+            shutil.copy(os.path.join(out, name), os.path.join(lease_out, tag))
     summary = json.load(open(f"{out}/summary.json"))
     run = f"{out}/hmmwv_{sampler}_s0"
     rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
     final = json.load(open(f"{run}/summary.json"))
-    _bring_back(run, os.path.join(lease_out, f"ttr_{sampler}_run"))
+    _bring_back(run, os.path.join(lease_out, f"{tag}_run"))
     return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})
 
 

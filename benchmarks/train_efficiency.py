@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -137,6 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--encoder-precision", default=None, choices=("fp32", "bf16"))
     ap.add_argument("--no-nan-check", action="store_true")
     ap.add_argument("--goal-bonus", type=float, default=None, help="passed to vwarp.train (default: its own)")
+    ap.add_argument("--train-args", default="", help="further vwarp.train arguments, e.g. \"--relief-obs --privileged-critic\" (use a separate --out per setting)")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
     args = ap.parse_args(argv)
     if args.quick:
@@ -149,6 +151,7 @@ def main(argv=None) -> int:
     extra = (["--max-minutes", str(args.max_minutes)] if args.max_minutes else []) + (["--encoder-precision", args.encoder_precision] if args.encoder_precision else [])
     extra += ["--no-nan-check"] if args.no_nan_check else []
     extra += ["--goal-bonus", str(args.goal_bonus)] if args.goal_bonus is not None else []
+    extra += shlex.split(args.train_args)
     runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
     rows = read_curves(runs)
     with (out / "curves.csv").open("w", newline="") as f:
