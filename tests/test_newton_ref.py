@@ -176,7 +176,7 @@ def newton_env_run():
 def test_newton_env_observations_finite_and_shaped_as_vwarp(newton_env_run):
     ref = TerrainNavEnv(2, "v4w", terrain=_flat_course_terrain(), device="cpu", task=COURSE, fixed_level=1, reward_scale=0.01)
     a, b = ref.get_observations().to_dict(), newton_env_run["obs0"]
-    assert set(a) == set(b) == {"policy", "patch"}
+    assert set(a) == set(b) == {"policy", "privileged", "relief", "patch"}
     for k in a:
         assert tuple(a[k].shape) == tuple(b[k].shape), k
         assert torch.isfinite(b[k]).all(), k
