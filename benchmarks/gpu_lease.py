@@ -13,7 +13,7 @@ Sections:
     validate the physics validation checks on CUDA (do they pass on the GPU too?)
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
-             ``$OUT/paper_table``); every run's config, metrics and summary are copied to ``$OUT/pt_runs/``
+             ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
     ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
              ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
              (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds its arguments, e.g.
@@ -26,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import shutil
 import sys
 import time
 import traceback
@@ -249,9 +251,6 @@ def _time_to_result(sampler):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import train_efficiency as E
 
-    import shlex
-    import shutil
-
     minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
     tag = f"ttr_{sampler}{os.environ.get('VWARP_TTR_TAG', '')}"
     lease_out = os.environ.get("OUT", "/tmp")
@@ -277,8 +276,6 @@ def _bring_back(run, dest):
     """Copy what the lease can return of a run directory (files at most 3 levels under $OUT, few files)
     into one flat folder: config, metrics, summary and the latest checkpoint, so that the trained policy
     can be evaluated afterwards (e.g. ``cross_check.py --policy``)."""
-    import shutil
-
     from vwarp.train import latest_checkpoint
 
     os.makedirs(dest, exist_ok=True)
@@ -292,8 +289,6 @@ def _bring_back(run, dest):
 
 
 def section_paper_table(quick):
-    import shlex
-
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import paper_table as P
 
@@ -308,11 +303,7 @@ def section_paper_table(quick):
     args = P.parse_args(argv)
     copied = []
     for run in sorted(Path(args.runs_dir).glob("*")) if Path(args.runs_dir).is_dir() else []:
-        dest = Path(lease_out) / "pt_runs" / run.name
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in ("config.json", "metrics.csv", "summary.json"):
-            if (run / name).is_file():
-                dest.joinpath(name).write_bytes((run / name).read_bytes())
+        _bring_back(str(run), os.path.join(lease_out, "pt_runs", run.name))
         copied.append(run.name)
     return dict(argv=argv, rc=rc, wall_s=time.perf_counter() - t0, runs=copied)
 

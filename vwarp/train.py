@@ -159,8 +159,8 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, where an H100 trained at ~500 k env-steps/s before the encoder's channels-last change (984 k at 65536 after it), 128 on CPU)")
-    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU: ~4 min on 2 cores with the bf16 encoder (session 5: 3 min 39 s of training, 3 min 55 s in all), ~7 min in fp32)")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU: ~4 min on 2 cores with the bf16 encoder, ~7 min in fp32)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop at the first evaluation after this much training wall time (min)")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
@@ -339,7 +339,7 @@ def main(argv=None) -> int:
 
     if args.resume:
         saved = json.loads((run_dir / "config.json").read_text())
-        # runs from before the goal-bonus / privileged-critic settings trained without them: keep it so
+        # runs from before the goal-bonus / privileged-critic / relief settings trained without them: keep it so
         settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
         for name, flag in (("sampler", args.sampler), ("preset", args.preset)):
             if flag != getattr(settings, name) and flag != {"sampler": "vs", "preset": "hmmwv"}[name]:

@@ -329,6 +329,7 @@ class PatchSampler:
         self.out = allocate_patches(self.num_envs, self.pixels, self.device)
         self.row_stats = allocate_row_stats(self.num_envs, self.pixels, self.device) if normalisation == "minmax" else None
         self._torch = None
+        self._row_stats_torch = None
 
     @property
     def out_torch(self):
@@ -341,7 +342,9 @@ class PatchSampler:
         """Height range (max - min, m) of each env's last patch before normalisation: a ``(num_envs,)`` torch
         tensor on the device (from the row extrema for ``"minmax"``, else from :attr:`out` and the scale)."""
         if self.row_stats is not None:
-            lo, hi = (wp.to_torch(a) for a in self.row_stats)
+            if self._row_stats_torch is None:
+                self._row_stats_torch = tuple(wp.to_torch(a) for a in self.row_stats)
+            lo, hi = self._row_stats_torch
             return hi.amax(dim=1) - lo.amin(dim=1)
         flat = self.out_torch.flatten(1)
         k = self.scale if self.normalisation == "relative" else 1.0
