@@ -35,6 +35,32 @@ def test_paper_network_shapes_and_trainable_mapper():
     assert not torch.allclose(net(x2), y)
 
 
+def test_goal_prior_actor_starts_at_straight_to_goal():
+    """action_prior="goal": the action mean is the network's output plus straight-to-goal computed from the
+    *raw* heading error (the normaliser's statistics undone); with the residual zeroed the actor is
+    exactly straight-to-goal, and its ~0.01-scaled initial residual keeps it close."""
+    from tensordict import TensorDict
+
+    from vwarp.learn.policy import VertiSelectorModel
+
+    torch.manual_seed(0)
+    x = torch.randn(256, 66)
+    x[:, 64] = torch.rand(256) * 2 - 1  # heading error / pi
+    obs = TensorDict({"policy": x}, batch_size=[256])
+    dist = {"class_name": "GaussianDistribution", "init_std": 0.8}
+    m = VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", 2, obs_normalization=True, distribution_cfg=dist, action_prior="goal")
+    m.obs_normalizer._mean.normal_()
+    m.obs_normalizer._std.uniform_(0.3, 3.0)
+    expect = torch.stack([(3.0 * x[:, 64]).clamp(-1, 1), torch.ones(256)], dim=1)
+    with torch.no_grad():
+        assert (m(obs) - expect).abs().max() < 0.05
+        last = [l for l in m.mlp.net.modules() if isinstance(l, torch.nn.Linear)][-1]
+        last.weight.zero_()
+        torch.testing.assert_close(m(obs), expect, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="action prior"):
+        VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", 2, distribution_cfg=dist, action_prior="mppi")
+
+
 @pytest.fixture(scope="module")
 def vs_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("runs") / "vs"
@@ -156,15 +182,17 @@ def test_exported_policy_agrees_with_in_process(vs_run):
 def test_relief_observation_and_privileged_critic(tmp_path):
     """--relief-obs gives the actor the patch's height range in metres (what the min-max patch hides) and
     --privileged-critic gives the critic goal distance, time left, roll, pitch and level weight; both
-    reach the networks, and the exported policy takes the height range as a fourth input."""
+    reach the networks, and the exported policy takes the height range as a fourth input. The run's actor
+    is also residual over straight-to-goal (--action-prior goal), which the exported models carry."""
     from vwarp.env.patch import cut_patches
 
     run = tmp_path / "relief"
-    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "2", "--relief-obs", "--privileged-critic", "--run-dir", str(run)]) == 0
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "2", "--relief-obs", "--privileged-critic", "--action-prior", "goal", "--run-dir", str(run)]) == 0
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["rsl_rl"]["obs_groups"] == {"actor": ["policy", "relief"], "critic": ["policy", "relief", "privileged"]}
+    assert cfg["rsl_rl"]["actor"]["action_prior"] == "goal" and "action_prior" not in cfg["rsl_rl"]["critic"]
     blob = load_checkpoint(train.latest_checkpoint(run))
-    assert blob["actor_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 3
+    assert blob["actor_state_dict"]["mlp.net.extractor.0.weight"].shape[1] == 16 + 3
     assert blob["critic_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 3 + 5
     env = _check_export_agrees(run, relief=True)
     # the relief group is the raw patch's height range, the privileged group what the env knows

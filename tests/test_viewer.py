@@ -256,24 +256,34 @@ def test_live_mode_runs_the_planner(terrain):
         a.stop()
 
 
-def test_live_policy_from_checkpoint(terrain, tmp_path):
-    """A checkpoint's actor is rebuilt (weights_only load) and acts like the network it was saved from."""
+@pytest.mark.parametrize("settings", [{}, {"relief_obs": True, "action_prior": "goal"}], ids=["paper", "relief_prior"])
+def test_live_policy_from_checkpoint(terrain, tmp_path, settings):
+    """A checkpoint's actor is rebuilt (weights_only load) from the run's settings and acts like the
+    network it was saved from (incl. its observation statistics, the relief input and the action prior)."""
     import torch
 
     from vwarp.encoders.swae import SWAEEncoder
     from vwarp.learn.checkpoint import save_checkpoint
     from vwarp.learn.policy import VertiSelectorModel
+    from vwarp.train import TrainSettings, obs_groups
     from vwarp.viewer.sources import load_policy, make_env
 
     torch.manual_seed(0)
     env = make_env("v4w", terrain, 2, 3, encoder=SWAEEncoder().eval())
     obs = env.get_observations()
-    dist = {"class_name": "GaussianDistribution", "init_std": 0.8}
-    net = VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", 2, distribution_cfg=dict(dist))
+    s = TrainSettings(preset="v4w", **settings)
+    dist = {"class_name": "GaussianDistribution", "init_std": s.init_std}
+    net = VertiSelectorModel(obs, obs_groups(s), "actor", 2, obs_normalization=True, distribution_cfg=dict(dist), action_prior=s.action_prior)
+    n = net.obs_normalizer
+    n._mean.normal_()
+    n._std.uniform_(0.5, 2.0)
     ck = save_checkpoint(tmp_path / "model_3.pt", {"actor_state_dict": net.state_dict(), "meta": {"preset": "v4w"}, "iter": 3})
-    act = load_policy(ck, env, {"distribution_cfg": dist})
+    act = load_policy(ck, env, {"settings": dict(preset="v4w", **settings)})
     with torch.inference_mode():
         np.testing.assert_allclose(act(obs, env).numpy(), net(obs).numpy(), atol=1e-6)
+    if settings:  # the paper's actor cannot read this checkpoint: a clear error, not a wrong policy
+        with pytest.raises(ValueError, match="does not match"):
+            load_policy(ck, env)
     bare = make_env("v4w", terrain, 2, 3, encoder=False)
     with pytest.raises(ValueError, match="SWAE"):
         load_policy(ck, bare)

@@ -77,6 +77,9 @@ class TrainSettings:
     # beyond the paper: actor and critic also read the env's "relief" group (the patch's height range in m,
     # which the min-max normalised patch hides). False: the paper's 18-d observation.
     relief_obs: bool = False
+    # beyond the paper: "goal" makes the actor residual over straight-to-goal (vwarp.learn.policy.GoalPriorNet):
+    # its action mean is the network's output plus steering 3 x heading error at full speed. None: the paper's.
+    action_prior: str | None = None
     # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
     # produced the paper's numbers, pays 3000. Without it success is worth no more than the progress
     # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
@@ -102,7 +105,7 @@ class TrainSettings:
 
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False}
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None}
 
 
 def obs_groups(s: TrainSettings) -> dict:
@@ -136,6 +139,7 @@ def rsl_rl_config(s: TrainSettings) -> dict:
             "class_name": "vwarp.learn.policy:VertiSelectorModel",
             "obs_normalization": s.obs_normalization,
             "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": s.init_std},
+            **({"action_prior": s.action_prior} if s.action_prior else {}),
         },
         "critic": {"class_name": "vwarp.learn.policy:VertiSelectorModel", "obs_normalization": s.obs_normalization},
         "logger": "tensorboard",
@@ -178,6 +182,8 @@ def parse_args(argv=None):
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll, pitch and the level weight (the actor keeps the paper's observation)")
     ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
+    ap.add_argument("--action-prior", default=None, choices=("none", "goal"), help="beyond the paper: goal = the actor is residual over straight-to-goal (steering 3 x heading error, full speed); none = the paper's actor")
+    ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
@@ -291,6 +297,10 @@ def main(argv=None) -> int:
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
+    if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
+        return _fail(f"--init-std must be a positive number, got {args.init_std}")
+    if args.action_prior == "none":
+        args.action_prior = None
     if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
@@ -363,7 +373,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))

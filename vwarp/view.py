@@ -117,10 +117,9 @@ def build_app(args):
     controllers = {"straight-to-goal": Controller(straight_to_goal, False)}
     envs = {}
     if ckpt:
-        actor_cfg = (cfg or {}).get("rsl_rl", {}).get("actor")
         try:
             env = S.make_env(preset, terrain, args.episodes, level or 0, encoder=True, seed=args.seed, device=args.device)
-            policy = S.load_policy(ckpt, env, actor_cfg)
+            policy = S.load_policy(ckpt, env, cfg)
         except (ValueError, FileNotFoundError) as e:
             if args.checkpoint:  # asked for explicitly: an error
                 raise

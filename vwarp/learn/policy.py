@@ -9,6 +9,12 @@ Actor and critic are two instances (rsl-rl builds them separately), each with it
 extractor: the paper's extractor is "shared" in structure; sharing parameters between PPO's actor and
 critic (stable-baselines3's default) is not offered by rsl-rl's optimiser set-up, so each has a copy.
 
+Beyond the paper, ``action_prior="goal"`` makes the actor *residual* over straight-to-goal: its action
+mean is the network's output plus the optimistic planner's action (steering ``clamp(3 * heading_error)``,
+full speed), computed from the raw heading-error observation inside the network, so that evaluation, the
+viewer and the exported models all see the same policy. At initialisation (last layer scaled to ~0) the
+policy is straight-to-goal plus exploration noise; PPO learns the corrections.
+
 Use in an rsl-rl config::
 
     "actor": {"class_name": "vwarp.learn.policy:VertiSelectorModel",
@@ -27,6 +33,11 @@ LATENT_DIM = 64
 MAPPED_DIM = 16
 EXTRACTOR_DIMS = (64, 128, 64, 32)
 HEAD_DIMS = (64, 64)
+
+#: action priors an actor can be residual over (None: the paper's actor)
+ACTION_PRIORS = (None, "goal")
+#: straight-to-goal's steering gain on the heading-error observation (heading error / pi)
+GOAL_PRIOR_GAIN = 3.0
 
 
 class PaperNet(nn.Module):
@@ -56,13 +67,52 @@ class PaperNet(nn.Module):
         return self.head(h)
 
 
+class GoalPriorNet(nn.Module):
+    """``net`` plus the straight-to-goal action ``[clamp(3 * e, -1, 1), 1]``, where ``e`` is the raw
+    heading-error observation (heading error / pi, column ``index`` of the input before normalisation).
+
+    The input arrives normalised by rsl-rl's ``obs_normalizer`` (``(x - mean) / (std + eps)``); the raw
+    value is recovered from ``normalizer``'s statistics (a submodule here, so copies of this network, as
+    the exporters make, carry them). Only the first two outputs (the action mean) get the prior.
+    """
+
+    def __init__(self, net: nn.Module, normalizer: nn.Module, index: int, gain: float = GOAL_PRIOR_GAIN):
+        super().__init__()
+        self.net = net
+        self.normalizer = normalizer
+        self.index = int(index)
+        self.gain = float(gain)
+        last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():  # start at the prior: the residual is ~0
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+
+    def raw_heading_error(self, x: torch.Tensor) -> torch.Tensor:
+        e = x[..., self.index]
+        n = self.normalizer
+        if hasattr(n, "_mean"):
+            e = e * (n._std[0, self.index] + n.eps) + n._mean[0, self.index]
+        return e
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.net(x)
+        steer = torch.clamp(self.gain * self.raw_heading_error(x), -1.0, 1.0)
+        prior = torch.stack([steer, torch.ones_like(steer)], dim=-1)
+        return torch.cat([out[..., :2] + prior, out[..., 2:]], dim=-1)
+
+
 class VertiSelectorModel(MLPModel):
     """rsl-rl model with the paper's network in place of the plain MLP (observation groups, normalisation,
-    distribution, export to TorchScript/ONNX are rsl-rl's)."""
+    distribution, export to TorchScript/ONNX are rsl-rl's). ``action_prior="goal"``: residual over
+    straight-to-goal (:class:`GoalPriorNet`; the heading error is the first value after the latent)."""
 
-    def __init__(self, obs, obs_groups, obs_set, output_dim, obs_normalization: bool = False, distribution_cfg: dict | None = None, latent_dim: int = LATENT_DIM, mapped_dim: int = MAPPED_DIM):
+    def __init__(self, obs, obs_groups, obs_set, output_dim, obs_normalization: bool = False, distribution_cfg: dict | None = None, latent_dim: int = LATENT_DIM, mapped_dim: int = MAPPED_DIM, action_prior: str | None = None):
+        if action_prior not in ACTION_PRIORS:
+            raise ValueError(f"unknown action prior {action_prior!r}; choose one of {ACTION_PRIORS}")
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims=(8,), activation="relu", obs_normalization=obs_normalization, distribution_cfg=distribution_cfg)
         out = self.distribution.input_dim if self.distribution is not None else output_dim
         self.mlp = PaperNet(self._get_latent_dim(), out, latent_dim=latent_dim, mapped_dim=mapped_dim)
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
+        if action_prior == "goal":
+            self.mlp = GoalPriorNet(self.mlp, self.obs_normalizer, index=latent_dim)

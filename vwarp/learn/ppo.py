@@ -47,7 +47,7 @@ class CurriculumPPO(PPO):
         """Feed the scores of finished episodes to ``sampler`` (an :class:`~vwarp.curriculum.LevelSampler`)."""
         self.sampler = sampler
 
-    def process_env_step(self, obs, rewards, dones, extras) -> None:
+    def process_env_step(self, obs, rewards, dones, extras):
         t = self._step % self.storage.num_transitions_per_env
         if "episode_level" in extras:
             self._levels[t].copy_(extras["episode_level"])
@@ -56,7 +56,7 @@ class CurriculumPPO(PPO):
             self._drawn[t].copy_(extras["next_level"])
             self._reset[t].copy_(extras["terminated"])
         self._step += 1
-        super().process_env_step(obs, rewards, dones, extras)
+        return super().process_env_step(obs, rewards, dones, extras)  # rsl-rl >= 6.1 logs what it returns
 
     def compute_returns(self, obs) -> None:
         super().compute_returns(obs)

@@ -1,8 +1,9 @@
 """What the viewer shows comes from: run directories, checkpoints, rollout files, or a generated demo.
 
 Policies are rebuilt from a checkpoint's ``actor_state_dict`` (read with ``weights_only=True`` by
-:func:`vwarp.learn.checkpoint.load_checkpoint`) in the paper's network
-(:class:`vwarp.learn.policy.VertiSelectorModel`) and act deterministically (the Gaussian's mean).
+:func:`vwarp.learn.checkpoint.load_checkpoint`) in the network of the run's settings
+(:class:`vwarp.learn.policy.VertiSelectorModel`, as :mod:`vwarp.evaluate` does) and act
+deterministically (the Gaussian's mean).
 """
 
 from __future__ import annotations
@@ -34,40 +35,25 @@ def checkpoint_preset(path) -> str | None:
     return (blob.get("meta") or {}).get("preset")
 
 
-def load_policy(path, env, actor_cfg: dict | None = None) -> Callable:
+def load_policy(path, env, run_config: dict | None = None) -> Callable:
     """An ``act(obs, env)`` of the checkpoint's actor (deterministic), built for ``env``'s observations.
 
     ``env`` must provide the observations the policy was trained on (the SWAE latent: create it with the
-    default encoder, not ``encoder=False``). ``actor_cfg`` is the run's ``rsl_rl["actor"]`` entry (for
-    the distribution settings); a Gaussian is assumed without it.
+    default encoder, not ``encoder=False``). ``run_config`` is the run's ``config.json`` (its settings
+    say which observation groups and action prior the actor has); without it the paper's actor is
+    assumed. The actor is rebuilt as :func:`vwarp.evaluate.load_policy_actor` does (weights_only load).
     """
-    import torch
-
+    from ..evaluate import load_policy_actor, policy_settings
     from ..learn.checkpoint import CheckpointError, load_checkpoint
-    from ..learn.policy import VertiSelectorModel
 
     blob = load_checkpoint(path, map_location=str(env.device))
-    sd = blob.get("actor_state_dict")
-    if not isinstance(sd, dict) or not sd:
+    if not isinstance(blob.get("actor_state_dict"), dict) or not blob["actor_state_dict"]:
         raise CheckpointError(f"{path} holds no actor_state_dict")
     if getattr(env, "encoder", None) is None:
         raise ValueError("the policy needs the SWAE latent: build the env with its encoder (encoder=None, not False)")
-    cfg = dict(actor_cfg or {})
-    dist = cfg.get("distribution_cfg") or {"class_name": "GaussianDistribution", "init_std": 1.0}
-    obs = env.get_observations()
-    model = VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", env.num_actions, obs_normalization=bool(cfg.get("obs_normalization", False)), distribution_cfg=dict(dist))
-    try:
-        model.load_state_dict(sd, strict=True)
-    except RuntimeError as e:
-        raise CheckpointError(f"{path} does not match the paper's actor network: {str(e).splitlines()[0]}") from e
-    model.to(env.device).eval()
-
-    def policy(obs, env):
-        with torch.inference_mode():
-            return model(obs)
-
-    policy.__name__ = f"policy:{Path(path).name}"
-    return policy
+    act = load_policy_actor(env, Path(path), policy_settings(blob, run_config), blob)
+    act.__name__ = f"policy:{Path(path).name}"
+    return act
 
 
 def make_env(preset: str, terrain, num_envs: int, level: int, encoder=False, seed: int = 0, device="cpu"):
