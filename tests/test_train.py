@@ -123,7 +123,7 @@ def test_checkpoint_round_trip_includes_sampler(vs_run):
     assert not torch.allclose(q_fresh.cpu(), q_run, atol=1e-4)
     for k, v in blob["actor_state_dict"].items():
         assert torch.equal(runner.alg.actor.state_dict()[k].cpu(), v)
-    assert runner.current_learning_iteration == 3
+    assert runner.next_iteration == 3
 
 
 def test_resume_continues_the_iteration_count(vs_run, tmp_path):

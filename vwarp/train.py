@@ -399,7 +399,7 @@ def main(argv=None) -> int:
             runner.load(str(ck))
         except CheckpointError as e:
             return _fail(str(e))
-        start_iter = runner.current_learning_iteration
+        start_iter = runner.next_iteration
         print(f"resuming {run_dir} from {ck.name} (iteration {start_iter})")
 
     if settings.warm_start_steps > 0 and not args.resume:
@@ -418,7 +418,7 @@ def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
     from .learn.distributed import state_digest
 
     q = _q(env)
-    d = dict(rank=rank, actor=state_digest(runner.alg.actor), critic=state_digest(runner.alg.critic), q=[float(x) for x in q] if q is not None else None, iteration=runner.current_learning_iteration)
+    d = dict(rank=rank, actor=state_digest(runner.alg.actor), critic=state_digest(runner.alg.critic), q=[float(x) for x in q] if q is not None else None, iteration=runner.next_iteration)
     (run_dir / f"rank{rank}.json").write_text(json.dumps(d))
 
 
@@ -428,11 +428,11 @@ def worker_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter:
     log = (run_dir / f"rsl_rl_rank{rank}.log").open("a")
     while it < end_iter:
         chunk = min(settings.eval_every, end_iter - it)
-        runner.current_learning_iteration = it
+        runner.next_iteration = it
         with contextlib.redirect_stdout(log):
             runner.learn(num_learning_iterations=chunk)
         it += chunk
-    runner.current_learning_iteration = it
+    runner.next_iteration = it
     log.close()
     write_rank_digest(env, runner, run_dir, rank)
     return 0
@@ -476,11 +476,11 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             writer.writeheader()
         while it < end_iter:
             chunk = min(settings.eval_every, end_iter - it)
-            runner.current_learning_iteration = it
+            runner.next_iteration = it
             with contextlib.redirect_stdout(log_file):
                 runner.learn(num_learning_iterations=chunk)
             it += chunk
-            runner.current_learning_iteration = it
+            runner.next_iteration = it
             policy = runner.get_inference_policy(device=str(env.device))
             res = evaluator(policy_actor(policy))
             runner.alg.train_mode()
@@ -504,9 +504,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
                 print(f"stopping after {it - start_iter} iterations: --max-minutes {max_minutes} reached", file=sys.stderr)
                 break
     bar.close()
-    runner.current_learning_iteration = it - 1  # a checkpoint's "iter" is its last completed iteration
+    runner.next_iteration = it  # the checkpoint's "iter" is it - 1, its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
-    runner.current_learning_iteration = it
     if getattr(runner, "is_distributed", False):
         write_rank_digest(env, runner, run_dir, 0)
     log_file.close()

@@ -36,11 +36,24 @@ class VwarpRunner(OnPolicyRunner):
             # the first episodes' levels, drawn unrecorded on every rank, recorded identically everywhere
             sampler.note_sampled(gather_cat(env.levels.to(torch.int64)))
 
+    # ------------------------------------------------------------------ iteration count
+    @property
+    def next_iteration(self) -> int:
+        """The iteration the next ``learn()`` starts with. rsl-rl (>= 6.1) keeps the last *completed*
+        iteration in ``current_learning_iteration`` (None before the first)."""
+        c = self.current_learning_iteration
+        return 0 if c is None else int(c) + 1
+
+    @next_iteration.setter
+    def next_iteration(self, it: int) -> None:
+        self.current_learning_iteration = int(it) - 1 if it > 0 else None
+
     # ------------------------------------------------------------------ checkpoints
     def checkpoint_payload(self, infos: dict | None = None) -> dict:
-        """Everything needed to resume: models, optimiser, iteration, sampler, score accumulator, metadata."""
+        """Everything needed to resume: models, optimiser, the last completed iteration (``iter``, -1 for
+        none), sampler, score accumulator, metadata."""
         payload = self.alg.save()
-        payload["iter"] = int(self.current_learning_iteration)
+        payload["iter"] = self.next_iteration - 1
         payload["infos"] = infos
         payload["meta"] = self.meta
         sampler = getattr(self.env, "sampler", None)
@@ -72,7 +85,7 @@ class VwarpRunner(OnPolicyRunner):
         except (RuntimeError, KeyError) as e:
             raise CheckpointError(f"{path} does not match this model: {str(e).splitlines()[0]}") from e
         if load_iteration:
-            self.current_learning_iteration = int(blob["iter"]) + 1
+            self.next_iteration = int(blob["iter"]) + 1
         sampler = getattr(self.env, "sampler", None)
         if sampler is not None and blob.get("sampler") is not None:
             if blob.get("sampler_name") not in (None, getattr(sampler, "name", None)):
