@@ -241,6 +241,9 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(["--warm-start-steps", "-1"]) == 2
     assert train.main(["--goal-bonus", "-5"]) == 2
     assert "unknown preset" in capsys.readouterr().err
+    for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive")):
+        assert train.main([flag, value]) == 2
+        assert says in capsys.readouterr().err
     # an existing run is never overwritten without --overwrite
     before = (vs_run / "config.json").read_text()
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(vs_run)]) == 2

@@ -182,6 +182,9 @@ def parse_args(argv=None):
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll, pitch and the level weight (the actor keeps the paper's observation)")
     ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
+    ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
+    ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
+    ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
     ap.add_argument("--action-prior", default=None, choices=("none", "goal"), help="beyond the paper: goal = the actor is residual over straight-to-goal (steering 3 x heading error, full speed); none = the paper's actor")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -299,6 +302,10 @@ def main(argv=None) -> int:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
     if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
         return _fail(f"--init-std must be a positive number, got {args.init_std}")
+    if args.vs_alpha is not None and not 0.0 <= args.vs_alpha <= 1.0:
+        return _fail(f"--vs-alpha must lie in [0, 1], got {args.vs_alpha}")
+    if args.vs_beta is not None and not (math.isfinite(args.vs_beta) and args.vs_beta >= 0.0):
+        return _fail(f"--vs-beta must be a non-negative number, got {args.vs_beta}")
     if args.action_prior == "none":
         args.action_prior = None
     if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
@@ -373,7 +380,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
