@@ -283,10 +283,13 @@ class Evaluator:
 
 
 def straight_to_goal(obs, env):
-    """The optimistic planner's rule: steer proportionally to the heading error, drive at full speed."""
+    """The optimistic planner's rule: steer proportionally to the heading error, drive at full speed
+    (the same rule as the actor's ``action_prior="goal"``)."""
     import torch
 
-    steer = (3.0 * env.heading_error).clamp(-1.0, 1.0)
+    from .learn.policy import GOAL_PRIOR_GAIN
+
+    steer = (GOAL_PRIOR_GAIN * env.heading_error).clamp(-1.0, 1.0)
     return torch.stack([steer, torch.ones_like(steer)], dim=1)
 
 
