@@ -11,6 +11,8 @@ Sections:
     env      the whole TerrainNavEnv step (simulator + reward + resets + patch + SWAE), env-steps/s
     train    short VertiSelector training runs: env-steps/s including PPO updates
     validate the physics validation checks on CUDA (do they pass on the GPU too?)
+    sim_substep  the fused hmmwv step at 65,536 envs with substeps of 2 / 4 / 5 ms (``VWARP_SIM_DEVICE=cpu``:
+             1,024 envs on the CPU)
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
              ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
@@ -70,18 +72,19 @@ def _encoder(preset, device):
         return e, "random-init (no shipped weights)"
 
 
-def _sim_scene(preset, n):
-    """A CUDA model of ``n`` envs on random training levels, random poses (rows x, y, yaw) and constant random
-    commands (seed 0), for the simulator sections. Returns ``(model, poses, control)``."""
+def _sim_scene(preset, n, device="cuda:0", **overrides):
+    """A model of ``n`` envs on random training levels, random poses (rows x, y, yaw) and constant random
+    commands (seed 0), for the simulator sections; ``overrides`` change the vehicle preset (e.g. ``substep``).
+    Returns ``(model, poses, control)``."""
     import numpy as np
 
     from vwarp.terrain import named_terrain
     from vwarp.vehicle import Model, vehicle_preset
 
-    ts = named_terrain("train", preset, device="cuda:0")
-    p = vehicle_preset(preset)
+    ts = named_terrain("train", preset, device=device)
+    p = vehicle_preset(preset, **overrides)
     rng = np.random.default_rng(0)
-    model = Model(p, ts, n, device="cuda:0")
+    model = Model(p, ts, n, device=device)
     model.set_levels(rng.integers(0, 100, n))
     poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
     c = model.control()
@@ -131,6 +134,31 @@ def section_sim(quick):
                 out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=n / dt, substeps=model.params.num_substeps))
                 print(f"sim {preset} {n} {'graph' if graph else 'plain'}: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
                 del model, sim, s0, s1, c, step
+    return out
+
+
+def section_sim_substep(quick, device="cuda:0"):
+    """The fused step of hmmwv at 65,536 envs (plain launches) with substeps of 2, 4 and 5 ms: every one
+    passes ``python -m vwarp.validate`` (RESULTS.md, session 6), but task outcomes change with it, so the
+    default stays 2 ms. ``device``: also usable on the CPU (``VWARP_SIM_DEVICE=cpu``, fewer envs)."""
+    import numpy as np
+    import warp as wp
+
+    from vwarp.vehicle import Simulator
+
+    device = os.environ.get("VWARP_SIM_DEVICE", device)
+    n = 1024 if device == "cpu" else (16384 if quick else 65536)
+    out = []
+    for substep in (0.002, 0.004, 0.005):
+        model, poses, c = _sim_scene("hmmwv", n, device=device, substep=substep)
+        sim = Simulator(model)
+        s0, s1 = model.state(), model.state()
+        sim.reset(s0, np.arange(n), poses)
+        dt = _timeit(_two_steps(sim, s0, s1, c)) / 2
+        wp.synchronize_device()
+        out.append(dict(preset="hmmwv", envs=n, device=device, substep=substep, substeps=model.params.num_substeps, env_steps_per_s=n / dt))
+        print(f"sim hmmwv {n} substep {substep * 1e3:g} ms: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
+        del model, sim, s0, s1, c
     return out
 
 
@@ -351,7 +379,7 @@ def section_sim_variants(quick):
     return out
 
 
-SECTIONS = {"paper_table": section_paper_table, "sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+SECTIONS = {"sim_substep": section_sim_substep, "paper_table": section_paper_table, "sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
 
 
 def main():
