@@ -53,7 +53,9 @@ PLANNER_NAMES = {"op": "OP", "np": "NP", "wmvct": "WMVCT", "mppi": "MPPI"}
 
 
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from vwarp.cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=HelpFormatter)
     ap.add_argument("--preset", default="hmmwv", choices=["hmmwv", "v4w"])
     ap.add_argument("--methods", nargs="*", default=list(RL_METHODS), help="RL methods to train and evaluate (VS MC VR)")
     ap.add_argument("--planners", nargs="*", default=list(PLANNER_NAMES), help="planners to evaluate (op np wmvct mppi)")

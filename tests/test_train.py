@@ -282,3 +282,12 @@ def test_warm_start_clones_straight_to_goal():
     assert torch.allclose(actor.distribution.std_param, torch.full_like(actor.distribution.std_param, 0.3))
     with pytest.raises(ValueError, match="positive"):
         clone_teacher(runner, env, train.straight_to_goal, steps=0)
+
+
+def test_help_states_real_defaults_only(capsys):
+    """--help appends a default only where there is one (no "(default: None)" noise)."""
+    with pytest.raises(SystemExit):
+        train.parse_args(["--help"])
+    out = capsys.readouterr().out
+    assert "(default: None)" not in out and "(default: False)" not in out
+    assert "(default: vs)" in out  # --sampler

@@ -343,7 +343,9 @@ def result_json(info: dict) -> dict:
 
 
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m vwarp.evaluate", description="Evaluate a policy or planner: the paper's Table I row.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from .cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(prog="python -m vwarp.evaluate", description="Evaluate a policy or planner: the paper's Table I row.", formatter_class=HelpFormatter)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
     g.add_argument("--planner", help="op, np, wmvct or mppi")

@@ -160,7 +160,9 @@ def default_device() -> str:
 
 
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from .cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=HelpFormatter)
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")

@@ -25,7 +25,9 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m vwarp.view", description="Web viewer (viser) for vwarp terrains, rollouts, policies and training runs.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from .cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(prog="python -m vwarp.view", description="Web viewer (viser) for vwarp terrains, rollouts, policies and training runs.", formatter_class=HelpFormatter)
     src = ap.add_argument_group("what to show (at least one)")
     src.add_argument("--run", metavar="RUN_DIR", help="a training run directory (config.json, metrics.csv, checkpoints/)")
     src.add_argument("--rollout", metavar="FILE", help="a rollout .npz written by vwarp.rollout.record_rollout")

@@ -543,7 +543,9 @@ def plot_reconstructions(model: SWAE, patches: torch.Tensor, path, num: int = 8,
 
 def main(argv=None) -> int:
     """Command line: train a SWAE on Warp-sampled patches and save the fp16 encoder, a PNG and a log."""
-    ap = argparse.ArgumentParser(prog="python -m vwarp.encoders.swae", description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from ..cli import HelpFormatter
+
+    ap = argparse.ArgumentParser(prog="python -m vwarp.encoders.swae", description=__doc__.split("\n")[0], formatter_class=HelpFormatter)
     d = TrainConfig()
     ap.add_argument("--preset", choices=["v4w", "hmmwv"], default=d.preset)
     ap.add_argument("--out", required=True, help="output weight file (.pt); the PNG goes next to it")
