@@ -103,37 +103,43 @@ def _two_steps(sim, s0, s1, c):
     return step
 
 
-def section_sim(quick):
-    """Plain launches for every (preset, envs) first; then, per point, a CUDA graph of two steps on a
-    fresh model, released (and synchronised) before the next point. In lease 1 a measurement that
-    followed a graph capture never returned; the order keeps the plain figures safe from that."""
+def _fused_rate(preset, n, graph=False, device="cuda:0", **overrides):
+    """Env-steps/s of the fused step for ``n`` envs of :func:`_sim_scene` (plain launches, or a CUDA graph of
+    two steps, released and synchronised before returning), and the substeps per control step."""
     import numpy as np
     import warp as wp
 
     from vwarp.vehicle import Simulator
 
+    model, poses, c = _sim_scene(preset, n, device=device, **overrides)
+    sim = Simulator(model)
+    s0, s1 = model.state(), model.state()
+    sim.reset(s0, np.arange(n), poses)
+    step = _two_steps(sim, s0, s1, c)
+    if graph:
+        with wp.ScopedCapture() as cap:
+            step()
+        g = cap.graph
+        dt = _timeit(lambda: wp.capture_launch(g)) / 2
+        del g, cap
+    else:
+        dt = _timeit(step) / 2
+    wp.synchronize_device()
+    return n / dt, model.params.num_substeps
+
+
+def section_sim(quick):
+    """Plain launches for every (preset, envs) first; then, per point, a CUDA graph of two steps on a
+    fresh model, released (and synchronised) before the next point. In lease 1 a measurement that
+    followed a graph capture never returned; the order keeps the plain figures safe from that."""
     counts = [1024, 16384, 65536] if quick else [1024, 4096, 16384, 65536, 131072, 262144]
     out = []
     for graph in (False, True):
         for preset in ("v4w", "hmmwv"):
             for n in counts:
-                model, poses, c = _sim_scene(preset, n)
-                sim = Simulator(model)
-                s0, s1 = model.state(), model.state()
-                sim.reset(s0, np.arange(n), poses)
-                step = _two_steps(sim, s0, s1, c)
-                if graph:
-                    with wp.ScopedCapture() as cap:
-                        step()
-                    g = cap.graph
-                    dt = _timeit(lambda: wp.capture_launch(g)) / 2
-                    del g, cap
-                else:
-                    dt = _timeit(step) / 2
-                wp.synchronize_device()
-                out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=n / dt, substeps=model.params.num_substeps))
-                print(f"sim {preset} {n} {'graph' if graph else 'plain'}: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
-                del model, sim, s0, s1, c, step
+                rate, substeps = _fused_rate(preset, n, graph=graph)
+                out.append(dict(preset=preset, envs=n, graph=graph, env_steps_per_s=rate, substeps=substeps))
+                print(f"sim {preset} {n} {'graph' if graph else 'plain'}: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
     return out
 
 
@@ -141,24 +147,13 @@ def section_sim_substep(quick, device="cuda:0"):
     """The fused step of hmmwv at 65,536 envs (plain launches) with substeps of 2, 4 and 5 ms: every one
     passes ``python -m vwarp.validate`` (RESULTS.md, session 6), but task outcomes change with it, so the
     default stays 2 ms. ``device``: also usable on the CPU (``VWARP_SIM_DEVICE=cpu``, fewer envs)."""
-    import numpy as np
-    import warp as wp
-
-    from vwarp.vehicle import Simulator
-
     device = os.environ.get("VWARP_SIM_DEVICE", device)
     n = 1024 if device == "cpu" else (16384 if quick else 65536)
     out = []
     for substep in (0.002, 0.004, 0.005):
-        model, poses, c = _sim_scene("hmmwv", n, device=device, substep=substep)
-        sim = Simulator(model)
-        s0, s1 = model.state(), model.state()
-        sim.reset(s0, np.arange(n), poses)
-        dt = _timeit(_two_steps(sim, s0, s1, c)) / 2
-        wp.synchronize_device()
-        out.append(dict(preset="hmmwv", envs=n, device=device, substep=substep, substeps=model.params.num_substeps, env_steps_per_s=n / dt))
-        print(f"sim hmmwv {n} substep {substep * 1e3:g} ms: {n / dt:,.0f} env-steps/s", file=sys.stderr, flush=True)
-        del model, sim, s0, s1, c
+        rate, substeps = _fused_rate("hmmwv", n, device=device, substep=substep)
+        out.append(dict(preset="hmmwv", envs=n, device=device, substep=substep, substeps=substeps, env_steps_per_s=rate))
+        print(f"sim hmmwv {n} substep {substep * 1e3:g} ms: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
     return out
 
 

@@ -442,9 +442,8 @@ def worker_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter:
         chunk = min(settings.eval_every, end_iter - it)
         runner.next_iteration = it
         with contextlib.redirect_stdout(log):
-            runner.learn(num_learning_iterations=chunk)
+            runner.learn(num_learning_iterations=chunk)  # leaves next_iteration at it + chunk
         it += chunk
-    runner.next_iteration = it
     log.close()
     write_rank_digest(env, runner, run_dir, rank)
     return 0
@@ -490,9 +489,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             chunk = min(settings.eval_every, end_iter - it)
             runner.next_iteration = it
             with contextlib.redirect_stdout(log_file):
-                runner.learn(num_learning_iterations=chunk)
+                runner.learn(num_learning_iterations=chunk)  # leaves next_iteration at it + chunk
             it += chunk
-            runner.next_iteration = it
             policy = runner.get_inference_policy(device=str(env.device))
             res = evaluator(policy_actor(policy))
             runner.alg.train_mode()
@@ -516,7 +514,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
                 print(f"stopping after {it - start_iter} iterations: --max-minutes {max_minutes} reached", file=sys.stderr)
                 break
     bar.close()
-    runner.next_iteration = it  # the checkpoint's "iter" is it - 1, its last completed iteration
+    # next_iteration is it: the checkpoint's "iter" is it - 1, its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
     if getattr(runner, "is_distributed", False):
         write_rank_digest(env, runner, run_dir, 0)
