@@ -13,6 +13,9 @@ Sections:
     validate the physics validation checks on CUDA (do they pass on the GPU too?)
     sim_substep  the fused hmmwv step at 65,536 envs with substeps of 2 / 4 / 5 ms (``VWARP_SIM_DEVICE=cpu``:
              1,024 envs on the CPU)
+    sim_flat_zero  the fused step (v4w, hmmwv; 65,536 envs, ``VWARP_SIM_DEVICE=cpu``: 1,024) reading both base
+             maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
+             the default since session 7), alternated three times in one run, and whether the states agree
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
              ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import shlex
 import shutil
 import sys
@@ -154,6 +158,43 @@ def section_sim_substep(quick, device="cuda:0"):
         rate, substeps = _fused_rate("hmmwv", n, device=device, substep=substep)
         out.append(dict(preset="hmmwv", envs=n, device=device, substep=substep, substeps=substeps, env_steps_per_s=rate))
         print(f"sim hmmwv {n} substep {substep * 1e3:g} ms: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
+    return out
+
+
+def section_sim_flat_zero(quick, device="cuda:0"):
+    """The fused step with ``TerrainData.flat_zero`` off (both base maps read) and on (the zero flat map not
+    read), alternated three times on the same model; final states after 10 steps compared bit for bit."""
+    import numpy as np
+
+    from vwarp.vehicle import Simulator
+
+    device = os.environ.get("VWARP_SIM_DEVICE", device)
+    n = 1024 if device == "cpu" else (16384 if quick else 65536)
+    out = []
+    for preset in ("hmmwv", "v4w"):
+        model, poses, c = _sim_scene(preset, n, device=device)
+        data = model.terrain.data
+        assert data.flat_zero == 1, "the named training terrain's flat map should be zero"
+        sim = Simulator(model)
+        finals = {}
+        for flag in (0, 1, 0, 1, 0, 1):
+            data.flat_zero = flag
+            s0, s1 = model.state(), model.state()
+            sim.reset(s0, np.arange(n), poses)
+            step = _two_steps(sim, s0, s1, c)
+            if flag not in finals:  # the same 10 steps from the same start for both settings
+                for _ in range(5):
+                    step()
+                finals[flag] = s0.pos.numpy().copy()
+                sim.reset(s0, np.arange(n), poses)
+            rate = n / (_timeit(step) / 2)
+            out.append(dict(preset=preset, envs=n, device=device, flat_zero=flag, env_steps_per_s=rate))
+            print(f"sim {preset} {n} flat_zero={flag}: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
+        data.flat_zero = 1
+        same = bool(np.array_equal(finals[0], finals[1]))
+        out.append(dict(preset=preset, envs=n, identical=same))
+        print(f"sim {preset} {n}: states identical with and without the flat map: {same}", file=sys.stderr, flush=True)
+        del model
     return out
 
 
@@ -374,7 +415,7 @@ def section_sim_variants(quick):
     return out
 
 
-SECTIONS = {"sim_substep": section_sim_substep, "paper_table": section_paper_table, "sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
+SECTIONS = {"sim_flat_zero": section_sim_flat_zero, "sim_substep": section_sim_substep, "paper_table": section_paper_table, "sim_variants": section_sim_variants, "train_throughput": section_train_throughput, "ttr_vs": section_ttr_vs, "ttr_uniform": section_ttr_uniform, "sim": section_sim, "encoder": section_encoder, "env": section_env, "train": section_train, "validate": section_validate}
 
 
 def main():
@@ -396,7 +437,8 @@ def main():
         wp.config.log_level = wp.LOG_WARNING
     wp.config.quiet = not args.verbose
     wp.init()
-    res = dict(device=torch.cuda.get_device_name(0), warp=wp.__version__, torch=torch.__version__, date=time.strftime("%Y-%m-%d"))
+    card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    res = dict(device=card, warp=wp.__version__, torch=torch.__version__, date=time.strftime("%Y-%m-%d"))
     for name in args.sections.split(","):
         t0 = time.perf_counter()
         try:

@@ -362,6 +362,35 @@ def test_tape_gradient_wrt_base_heights(device, rng):
             assert fd == pytest.approx(grad[i, j], abs=2e-4), (which, i, j)
 
 
+def test_zero_flat_map_is_skipped_bit_identically(device, rng):
+    """A zero flat map (the named terrains') is not read: the same heights, normals and friction to the bit
+    as reading it; a non-zero one, or one whose heights need gradients, is read; after an in-place change
+    refresh_bounds() notices it."""
+    r = random_map(rng, 9, 7, 2.0, 1.5, offset=0.2)
+    ts = TerrainSet.from_maps(flat_like(r), r, num_levels=11, device=device)
+    assert ts.data.flat_zero == 1
+    x, y = points(rng, ts.size_x, ts.size_y, 500)
+    w = ts.level_weight(rng.integers(0, 11, x.size))
+    skipped = sample(ts, w, x, y)
+    ts.data.flat_zero = 0
+    read = sample(ts, w, x, y)
+    for a, b in zip(skipped, read):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(skipped[0], reference.height(flat_like(r), r, w, x, y), atol=2e-6)
+    assert TerrainSet.from_maps(random_map(rng, 9, 7, 2.0, 1.5), r, device=device).data.flat_zero == 0
+    # with gradients the flat map's heights get d h / d flat = 1 - w even where they are zero
+    tg = TerrainSet.from_maps(flat_like(r), r, num_levels=11, device=device, requires_grad=True)
+    assert tg.data.flat_zero == 0
+    _tape_height(tg, w, x, y)
+    assert tg.flat.grad.numpy().sum() == pytest.approx(float(np.sum(1.0 - w)), rel=1e-4)
+    # heights changed in place: refresh_bounds() makes the kernels read the flat map again
+    ts.data.flat_zero = 1
+    ts.flat.assign(np.full(r.shape, 0.25, np.float32))
+    ts.refresh_bounds()
+    assert ts.data.flat_zero == 0
+    np.testing.assert_allclose(sample(ts, w, x, y)[0], reference.height(ElevationMap(np.full(r.shape, 0.25, np.float32), 2.0, 1.5), r, w, x, y), atol=2e-6)
+
+
 # ----------------------------------------------------------------------------------------------------
 # file I/O: round trips
 

@@ -28,6 +28,9 @@ class TerrainData:
         bound_flat, bound_rugged: (min, max) height of each base map over each block of ``block`` metres
             and its 8 neighbours (a conservative bound used to skip contact queries far above ground).
         block: side of a bound block, m.
+        flat_zero: 1 when I_0 is zero everywhere and needs no gradient (then a level's height is
+            ``w * h_rugged`` and lookups read one map instead of two: the same values, half the loads), else 0.
+            Set by :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`.
     """
 
     flat: wp.array2d(dtype=wp.float32)
@@ -41,6 +44,7 @@ class TerrainData:
     bound_flat: wp.array2d(dtype=wp.vec2)
     bound_rugged: wp.array2d(dtype=wp.vec2)
     block: wp.float32
+    flat_zero: wp.int32
 
 
 @wp.func
@@ -63,8 +67,13 @@ def _cell(f: float, n: int):
 
 
 @wp.func
-def _mix(flat: wp.array2d(dtype=wp.float32), rugged: wp.array2d(dtype=wp.float32), w: float, i: int, j: int):
-    return (1.0 - w) * flat[i, j] + w * rugged[i, j]
+def _mix(t: TerrainData, w: float, i: int, j: int):
+    """Height of level weight ``w`` at vertex ``(i, j)``: ``(1 - w) * flat + w * rugged`` (m); with
+    ``t.flat_zero`` the flat map is not read (``(1 - w) * 0 + x == x``: bit-identical)."""
+    h = w * t.rugged[i, j]
+    if t.flat_zero == 0:
+        h = (1.0 - w) * t.flat[i, j] + h
+    return h
 
 
 @wp.func
@@ -79,10 +88,10 @@ def terrain_height_grad(t: TerrainData, w: float, x: float, y: float):
     fj, dfj = _grid_coord(y, t.half_y, t.inv_cell_y, ny)
     i, a = _cell(fi, nx)
     j, b = _cell(fj, ny)
-    h00 = _mix(t.flat, t.rugged, w, i, j)
-    h10 = _mix(t.flat, t.rugged, w, i + 1, j)
-    h01 = _mix(t.flat, t.rugged, w, i, j + 1)
-    h11 = _mix(t.flat, t.rugged, w, i + 1, j + 1)
+    h00 = _mix(t, w, i, j)
+    h10 = _mix(t, w, i + 1, j)
+    h01 = _mix(t, w, i, j + 1)
+    h11 = _mix(t, w, i + 1, j + 1)
     h = (1.0 - a) * (1.0 - b) * h00 + a * (1.0 - b) * h10 + (1.0 - a) * b * h01 + a * b * h11
     dha = (1.0 - b) * (h10 - h00) + b * (h11 - h01)
     dhb = (1.0 - a) * (h01 - h00) + a * (h11 - h10)

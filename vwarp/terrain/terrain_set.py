@@ -122,13 +122,18 @@ class TerrainSet:
         return cls(flat_map, rugged_map, num_levels, friction, restitution, device, requires_grad)
 
     def refresh_bounds(self) -> None:
-        """Recompute the block height bounds from the device base maps.
+        """Recompute the block height bounds (and whether the flat map is zero) from the device base maps.
 
         Call this after changing the base-map heights in place (e.g. gradient-based terrain design):
-        the simulator skips contact queries that lie above these bounds.
+        the simulator skips contact queries that lie above these bounds, and does not read a flat map
+        that was zero when they were last computed.
         """
         d = self.data
-        d.bound_flat = wp.array(_block_bounds(self.flat.numpy(), self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        flat = self.flat.numpy()
+        # a zero flat map (the named terrains') is not read by the kernels: half the height loads. Not when
+        # its heights need gradients (d h / d flat = 1 - w must still flow).
+        d.flat_zero = int(not self.flat.requires_grad and not np.any(flat))
+        d.bound_flat = wp.array(_block_bounds(flat, self.flat_map, d.block), dtype=wp.vec2, device=self.device)
         d.bound_rugged = wp.array(_block_bounds(self.rugged.numpy(), self.flat_map, d.block), dtype=wp.vec2, device=self.device)
 
     @property
