@@ -241,6 +241,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(["--warm-start-steps", "-1"]) == 2
     assert train.main(["--goal-bonus", "-5"]) == 2
     assert "unknown preset" in capsys.readouterr().err
+    assert train.main(["--distributed", "--max-minutes", "5"]) == 2
+    assert "cannot be combined with --distributed" in capsys.readouterr().err
     for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive")):
         assert train.main([flag, value]) == 2
         assert says in capsys.readouterr().err
@@ -256,6 +258,23 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert (other / "notes.txt").read_text() == "mine"
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
+
+
+def test_wall_time_budget_shortens_training(tmp_path):
+    """--max-minutes: after the first chunk the remaining iterations are cut to what fits the budget (here
+    none), and the run still ends with its checkpoint, summary and final evaluation; a CPU run that names
+    no iteration count gets the default budget, one that does, or runs on a GPU, none."""
+    run = tmp_path / "budget"
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run)]) == 0
+    assert [r["iteration"] for r in _rows(run)] == ["3"]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["iterations"] == 3 and summary["easy"]["policy"]["trials"] == 4
+    assert json.loads((run / "config.json").read_text())["settings"]["max_minutes"] == 0.0005
+    assert train.latest_checkpoint(run).name == "model_2.pt"
+    budget = lambda argv, gpu=False: train.budget_minutes(train.parse_args(argv), gpu)
+    assert budget([]) == train.CPU_DEFAULT_MINUTES and budget(["--max-minutes", "3"]) == 3.0
+    assert budget(["--iterations", "150"]) is None and budget(["--env-steps", "1000"]) is None and budget([], gpu=True) is None
+    assert budget(["--resume", "--run-dir", "x"]) is None
 
 
 def test_warm_start_clones_straight_to_goal():

@@ -85,6 +85,9 @@ class TrainSettings:
     # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
     # "Learning on the CPU: the goal bonus"). None: the task's own value (0).
     goal_bonus: float | None = 3000.0
+    # wall-time budget of the training loop (min; None: none): the last chunk of iterations is shortened to
+    # fit (train_loop). A CPU run with no --iterations / --env-steps gets CPU_DEFAULT_MINUTES.
+    max_minutes: float | None = None
 
     def task(self):
         """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
@@ -103,6 +106,12 @@ class TrainSettings:
         key = json.dumps(dict(sampler=self.sampler, preset=self.preset, num_envs=self.num_envs, steps_per_env=self.steps_per_env), sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
+
+#: Training wall-time budget (min) of a CPU run given neither --iterations, --env-steps nor --max-minutes:
+#: 150 iterations take ~4 min on 2 cores with a bf16-capable CPU (AVX512-BF16/AMX) but ~17 min in fp32 on a
+#: 2.0 GHz Xeon without it (RESULTS.md, session 7); with this budget and the final evaluation the default run
+#: ends within 15 minutes on either.
+CPU_DEFAULT_MINUTES = 12.0
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
 LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None}
@@ -166,9 +175,9 @@ def parse_args(argv=None):
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
-    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU: ~4 min on 2 cores with the bf16 encoder, ~7 min in fp32)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU within a 12 min budget: ~4 min on 2 cores with the bf16 encoder, ~17 min unbudgeted in fp32 on a 2.0 GHz Xeon)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
-    ap.add_argument("--max-minutes", type=float, default=None, help="stop at the first evaluation after this much training wall time (min)")
+    ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default=None, help="Warp/torch device: cpu, cuda, cuda:0 (default: CUDA if available)")
@@ -192,6 +201,17 @@ def parse_args(argv=None):
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     return ap.parse_args(argv)
+
+
+def budget_minutes(args, on_gpu: bool) -> float | None:
+    """The training wall-time budget (min) of a call: ``--max-minutes`` if given; else
+    :data:`CPU_DEFAULT_MINUTES` for a new single-process CPU run that names no ``--iterations`` or
+    ``--env-steps``; else None (no budget; a resumed run continues without one unless told)."""
+    if args.max_minutes is not None:
+        return args.max_minutes
+    if on_gpu or args.resume or args.distributed or args.iterations is not None or args.env_steps is not None:
+        return None
+    return CPU_DEFAULT_MINUTES
 
 
 def _fail(msg: str) -> int:
@@ -303,6 +323,8 @@ def main(argv=None) -> int:
         return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
         return _fail(f"--max-minutes must be a positive number, got {args.max_minutes}")
+    if args.distributed and args.max_minutes is not None:
+        return _fail("--max-minutes cannot be combined with --distributed (every rank must run the same iterations)")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
     if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
@@ -389,6 +411,7 @@ def main(argv=None) -> int:
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
+    settings.max_minutes = budget_minutes(args, on_gpu)
 
     run_dir.mkdir(parents=True, exist_ok=True)
     if rank == 0 and not args.resume:
@@ -422,7 +445,7 @@ def main(argv=None) -> int:
             print(f"warm start: cloned straight-to-goal from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
-    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet, max_minutes=args.max_minutes)
+    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet, max_minutes=settings.max_minutes)
 
 
 def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
@@ -457,7 +480,9 @@ def _q(env):
 def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False, max_minutes: float | None = None) -> int:
     """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk.
 
-    ``max_minutes``: stop early at the first evaluation after this much wall time of this call (min).
+    ``max_minutes``: wall-time budget of this call (min). Each chunk after the first is shortened to the
+    iterations that still fit, by the time per iteration and per evaluation measured so far, and training
+    stops when not one more iteration fits (so it overruns the budget by at most the misestimate of one chunk).
     """
     import torch
     from tqdm import tqdm
@@ -481,18 +506,30 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     bar = tqdm(total=settings.iterations, desc=f"train {settings.preset}/{settings.sampler}", unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
     it = start_iter
     last = None
+    budget_s = 60.0 * max_minutes if max_minutes is not None else None
+    per_iter_s = eval_s = None
     with metrics_path.open("a", newline="") as mf:
         writer = csv.DictWriter(mf, fieldnames=fields_)
         if new_file:
             writer.writeheader()
         while it < end_iter:
             chunk = min(settings.eval_every, end_iter - it)
+            if budget_s is not None and per_iter_s is not None:
+                fit = int((budget_s - (time.time() - t0) - eval_s) // per_iter_s)
+                if fit < 1:
+                    print(f"stopping after {it - start_iter} iterations: the {max_minutes:g} min budget is spent (--max-minutes; --iterations trains a fixed count)", file=sys.stderr)
+                    break
+                chunk = min(chunk, fit)
             runner.next_iteration = it
+            tc = time.time()
             with contextlib.redirect_stdout(log_file):
                 runner.learn(num_learning_iterations=chunk)  # leaves next_iteration at it + chunk
             it += chunk
+            te = time.time()
+            per_iter_s = (te - tc) / chunk
             policy = runner.get_inference_policy(device=str(env.device))
             res = evaluator(policy_actor(policy))
+            eval_s = time.time() - te
             runner.alg.train_mode()
             q = _q(env)
             row = dict(
@@ -510,9 +547,6 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             bar.update(chunk)
             bar.set_postfix(test=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
             last = res
-            if max_minutes is not None and time.time() - t0 >= 60.0 * max_minutes and it < end_iter:
-                print(f"stopping after {it - start_iter} iterations: --max-minutes {max_minutes} reached", file=sys.stderr)
-                break
     bar.close()
     # next_iteration is it: the checkpoint's "iter" is it - 1, its last completed iteration
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
