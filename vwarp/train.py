@@ -109,8 +109,8 @@ class TrainSettings:
 
 #: Training wall-time budget (min) of a CPU run given neither --iterations, --env-steps nor --max-minutes:
 #: 150 iterations take ~4 min on 2 cores with a bf16-capable CPU (AVX512-BF16/AMX) but ~17 min in fp32 on a
-#: 2.0 GHz Xeon without it (RESULTS.md, session 7); with this budget and the final evaluation the default run
-#: ends within 15 minutes on either.
+#: 2.0 GHz Xeon without it; with this budget that machine trained 124 and the whole run took 12.5 min
+#: (RESULTS.md, session 7).
 CPU_DEFAULT_MINUTES = 12.0
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
