@@ -175,7 +175,7 @@ def parse_args(argv=None):
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
-    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: 300 on CUDA, 150 on CPU within a 12 min budget: ~4 min on 2 cores with the bf16 encoder, ~17 min unbudgeted in fp32 on a 2.0 GHz Xeon)")
+    ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~17 min unbudgeted in fp32 on a 2.0 GHz Xeon)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
@@ -445,7 +445,7 @@ def main(argv=None) -> int:
             print(f"warm start: cloned straight-to-goal from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
-    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet, max_minutes=settings.max_minutes)
+    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
 
 
 def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
@@ -477,10 +477,10 @@ def _q(env):
     return s.probabilities().float().cpu().numpy() if s is not None else None
 
 
-def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False, max_minutes: float | None = None) -> int:
+def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False) -> int:
     """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk.
 
-    ``max_minutes``: wall-time budget of this call (min). Each chunk after the first is shortened to the
+    ``settings.max_minutes``: wall-time budget of this call (min). Each chunk after the first is shortened to the
     iterations that still fit, by the time per iteration and per evaluation measured so far, and training
     stops when not one more iteration fits (so it overruns the budget by at most the misestimate of one chunk).
     """
@@ -506,6 +506,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     bar = tqdm(total=settings.iterations, desc=f"train {settings.preset}/{settings.sampler}", unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
     it = start_iter
     last = None
+    max_minutes = settings.max_minutes
     budget_s = 60.0 * max_minutes if max_minutes is not None else None
     per_iter_s = eval_s = None
     with metrics_path.open("a", newline="") as mf:
