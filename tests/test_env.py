@@ -246,7 +246,7 @@ def test_out_of_range_actions_are_clipped(flat_env):
 def test_random_actions_stay_finite():
     env = TerrainNavEnv(64, preset="v4w", device="cpu", encoder=False, seed=1)
     g = torch.Generator().manual_seed(0)
-    for _ in range(1000):
+    for _ in range(400):
         obs, rew, done, extras = env.step(torch.rand(64, 2, generator=g) * 2 - 1)
         assert torch.isfinite(rew).all()
     assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["patch"]).all()

@@ -243,7 +243,7 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "unknown preset" in capsys.readouterr().err
     assert train.main(["--distributed", "--max-minutes", "5"]) == 2
     assert "cannot be combined with --distributed" in capsys.readouterr().err
-    for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive")):
+    for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive")):
         assert train.main([flag, value]) == 2
         assert says in capsys.readouterr().err
     # an existing run is never overwritten without --overwrite
@@ -263,14 +263,19 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
 def test_wall_time_budget_shortens_training(tmp_path):
     """--max-minutes: after the first chunk the remaining iterations are cut to what fits the budget (here
     none), and the run still ends with its checkpoint, summary and final evaluation; a CPU run that names
-    no iteration count gets the default budget, one that does, or runs on a GPU, none."""
+    no iteration count gets the default budget, one that does, or runs on a GPU, none. (The run also uses
+    ``--lr-schedule fixed``: its rate survives the updates.)"""
     run = tmp_path / "budget"
-    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run)]) == 0
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run), "--lr-schedule", "fixed", "--learning-rate", "3e-4"]) == 0
     assert [r["iteration"] for r in _rows(run)] == ["3"]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"] == 3 and summary["easy"]["policy"]["trials"] == 4
     assert json.loads((run / "config.json").read_text())["settings"]["max_minutes"] == 0.0005
     assert train.latest_checkpoint(run).name == "model_2.pt"
+    # the fixed schedule kept the given rate through the PPO updates (adaptive would have moved it)
+    ck = torch.load(train.latest_checkpoint(run), weights_only=True)
+    assert [g["lr"] for g in ck["optimizer_state_dict"]["param_groups"]] == [3e-4]
+    assert json.loads((run / "config.json").read_text())["rsl_rl"]["algorithm"]["schedule"] == "fixed"
     budget = lambda argv, gpu=False: train.budget_minutes(train.parse_args(argv), gpu)
     assert budget([]) == train.CPU_DEFAULT_MINUTES and budget(["--max-minutes", "3"]) == 3.0
     assert budget(["--iterations", "150"]) is None and budget(["--env-steps", "1000"]) is None and budget([], gpu=True) is None

@@ -56,6 +56,10 @@ class TrainSettings:
     warm_start_steps: int = 0  # >0: clone straight-to-goal for this many control steps before PPO (vwarp.learn.warmstart)
     warm_start_std: float = 0.4
     learning_rate: float = 5e-4
+    # rsl-rl's schedule: "adaptive" scales the rate by 1.5 per minibatch towards a KL of desired_kl (within
+    # 1e-5..1e-2); "fixed" keeps learning_rate
+    lr_schedule: str = "adaptive"
+    desired_kl: float = 0.01
     entropy_coef: float = 0.005
     num_learning_epochs: int = 5
     num_mini_batches: int = 4
@@ -140,8 +144,8 @@ def rsl_rl_config(s: TrainSettings) -> dict:
             "value_loss_coef": 1.0,
             "entropy_coef": s.entropy_coef,
             "max_grad_norm": 1.0,
-            "schedule": "adaptive",
-            "desired_kl": 0.01,
+            "schedule": s.lr_schedule,
+            "desired_kl": s.desired_kl,
             "score_kind": s.score_kind,
         },
         "actor": {
@@ -197,6 +201,9 @@ def parse_args(argv=None):
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
     ap.add_argument("--action-prior", default=None, choices=("none", "goal"), help="beyond the paper: goal = the actor is residual over straight-to-goal (steering 3 x heading error, full speed); none = the paper's actor")
+    ap.add_argument("--learning-rate", type=float, default=None, help="PPO's (initial) learning rate (default 5e-4)")
+    ap.add_argument("--lr-schedule", default=None, choices=("adaptive", "fixed"), help="adaptive (default): rsl-rl scales the rate towards --desired-kl; fixed: keep --learning-rate")
+    ap.add_argument("--desired-kl", type=float, default=None, help="KL divergence the adaptive schedule aims at (default 0.01)")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
@@ -327,8 +334,10 @@ def main(argv=None) -> int:
         return _fail("--max-minutes cannot be combined with --distributed (every rank must run the same iterations)")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
-    if args.init_std is not None and not (math.isfinite(args.init_std) and args.init_std > 0):
-        return _fail(f"--init-std must be a positive number, got {args.init_std}")
+    for flag in ("init_std", "learning_rate", "desired_kl"):
+        v = getattr(args, flag)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            return _fail(f"--{flag.replace('_', '-')} must be a positive number, got {v}")
     if args.vs_alpha is not None and not 0.0 <= args.vs_alpha <= 1.0:
         return _fail(f"--vs-alpha must lie in [0, 1], got {args.vs_alpha}")
     if args.vs_beta is not None and not (math.isfinite(args.vs_beta) and args.vs_beta >= 0.0):
@@ -407,7 +416,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))

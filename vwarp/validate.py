@@ -327,7 +327,6 @@ def check_no_nan(p: VehicleParams, device, steps: int = 10000, envs: int = 8, se
             wp.launch(K.monitor_kernel, envs, inputs=[model.const, ts.data, model.arrays, s0.arrays, min_clear, nonfinite], device=model.device)
         worst = min(worst, float(min_clear.numpy().min()))
         bad += int(nonfinite.numpy().sum())
-    ok = bool(bad == 0 and worst > -p.wheel_radius + 0 * worst)
     # a wheel centre may dip at most one radius below the surface
     ok = bool(bad == 0 and worst >= -p.wheel_radius)
     return CheckResult(
