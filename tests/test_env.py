@@ -251,3 +251,21 @@ def test_random_actions_stay_finite():
         assert torch.isfinite(rew).all()
     assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["patch"]).all()
     assert int(env.level_episodes.sum()) > 64  # episodes ended and were counted per level
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_encoder_layout_follows_the_thread_count(threads):
+    """fp32 on the CPU: channels-last weights with more than one torch thread, NCHW with one; the latents
+    match the original encoder's either way (float rounding only)."""
+    from vwarp.encoders.swae import encode
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        env = TerrainNavEnv(4, preset="hmmwv", device="cpu", encoder_precision="fp32", seed=2)
+    finally:
+        torch.set_num_threads(before)
+    w = env._inference_encoder.conv[1][0].weight
+    assert w.is_contiguous(memory_format=torch.channels_last) == (threads > 1) == env.encoder_channels_last
+    assert not (threads > 1 and w.is_contiguous())  # NHWC is not NCHW for 32 input channels
+    assert torch.allclose(env.latent, encode(env.encoder, env.patches.out_torch), atol=1e-5)

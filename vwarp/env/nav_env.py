@@ -52,6 +52,20 @@ def _torch_device(device: wp.context.Device) -> torch.device:
 BACKENDS = ("vwarp", "newton")
 
 
+def encoder_channels_last(precision: str, device: torch.device) -> bool:
+    """Whether an env's inference encoder runs with NHWC (channels-last) weights (decided when the env is built).
+
+    Under bf16 always: +37 % training throughput on an H100 (with the folding), +45 % bf16 encoder
+    speed on a bf16 CPU (RESULTS.md, session 5). In fp32 on a CPU when torch uses more than one thread:
+    oneDNN's NHWC convolutions use the second thread better (2 threads, 128 patches on a 2-core Xeon
+    without bf16: 1.3-1.6x faster, the env step ~1.15-1.3x; one thread: 0.8x in one run, 1.16x in
+    another, so NCHW stays; ``benchmarks/encoder_layout.py``, RESULTS.md session 8). fp32 on CUDA: NCHW
+    (not measured)."""
+    if precision == "bf16":
+        return True
+    return device.type == "cpu" and torch.get_num_threads() > 1
+
+
 def _make_simulator(backend: str, model: Model, level: int | None, options: dict | None):
     """The vehicle simulator of ``backend`` (see :data:`BACKENDS`); newton is imported only for ``"newton"``."""
     if backend == "newton":
@@ -218,15 +232,15 @@ class TerrainNavEnv(_VecEnvBase):
             if meta.get("normalisation") not in (None, normalisation):
                 raise ValueError(f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches")
         self.latent_dim = self.encoder.latent_dim if self.encoder is not None else 64
+        self.encoder_channels_last = False  # set below with the encoder (see encoder_channels_last)
         if self.encoder is not None:
             from ..encoders.swae import fused_for_inference
 
-            # BatchNorm folded (same latents); under bf16 its weights channels-last, so cuDNN / oneDNN run
-            # NHWC kernels (the 1-channel input is both layouts at once; bf16 latents unchanged). Together
-            # +37 % training throughput on an H100; on this project's CPU +45 % bf16 encoder speed (fp32: -4 %,
-            # so fp32 stays NCHW). benchmarks/RESULTS.md, session 5.
+            # BatchNorm folded (same latents); weights channels-last where encoder_channels_last says, so cuDNN / oneDNN run NHWC
+            # kernels (the 1-channel input is both layouts at once; latents within float rounding).
             self._inference_encoder = fused_for_inference(self.encoder)
-            if self.encoder_precision == "bf16":
+            self.encoder_channels_last = encoder_channels_last(self.encoder_precision, self.device)
+            if self.encoder_channels_last:
                 self._inference_encoder = self._inference_encoder.to(memory_format=torch.channels_last)
         self.latent = tz(n, self.latent_dim)
         self.relief = tz(n)
