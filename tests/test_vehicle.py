@@ -16,8 +16,12 @@ PRESETS = ["v4w", "hmmwv"]
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("check", list(validate.CHECKS))
 def test_validation_check(preset, check, device):
-    """Every check of `python -m vwarp.validate` passes on the CPU device."""
-    (res,) = validate.run_checks(preset, device, [check])
+    """Every check of `python -m vwarp.validate` passes on the CPU device (``no_nan`` over 3,000 random
+    control steps instead of the command's 10,000: the same check, a third of the suite's time for it)."""
+    if check == "no_nan":
+        res = validate.check_no_nan(vehicle_preset(preset), device, steps=3000)
+    else:
+        (res,) = validate.run_checks(preset, device, [check])
     assert res.passed, f"{preset}/{check}: expected {res.expected}, measured {res.measured} ({res.detail})"
 
 

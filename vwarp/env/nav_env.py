@@ -236,8 +236,9 @@ class TerrainNavEnv(_VecEnvBase):
         if self.encoder is not None:
             from ..encoders.swae import fused_for_inference
 
-            # BatchNorm folded (same latents); weights channels-last where encoder_channels_last says, so cuDNN / oneDNN run NHWC
-            # kernels (the 1-channel input is both layouts at once; latents within float rounding).
+            # BatchNorm folded (same latents); weights channels-last where encoder_channels_last says, so
+            # cuDNN / oneDNN run NHWC kernels (the 1-channel input is both layouts at once; latents within
+            # float rounding).
             self._inference_encoder = fused_for_inference(self.encoder)
             self.encoder_channels_last = encoder_channels_last(self.encoder_precision, self.device)
             if self.encoder_channels_last:
