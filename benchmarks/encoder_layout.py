@@ -29,13 +29,21 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def _time_ms(fn, min_time: float = 0.5) -> float:
-    """Mean milliseconds per call of ``fn`` after two warm-up calls, over at least ``min_time`` s."""
-    fn()
-    fn()
+def _time_ms(fn, cuda: bool, min_time: float = 0.5) -> float:
+    """Mean milliseconds per call of ``fn`` (each call synchronised when ``cuda``) after two warm-up calls,
+    over at least ``min_time`` s."""
+    import torch
+
+    def call():
+        fn()
+        if cuda:
+            torch.cuda.synchronize()
+
+    call()
+    call()
     n, t0 = 0, time.perf_counter()
     while True:
-        fn()
+        call()
         n += 1
         dt = time.perf_counter() - t0
         if dt >= min_time and n >= 3:
@@ -53,17 +61,11 @@ def _env_steps(args, threads: int, nchw, nhwc) -> list:
     env = TerrainNavEnv(args.env_envs, preset="hmmwv", device=args.device, encoder_precision="bf16" if args.bf16 else "fp32", seed=0)
     act = torch.zeros(args.env_envs, 2, device=env.device)
     act[:, 1] = 1.0
-    sync = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
-
-    def step():
-        env.step(act)
-        sync()
-
     times = {"nchw": [], "nhwc": []}
     for _ in range(args.repeats):
         for name, model in (("nchw", nchw), ("nhwc", nhwc)):
             env._inference_encoder = model  # the env's own copy is one of these two layouts
-            times[name].append(_time_ms(step, min_time=2.0))
+            times[name].append(_time_ms(lambda: env.step(act), env.device.type == "cuda", min_time=2.0))
     return [dict(envs=args.env_envs, threads=threads, layout=k, ms_per_step=[round(v, 1) for v in ms]) for k, ms in times.items()]
 
 
@@ -100,13 +102,7 @@ def main(argv=None) -> int:
             times = {"nchw": [], "nhwc": []}
             for _ in range(args.repeats):
                 for name, model in (("nchw", nchw), ("nhwc", nhwc)):
-                    sync = torch.cuda.synchronize if x.is_cuda else (lambda: None)
-
-                    def call(model=model):
-                        encode(model, x, bf16=args.bf16)
-                        sync()
-
-                    times[name].append(_time_ms(call))
+                    times[name].append(_time_ms(lambda model=model: encode(model, x, bf16=args.bf16), x.is_cuda))
             for name, ms in times.items():
                 mean = sum(ms) / len(ms)
                 results.append(dict(batch=b, threads=t, layout=name, ms_per_batch=[round(v, 2) for v in ms], patches_per_s=round(1e3 * b / mean, 1)))
