@@ -129,22 +129,28 @@ class PhaseTimer:
 
 
 def rollout(runner, env, steps: int) -> None:
-    """rsl-rl's rollout loop (``OnPolicyRunner.learn`` without the update); the storage is cleared after."""
+    """rsl-rl's rollout loop (``OnPolicyRunner.learn`` of rsl-rl 6.1 without the returns and the update):
+    act, step, the optional NaN/Inf check (raised at the end, as rsl-rl does), storage and logger
+    bookkeeping. The storage is cleared after."""
     import torch
 
-    from rsl_rl.utils import check_nan
+    from rsl_rl.utils import find_nonfinite, raise_if_nonfinite
 
     alg, check = runner.alg, runner.cfg.get("check_for_nan", True)
     obs = env.get_observations()
+    nonfinite: dict = {}
     with torch.inference_mode():
         for _ in range(steps):
             actions = alg.act(obs)
             obs, rewards, dones, extras = env.step(actions)
             if check:
-                check_nan(obs, rewards, dones)
-            alg.process_env_step(obs, rewards, dones, extras)
-    alg.storage.clear()
-    alg._step = 0
+                for source, flag in find_nonfinite(obs, rewards, dones, extras).items():
+                    nonfinite[source] = nonfinite[source] | flag if source in nonfinite else flag
+            step_dict = alg.process_env_step(obs, rewards, dones, extras)
+            runner.logger.process_env_step(dones, extras, step_dict)
+        alg.storage.clear()
+        alg._step = 0
+        raise_if_nonfinite(nonfinite)
 
 
 def measure(variant: str, num_envs: int, preset: str, device: str, iterations: int, steps_per_env: int) -> tuple[dict, dict]:
@@ -248,6 +254,9 @@ def print_table(res: dict) -> None:
     print(f"train throughput, {res['preset']} on {res['device']}")
     print(f"{'variant':<18}{'envs':>8}{'rollout env-steps/s':>22}{'train env-steps/s':>20}")
     for r in res["results"]:
+        if "error" in r:
+            print(f"{r['variant']:<18}{r['envs']:>8}  failed: {r['error'][:120]}")
+            continue
         print(f"{r['variant']:<18}{r['envs']:>8}{r['rollout_env_steps_per_s']:>22,.0f}{r['train_env_steps_per_s']:>20,.0f}")
     w = res.get("work_per_env_step")
     if w:

@@ -315,3 +315,30 @@ def test_help_states_real_defaults_only(capsys):
     out = capsys.readouterr().out
     assert "(default: None)" not in out and "(default: False)" not in out
     assert "(default: vs)" in out  # --sampler
+
+
+def test_throughput_benchmark_rollout_follows_rsl_rl(monkeypatch):
+    """benchmarks/train_throughput.py times rsl-rl's own rollout loop: it steps the envs, leaves the
+    storage empty, and raises as rsl-rl does when the env returns a non-finite reward."""
+    import sys
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.modules.pop("train_throughput", None)
+    import train_throughput
+
+    settings = train.TrainSettings(preset="v4w", num_envs=8, device="cpu", steps_per_env=4)
+    env, runner = train.build(settings, None)
+    before = env.episode_length_buf.clone()
+    train_throughput.rollout(runner, env, 3)
+    assert torch.equal(env.episode_length_buf, before + 3)  # no episode of 3 steps ends from the start pose
+    assert runner.alg.storage.step == 0 and runner.alg._step == 0
+    step = env.step
+
+    def nan_reward(actions):
+        obs, rewards, dones, extras = step(actions)
+        return obs, torch.full_like(rewards, float("nan")), dones, extras
+
+    monkeypatch.setattr(env, "step", nan_reward)
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        train_throughput.rollout(runner, env, 2)
