@@ -329,7 +329,7 @@ def _time_to_result(sampler):
         if os.path.exists(os.path.join(out, name)):
             shutil.copy(os.path.join(out, name), os.path.join(lease_out, tag))
     summary = json.load(open(f"{out}/summary.json"))
-    run = f"{out}/hmmwv_{sampler}_s0"
+    run = str(next(Path(out).glob(f"*_{sampler}_s0")))  # <preset>_<sampler>_s0 (VWARP_TTR_ARGS may name the preset)
     rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
     final = json.load(open(f"{run}/summary.json"))
     _bring_back(run, os.path.join(lease_out, f"{tag}_run"))
