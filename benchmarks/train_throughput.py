@@ -20,7 +20,9 @@ Variants (each a change measured against ``baseline`` in the same run):
   step), the SWAE encoder in fp32, rsl-rl's per-step NaN check;
 * ``no_patch_storage``: training's default: only the ``"policy"`` group is returned and stored;
 * ``bf16``: ``no_patch_storage`` + the encoder under bf16 autocast;
-* ``tuned``: ``bf16`` + no per-step NaN check (its syncs).
+* ``tuned``: ``bf16`` + no per-step NaN check (its syncs);
+* ``baseline_one_warp_thread`` (CPU): ``baseline`` with the simulator and the patch cutter on one thread
+  (before ``cpu_threads``; the default cuts their envs into as many shards as torch has threads).
 
 The env runs the SWAE through an inference copy with BatchNorm folded into the convolutions
 (:func:`vwarp.encoders.swae.fused_for_inference`), under bf16 with its weights channels-last (NHWC), in
@@ -49,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 VARIANTS = {
     "baseline": dict(patch_obs=True, encoder_precision="fp32", check_for_nan=True),
+    "baseline_one_warp_thread": dict(patch_obs=True, encoder_precision="fp32", check_for_nan=True, cpu_threads=1),
     "no_patch_storage": dict(patch_obs=False, encoder_precision="fp32", check_for_nan=True),
     "bf16": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=True),
     "tuned": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False),
@@ -165,6 +168,8 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
         env, runner = train.build(settings, None, patch_obs=v["patch_obs"])
     if env.encoder is not None:
         _swap_encoder(env, v.get("encoder", "fused"))
+    if "cpu_threads" in v:  # CPU: the simulator's and patch cutter's Warp threads (default: torch's count)
+        env.sim.cpu_threads = env.patches.cpu_threads = v["cpu_threads"]
     with contextlib.redirect_stdout(sink):
         runner.learn(num_learning_iterations=1)  # warm-up: compilation, autotuning, allocator
     steps_per_iter = num_envs * steps_per_env
@@ -252,12 +257,12 @@ def work_per_env_step(preset: str, steps_per_env: int, epochs: int = 5) -> dict:
 
 def print_table(res: dict) -> None:
     print(f"train throughput, {res['preset']} on {res['device']}")
-    print(f"{'variant':<18}{'envs':>8}{'rollout env-steps/s':>22}{'train env-steps/s':>20}")
+    print(f"{'variant':<26}{'envs':>8}{'rollout env-steps/s':>22}{'train env-steps/s':>20}")
     for r in res["results"]:
         if "error" in r:
-            print(f"{r['variant']:<18}{r['envs']:>8}  failed: {r['error'][:120]}")
+            print(f"{r['variant']:<26}{r['envs']:>8}  failed: {r['error'][:120]}")
             continue
-        print(f"{r['variant']:<18}{r['envs']:>8}{r['rollout_env_steps_per_s']:>22,.0f}{r['train_env_steps_per_s']:>20,.0f}")
+        print(f"{r['variant']:<26}{r['envs']:>8}{r['rollout_env_steps_per_s']:>22,.0f}{r['train_env_steps_per_s']:>20,.0f}")
     w = res.get("work_per_env_step")
     if w:
         print(f"work per env-step: {w['total_flops'] / 1e6:.1f} MFLOP (encoder {w['encoder_flops'] / 1e6:.1f}, policy {w['policy_rollout_flops'] / 1e3:.0f} k, "

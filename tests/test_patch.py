@@ -182,6 +182,24 @@ def test_sampler_reuses_buffers_and_accepts_torch(bumpy, rng):
         cut_patches(bumpy, x, y, yaw, w, s.out, normalisation="sobel")
 
 
+@pytest.mark.parametrize("norm", ["minmax", "relative"])
+def test_sampler_cpu_shards_give_the_same_patches(bumpy, rng, norm):
+    """Patches cut in env shards from several threads (``cpu_threads``) equal one launch's bit for bit."""
+    n = 7
+    x, y, yaw, w = (torch.from_numpy(a) for a in _poses(rng, n, bumpy))
+    z = torch.from_numpy(rng.uniform(0.0, 0.5, n).astype(np.float32)) if norm == "relative" else None
+    one = PatchSampler(bumpy, n, size="v4w", normalisation=norm)
+    three = PatchSampler(bumpy, n, size="v4w", normalisation=norm, cpu_threads=3)
+    for _ in range(2):  # the first call runs the shards in turn (module load), the second from threads
+        one(x, y, yaw, w, z=z)
+        three(x, y, yaw, w, z=z)
+        assert torch.equal(one.out_torch, three.out_torch)
+        assert torch.equal(one.height_range(), three.height_range())
+    assert float(one.out_torch.abs().max()) > 0.1
+    with pytest.raises(ValueError, match="rows"):
+        three(x[:5], y[:5], yaw[:5], w[:5])
+
+
 def test_random_patches(bumpy):
     rs = RandomPatchSampler(bumpy, 256, size="v4w", levels=(2, 9))
     p = wp.to_torch(rs.sample(5)).clone()

@@ -68,6 +68,36 @@ def test_fused_and_per_substep_paths_agree(device):
         np.testing.assert_allclose(sa[k], sb[k], rtol=1e-4, atol=1e-5, err_msg=k)
 
 
+def test_cpu_shards_give_the_same_states():
+    """The fused step cut into env shards launched from several threads (``cpu_threads``) gives the
+    states of one launch bit for bit; the shards cover every env once; bad counts are refused."""
+    from vwarp.cpu_shards import shard_ranges
+
+    assert shard_ranges(7, 3) == [(0, 3), (3, 5), (5, 7)] and shard_ranges(2, 4) == [(0, 1), (1, 2)] and shard_ranges(0, 2) == []
+    n = 7
+    p, ts, model, one = _scene("hmmwv", n, "cpu")
+    three = Simulator(model, cpu_threads=3)
+    rng = np.random.default_rng(2)
+    poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+    a0, a1, b0, b1 = (model.state() for _ in range(4))
+    one.reset(a0, np.arange(n), poses)
+    three.reset(b0, np.arange(n), poses)
+    start = a0.numpy()
+    c = model.control()
+    c.speed.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_speed)
+    c.steer.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_steer)
+    for _ in range(4):
+        one.step(a0, a1, c)
+        three.step(b0, b1, c)
+        a0, a1, b0, b1 = a1, a0, b1, b0
+    sa, sb = a0.numpy(), b0.numpy()
+    for k in sa:
+        assert np.array_equal(sa[k], sb[k]), k
+    assert np.abs(sa["pos"] - start["pos"]).max() > 0.1  # the cars moved
+    with pytest.raises(ValueError, match="cpu_threads"):
+        Simulator(model, cpu_threads=0)
+
+
 def test_reset_touches_only_the_given_envs(device):
     p, ts, model, sim = _scene("v4w", 4, device)
     s0, s1, c = model.state(), model.state(), model.control()

@@ -34,6 +34,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from ..cpu_shards import check_cpu_threads, default_cpu_threads
 from ..terrain import TerrainSet, named_terrain
 from ..vehicle import Model, Simulator, vehicle_preset
 from . import task as T
@@ -66,13 +67,13 @@ def encoder_channels_last(precision: str, device: torch.device) -> bool:
     return device.type == "cpu" and torch.get_num_threads() > 1
 
 
-def _make_simulator(backend: str, model: Model, level: int | None, options: dict | None):
+def _make_simulator(backend: str, model: Model, level: int | None, options: dict | None, cpu_threads: int = 1):
     """The vehicle simulator of ``backend`` (see :data:`BACKENDS`); newton is imported only for ``"newton"``."""
     if backend == "newton":
         from ..newton_ref.backend import NewtonSimulator
 
         return NewtonSimulator(model, level=level, **(options or {}))
-    return Simulator(model)
+    return Simulator(model, cpu_threads=cpu_threads)
 
 
 class TerrainNavEnv(_VecEnvBase):
@@ -107,6 +108,9 @@ class TerrainNavEnv(_VecEnvBase):
             ``fixed_level``, newton and mujoco-warp; slow: tens of env-steps/s on a CPU core). Observations,
             rewards and termination are computed by the same kernels from the same :class:`~vwarp.vehicle.State`.
         backend_options: keyword arguments of the newton backend (``solver``, ``hfield_cell``, ...).
+        cpu_threads: CPU only: threads for the simulator's fused step and the patch cutter, each a
+            single-threaded Warp kernel otherwise (:mod:`vwarp.cpu_shards`; the same results for any
+            count). Default: torch's thread count (:func:`vwarp.cpu_shards.default_cpu_threads`).
     """
 
     num_actions = 2
@@ -132,6 +136,7 @@ class TerrainNavEnv(_VecEnvBase):
         encoder_precision: str = "fp32",
         backend: str = "vwarp",
         backend_options: dict | None = None,
+        cpu_threads: int | None = None,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -146,6 +151,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.task = task if task is not None else T.task_config(preset)
         self.wp_device = wp.get_device(device) if terrain is None else terrain.device
         self.device = _torch_device(self.wp_device)
+        self.cpu_threads = check_cpu_threads(default_cpu_threads() if cpu_threads is None else cpu_threads) if self.wp_device.is_cpu else 1
         self.terrain = terrain if terrain is not None else named_terrain("train", preset, device=self.wp_device)
         if fixed_level is not None and not 0 <= fixed_level < self.terrain.num_levels:
             raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
@@ -174,7 +180,7 @@ class TerrainNavEnv(_VecEnvBase):
 
         n, dev = self.num_envs, self.wp_device
         self.model = Model(p, self.terrain, n, device=dev)
-        self.sim = _make_simulator(backend, self.model, fixed_level, backend_options)
+        self.sim = _make_simulator(backend, self.model, fixed_level, backend_options, self.cpu_threads)
         self.state, self._next = self.model.state(), self.model.state()
         self.control = self.model.control()
         self.tc = T.task_const(self.task, p.max_speed, p.max_steer, p.control_dt, self.terrain.size_x, self.terrain.size_y)
@@ -221,7 +227,7 @@ class TerrainNavEnv(_VecEnvBase):
         # observations
         self.patch_size = PATCH_SIZE.get(preset, PATCH_SIZE["v4w"])
         self.normalisation = normalisation
-        self.patches = PatchSampler(self.terrain, n, size=self.patch_size, normalisation=normalisation, scale=relative_scale)
+        self.patches = PatchSampler(self.terrain, n, size=self.patch_size, normalisation=normalisation, scale=relative_scale, cpu_threads=self.cpu_threads)
         if encoder is None:
             from ..encoders.swae import load_pretrained
 

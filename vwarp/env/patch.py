@@ -60,6 +60,7 @@ import math
 import numpy as np
 import warp as wp
 
+from vwarp.cpu_shards import check_cpu_threads, run_sharded, shard_ranges, sharding_applies
 from vwarp.terrain.device import TerrainData, terrain_height
 
 #: Side of a patch in pixels (the paper's 64 x 64).
@@ -314,7 +315,8 @@ class PatchSampler:
         size: patch side in metres.
     """
 
-    def __init__(self, terrain, num_envs: int, size="v4w", normalisation: str = "minmax", scale: float = 1.0, pixels: int = PATCH_PIXELS, flat_eps: float = FLAT_EPS):
+    def __init__(self, terrain, num_envs: int, size="v4w", normalisation: str = "minmax", scale: float = 1.0, pixels: int = PATCH_PIXELS, flat_eps: float = FLAT_EPS,
+                 cpu_threads: int = 1):
         if normalisation not in _MODE:
             raise ValueError(f"unknown normalisation {normalisation!r}; choose one of {NORMALISATIONS}")
         self.terrain = terrain
@@ -328,8 +330,10 @@ class PatchSampler:
         self.flat_eps = float(flat_eps)
         self.out = allocate_patches(self.num_envs, self.pixels, self.device)
         self.row_stats = allocate_row_stats(self.num_envs, self.pixels, self.device) if normalisation == "minmax" else None
+        self.cpu_threads = check_cpu_threads(cpu_threads)
         self._torch = None
         self._row_stats_torch = None
+        self._loaded = False
 
     @property
     def out_torch(self):
@@ -353,11 +357,36 @@ class PatchSampler:
     def __call__(self, x, y, yaw, w, z=None, out=None):
         """Cut the patches of robots at ``(x, y, yaw)`` (m, m, rad; ``(num_envs,)`` each) on levels ``w``.
 
-        Returns ``out`` (default :attr:`out`), shape ``(num_envs, 1, pixels, pixels)``.
+        Returns ``out`` (default :attr:`out`), shape ``(num_envs, 1, pixels, pixels)``. With
+        ``cpu_threads > 1`` on the CPU the envs are cut in contiguous shards from as many threads
+        (:mod:`vwarp.cpu_shards`; the same patches).
         """
+        out = self.out if out is None else out
+        if not sharding_applies(self.device, self.cpu_threads, self.num_envs):
+            return self._cut(x, y, yaw, w, z, out, self.row_stats)
+        args = (x, y, yaw, w, z, _as_wp(out, "out"))
+        if self.row_stats is not None:
+            args += self.row_stats
+        if any(a is not None and a.shape[0] != self.num_envs for a in args):
+            raise ValueError(f"x, y, yaw, w, z and out must all have {self.num_envs} rows (this sampler's num_envs)")
+        shards = [tuple(None if a is None else a[lo:hi] for a in args) for lo, hi in shard_ranges(self.num_envs, self.cpu_threads)]
+
+        def cut(shard):
+            xs, ys, yaws, ws, zs, o, *stats = shard
+            self._cut(xs, ys, yaws, ws, zs, o, tuple(stats) if stats else None)
+
+        if self._loaded:
+            run_sharded(cut, shards)
+        else:  # the first launch loads the kernels' module: do it in one thread
+            for shard in shards:
+                cut(shard)
+            self._loaded = True
+        return out
+
+    def _cut(self, x, y, yaw, w, z, out, row_stats):
         return cut_patches(
-            self.data, x, y, yaw, w, self.out if out is None else out,
-            size=self.size, normalisation=self.normalisation, z=z, scale=self.scale, flat_eps=self.flat_eps, row_stats=self.row_stats,
+            self.data, x, y, yaw, w, out,
+            size=self.size, normalisation=self.normalisation, z=z, scale=self.scale, flat_eps=self.flat_eps, row_stats=row_stats,
         )
 
 

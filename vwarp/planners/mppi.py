@@ -96,7 +96,7 @@ class MPPIPlanner(Planner):
         self.repeat = int(round(ratio))
         params = env.params.replace(control_dt=self.dt, substep=self.substep or env.params.substep)
         self.model = Model(params, env.terrain, n * K, device=env.wp_device)
-        self.sim = Simulator(self.model)
+        self.sim = Simulator(self.model, cpu_threads=getattr(env, "cpu_threads", 1))  # the env's CPU threads (same results)
         self.s0, self.s1 = self.model.state(), self.model.state()
         self.ctrl = self.model.control()
         self._steer_t = wp.to_torch(self.ctrl.steer)

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
+from ..cpu_shards import check_cpu_threads, run_sharded, shard_ranges, sharding_applies, slice_struct
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
 from .differentiable import substep_kernel
@@ -196,9 +197,12 @@ class Simulator:
             :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 22-26 % faster than 0 on an H100)
             on CUDA, 0 on the CPU.
         block_dim: CUDA threads per block of the fused kernel.
+        cpu_threads: CPU only: the fused step's envs are cut into this many contiguous shards launched
+            from as many threads (:mod:`vwarp.cpu_shards`; Warp runs a CPU kernel on one thread). The
+            states are bit for bit the same for any count; 1 (default) launches once.
     """
 
-    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1):
         if register_cap is None:
             register_cap = CUDA_DEFAULT_REGISTER_CAP if wp.get_device(model.device).is_cuda else 0
         if register_cap not in REGISTER_CAPS:
@@ -209,7 +213,10 @@ class Simulator:
         self.differentiable = differentiable
         self.register_cap = register_cap
         self.block_dim = block_dim
+        self.cpu_threads = check_cpu_threads(cpu_threads)
         self._scratch: list[State] = []
+        self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
+        self._shard_loaded = False
 
     @property
     def control_dt(self) -> float:
@@ -242,6 +249,15 @@ class Simulator:
         if state_in is state_out:
             raise ValueError("state_in and state_out must be different State objects (double buffering)")
         m = self.model
+        if not self.differentiable and sharding_applies(m.device, self.cpu_threads, m.num_envs):
+            shards = self._step_shards(state_in, state_out, control)
+            if self._shard_loaded:
+                run_sharded(self._launch_shard, shards)
+            else:  # the first launch loads the kernel's module: do it in one thread
+                for shard in shards:
+                    self._launch_shard(shard)
+                self._shard_loaded = True
+            return
         if not self.differentiable:
             wp.launch(
                 FUSED_KERNELS[self.register_cap],
@@ -263,6 +279,39 @@ class Simulator:
                 device=m.device,
             )
             prev = nxt
+
+    def _step_shards(self, state_in: State, state_out: State, control: Control) -> list:
+        """Launch arguments of the fused step per env shard (views of the arrays; built once per
+        combination of states and control, which double buffering keeps to two)."""
+        key = (id(state_in), id(state_out), id(control), self.cpu_threads)
+        hit = self._shards.get(key)
+        if hit is not None and hit[0] is state_in and hit[1] is state_out and hit[2] is control:
+            return hit[3]
+        if len(self._shards) >= 8:
+            self._shards.clear()
+        state_names = [name for name, _ in State._FIELDS]
+        model_names = ["level_weight", "mass_scale", "friction_scale", "motor_scale"]
+        shards = []
+        for lo, hi in shard_ranges(self.model.num_envs, self.cpu_threads):
+            shards.append((
+                hi - lo,
+                slice_struct(self.model.arrays, model_names, lo, hi),
+                slice_struct(control.arrays, ["speed", "steer"], lo, hi),
+                slice_struct(state_in.arrays, state_names, lo, hi),
+                slice_struct(state_out.arrays, state_names, lo, hi),
+            ))
+        self._shards[key] = (state_in, state_out, control, shards)
+        return shards
+
+    def _launch_shard(self, shard) -> None:
+        n, model_arrays, control_arrays, arrays_in, arrays_out = shard
+        m = self.model
+        wp.launch(
+            FUSED_KERNELS[self.register_cap],
+            n,
+            inputs=[m.const, m.terrain.data, model_arrays, control_arrays, arrays_in, arrays_out],
+            device=m.device,
+        )
 
     def euler(self, state: State, out_rpy: wp.array | None = None, out_body_vel: wp.array | None = None):
         """Roll, pitch, yaw (rad) and body-frame velocity (m/s) of each env as Warp arrays (num_envs, vec3)."""
