@@ -112,9 +112,9 @@ class TrainSettings:
 
 
 #: Training wall-time budget (min) of a CPU run given neither --iterations, --env-steps nor --max-minutes:
-#: 150 iterations take ~4 min on 2 cores with a bf16-capable CPU (AVX512-BF16/AMX) but ~17 min in fp32 on a
+#: 150 iterations take ~4 min on 2 cores with a bf16-capable CPU (AVX512-BF16/AMX) but took ~17 min in fp32 on a
 #: 2.0 GHz Xeon without it; with this budget that machine trained 124 and the whole run took 12.5 min
-#: (RESULTS.md, session 7).
+#: (RESULTS.md, session 7); with the Warp kernels on both cores (session 9) it trains all 150 in ~12 min.
 CPU_DEFAULT_MINUTES = 12.0
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
@@ -179,7 +179,7 @@ def parse_args(argv=None):
     ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
     ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
-    ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~17 min unbudgeted in fp32 on a 2.0 GHz Xeon)")
+    ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~12 min in fp32 on a 2-core 2.0 GHz Xeon)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
