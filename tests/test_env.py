@@ -269,3 +269,26 @@ def test_encoder_layout_follows_the_thread_count(threads):
     assert w.is_contiguous(memory_format=torch.channels_last) == (threads > 1) == env.encoder_channels_last
     assert not (threads > 1 and w.is_contiguous())  # NHWC is not NCHW for 32 input channels
     assert torch.allclose(env.latent, encode(env.encoder, env.patches.out_torch), atol=1e-5)
+
+
+def test_cpu_threads_give_the_same_episodes():
+    """An env whose simulator and patch cutter run in two CPU threads (``cpu_threads=2``) steps through the
+    same states, patches, rewards and resets as one on a single thread; a bad count is refused."""
+    def run(threads):
+        env = TerrainNavEnv(num_envs=9, preset="v4w", device="cpu", seed=5, encoder=False, cpu_threads=threads)
+        assert env.cpu_threads == threads and env.sim.cpu_threads == threads and env.patches.cpu_threads == threads
+        env.reset()
+        g = torch.Generator().manual_seed(1)
+        out = []
+        for _ in range(30):
+            obs, rew, done, _ = env.step(torch.rand(9, 2, generator=g) * 2 - 1)
+            out.append((obs["policy"].clone(), env.patches.out_torch.clone(), rew.clone(), done.clone()))
+        return out, env.state.numpy()
+
+    (a, sa), (b, sb) = run(1), run(2)
+    for x, y in zip(a, b):
+        assert all(torch.equal(u, v) for u, v in zip(x, y))
+    assert all(np.array_equal(sa[k], sb[k]) for k in sa)
+    assert float(a[-1][1].abs().max()) > 0.1  # real patches, not zeros
+    with pytest.raises(ValueError, match="cpu_threads"):
+        TerrainNavEnv(num_envs=2, preset="v4w", device="cpu", encoder=False, cpu_threads=0)

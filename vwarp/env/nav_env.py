@@ -151,7 +151,8 @@ class TerrainNavEnv(_VecEnvBase):
         self.task = task if task is not None else T.task_config(preset)
         self.wp_device = wp.get_device(device) if terrain is None else terrain.device
         self.device = _torch_device(self.wp_device)
-        self.cpu_threads = check_cpu_threads(default_cpu_threads() if cpu_threads is None else cpu_threads) if self.wp_device.is_cpu else 1
+        cpu_threads = check_cpu_threads(default_cpu_threads() if cpu_threads is None else cpu_threads)
+        self.cpu_threads = cpu_threads if self.wp_device.is_cpu else 1  # CUDA: one launch per kernel
         self.terrain = terrain if terrain is not None else named_terrain("train", preset, device=self.wp_device)
         if fixed_level is not None and not 0 <= fixed_level < self.terrain.num_levels:
             raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
