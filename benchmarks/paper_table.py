@@ -184,7 +184,9 @@ def read_curve(run_dir: Path):
     if not p.is_file():
         return [], []
     xs, ys = [], []
-    for row in csv.DictReader(p.open()):
+    with p.open() as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
         try:
             xs.append(float(row["env_steps"]))
             ys.append(float(row["test_successes"]) / max(1.0, float(row["test_trials"])))

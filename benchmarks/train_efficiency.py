@@ -55,7 +55,9 @@ def read_curves(runs: dict) -> list[dict]:
     """Rows of all runs' metrics.csv with sampler and seed added."""
     rows = []
     for (sampler, seed), run in runs.items():
-        for r in csv.DictReader((run / "metrics.csv").open()):
+        with (run / "metrics.csv").open() as fh:
+            metrics = list(csv.DictReader(fh))
+        for r in metrics:
             rows.append(dict(sampler=sampler, seed=seed, iteration=int(r["iteration"]), env_steps=int(r["env_steps"]), wall_time_s=float(r["wall_time_s"]),
                              test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"])))
     return rows

@@ -70,7 +70,8 @@ def vs_run(tmp_path_factory):
 
 
 def _rows(run):
-    return list(csv.DictReader((run / "metrics.csv").open()))
+    with (run / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
 
 
 def test_run_directory_contents(vs_run):
@@ -342,3 +343,24 @@ def test_throughput_benchmark_rollout_follows_rsl_rl(monkeypatch):
     monkeypatch.setattr(env, "step", nan_reward)
     with pytest.raises(ValueError, match="NaN or Inf"):
         train_throughput.rollout(runner, env, 2)
+
+
+def test_budget_pieces_follow_a_machine_that_slows_down():
+    """learn_within_budget re-estimates in short pieces when the budget may bind: a machine that halves
+    its speed mid-chunk overruns by at most one iteration's misestimate (one call for the whole chunk
+    would overrun by 30 s of 80); without a budget the chunk is one call."""
+    clock = {"t": 0.0, "n": 0, "calls": 0}
+
+    def learn(k):
+        clock["calls"] += 1
+        for _ in range(k):
+            clock["t"] += 1.0 if clock["n"] < 30 else 2.0
+            clock["n"] += 1
+
+    now = lambda: clock["t"]
+    assert train.learn_within_budget(learn, 50, None, None, now) == (50, 1.4) and clock["calls"] == 1
+    clock.update(t=0.0, n=0, calls=0)
+    learn(20)  # the first chunk, 1 s per iteration; 80 s of a 100 s budget left
+    done, per = train.learn_within_budget(learn, 80, 1.0, lambda: 100.0 - clock["t"], now)
+    assert per == 2.0 and 100.0 <= clock["t"] <= 101.0 and done == clock["n"] - 20 == 45, (done, clock)
+    assert clock["calls"] > 3 and train.BUDGET_PIECE == 10

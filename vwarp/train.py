@@ -117,6 +117,9 @@ class TrainSettings:
 #: (RESULTS.md, session 7); with the Warp kernels on both cores (session 9) it trains all 150 in ~12 min.
 CPU_DEFAULT_MINUTES = 12.0
 
+#: Iterations per ``learn()`` call in a chunk where the wall-time budget may bind (see :func:`train_loop`).
+BUDGET_PIECE = 10
+
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
 LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None}
 
@@ -486,12 +489,40 @@ def _q(env):
     return s.probabilities().float().cpu().numpy() if s is not None else None
 
 
+def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=None, clock=time.time) -> tuple[int, float]:
+    """Run ``learn(n)`` for ``chunk`` iterations in all; returns ``(iterations done, seconds per iteration of
+    the last call)``.
+
+    Without a budget (``time_left`` None, or no ``per_iter_s`` measured yet) one call does the chunk. With one,
+    ``time_left()`` gives the seconds still available: when the chunk might not fit (its estimate above 75 % of
+    what is left) it is learnt in pieces of at most :data:`BUDGET_PIECE` iterations and at most what fits by the
+    last piece's time per iteration, and it stops when not one more iteration fits.
+    """
+    done = 0
+    while done < chunk:
+        piece = chunk - done
+        if time_left is not None and per_iter_s is not None:
+            left = time_left()
+            fit = int(left // per_iter_s)
+            if fit < 1 and done > 0:
+                break
+            if piece * per_iter_s > 0.75 * left:
+                piece = max(1, min(piece, BUDGET_PIECE, fit))
+        t = clock()
+        learn(piece)
+        done += piece
+        per_iter_s = (clock() - t) / piece
+    return done, per_iter_s
+
+
 def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False) -> int:
     """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk.
 
     ``settings.max_minutes``: wall-time budget of this call (min). Each chunk after the first is shortened to the
-    iterations that still fit, by the time per iteration and per evaluation measured so far, and training
-    stops when not one more iteration fits (so it overruns the budget by at most the misestimate of one chunk).
+    iterations that still fit, by the time per iteration and per evaluation measured last, and training
+    stops when not one more iteration fits. A chunk in which the budget may bind is learnt in pieces of at most
+    :data:`BUDGET_PIECE` iterations, re-estimated after each (a machine that slows down mid-chunk overran a
+    12-minute budget by 75 s before), so the overrun is at most the misestimate of one piece and one evaluation.
     """
     import torch
     from tqdm import tqdm
@@ -508,7 +539,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     t0 = time.time()
     prior_wall = 0.0
     if not new_file:
-        rows = list(csv.DictReader(metrics_path.open()))
+        with metrics_path.open() as f:
+            rows = list(csv.DictReader(f))
         if rows:
             prior_wall = float(rows[-1]["wall_time_s"])
     log_file = (run_dir / "rsl_rl.log").open("a")
@@ -518,6 +550,14 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     max_minutes = settings.max_minutes
     budget_s = 60.0 * max_minutes if max_minutes is not None else None
     per_iter_s = eval_s = None
+
+    def learn(n):
+        with contextlib.redirect_stdout(log_file):
+            runner.learn(num_learning_iterations=n)  # leaves runner.next_iteration n further
+
+    def time_left():
+        return budget_s - (time.time() - t0) - eval_s
+
     with metrics_path.open("a", newline="") as mf:
         writer = csv.DictWriter(mf, fieldnames=fields_)
         if new_file:
@@ -531,12 +571,9 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
                     break
                 chunk = min(chunk, fit)
             runner.next_iteration = it
-            tc = time.time()
-            with contextlib.redirect_stdout(log_file):
-                runner.learn(num_learning_iterations=chunk)  # leaves next_iteration at it + chunk
+            chunk, per_iter_s = learn_within_budget(learn, chunk, per_iter_s, time_left if budget_s is not None else None)
             it += chunk
             te = time.time()
-            per_iter_s = (te - tc) / chunk
             policy = runner.get_inference_policy(device=str(env.device))
             res = evaluator(policy_actor(policy))
             eval_s = time.time() - te
