@@ -53,13 +53,31 @@ def shard_ranges(n: int, shards: int) -> list[tuple[int, int]]:
     return out
 
 
-def slice_struct(struct, names, lo: int, hi: int):
-    """A new instance of ``struct``'s Warp struct type whose array fields ``names`` are views of rows
-    ``lo:hi`` of ``struct``'s (no copy; every other field keeps its default)."""
+def slice_struct(struct, lo: int, hi: int):
+    """A new instance of ``struct``'s Warp struct type whose array fields are views of rows ``lo:hi`` of
+    ``struct``'s (no copy; fields that are not arrays keep their defaults)."""
     out = type(struct)()
-    for name in names:
-        setattr(out, name, getattr(struct, name)[lo:hi])
+    for name, value in vars(struct).items():
+        if not name.startswith("_") and isinstance(value, wp.array):
+            setattr(out, name, value[lo:hi])
     return out
+
+
+class ShardLauncher:
+    """Runs ``fn(shard)`` for every shard of one kernel launch site: the first call in turn in the calling
+    thread (a kernel's first launch loads its module; two threads must not race to load it), every later
+    call with :func:`run_sharded`."""
+
+    def __init__(self):
+        self.loaded = False
+
+    def __call__(self, fn, shards: list) -> None:
+        if self.loaded:
+            run_sharded(fn, shards)
+            return
+        for shard in shards:
+            fn(shard)
+        self.loaded = True
 
 
 def run_sharded(fn, shards: list) -> None:

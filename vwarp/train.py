@@ -494,9 +494,10 @@ def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=N
     the last call)``.
 
     Without a budget (``time_left`` None, or no ``per_iter_s`` measured yet) one call does the chunk. With one,
-    ``time_left()`` gives the seconds still available: when the chunk might not fit (its estimate above 75 % of
-    what is left) it is learnt in pieces of at most :data:`BUDGET_PIECE` iterations and at most what fits by the
-    last piece's time per iteration, and it stops when not one more iteration fits.
+    ``time_left()`` gives the seconds still available: the chunk is cut to what fits, and when that might not
+    fit after all (its estimate above 75 % of what is left) it is learnt in pieces of at most
+    :data:`BUDGET_PIECE` iterations, each sized by the last piece's time per iteration; it stops when not one
+    more iteration fits (0 done: the budget was spent before the chunk).
     """
     done = 0
     while done < chunk:
@@ -504,10 +505,11 @@ def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=N
         if time_left is not None and per_iter_s is not None:
             left = time_left()
             fit = int(left // per_iter_s)
-            if fit < 1 and done > 0:
+            if fit < 1:
                 break
+            piece = min(piece, fit)
             if piece * per_iter_s > 0.75 * left:
-                piece = max(1, min(piece, BUDGET_PIECE, fit))
+                piece = min(piece, BUDGET_PIECE)
         t = clock()
         learn(piece)
         done += piece
@@ -520,9 +522,9 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
 
     ``settings.max_minutes``: wall-time budget of this call (min). Each chunk after the first is shortened to the
     iterations that still fit, by the time per iteration and per evaluation measured last, and training
-    stops when not one more iteration fits. A chunk in which the budget may bind is learnt in pieces of at most
-    :data:`BUDGET_PIECE` iterations, re-estimated after each (a machine that slows down mid-chunk overran a
-    12-minute budget by 75 s before), so the overrun is at most the misestimate of one piece and one evaluation.
+    stops when not one more iteration fits; a chunk in which the budget may bind is learnt in short pieces
+    (:func:`learn_within_budget`; a machine that slowed down mid-chunk overran a 12-minute budget by 75 s
+    before), so the overrun is at most the misestimate of one piece and one evaluation.
     """
     import torch
     from tqdm import tqdm
@@ -563,15 +565,11 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         if new_file:
             writer.writeheader()
         while it < end_iter:
-            chunk = min(settings.eval_every, end_iter - it)
-            if budget_s is not None and per_iter_s is not None:
-                fit = int((budget_s - (time.time() - t0) - eval_s) // per_iter_s)
-                if fit < 1:
-                    print(f"stopping after {it - start_iter} iterations: the {max_minutes:g} min budget is spent (--max-minutes; --iterations trains a fixed count)", file=sys.stderr)
-                    break
-                chunk = min(chunk, fit)
             runner.next_iteration = it
-            chunk, per_iter_s = learn_within_budget(learn, chunk, per_iter_s, time_left if budget_s is not None else None)
+            chunk, per_iter_s = learn_within_budget(learn, min(settings.eval_every, end_iter - it), per_iter_s, time_left if budget_s is not None else None)
+            if chunk == 0:
+                print(f"stopping after {it - start_iter} iterations: the {max_minutes:g} min budget is spent (--max-minutes; --iterations trains a fixed count)", file=sys.stderr)
+                break
             it += chunk
             te = time.time()
             policy = runner.get_inference_policy(device=str(env.device))

@@ -60,7 +60,7 @@ import math
 import numpy as np
 import warp as wp
 
-from vwarp.cpu_shards import check_cpu_threads, run_sharded, shard_ranges, sharding_applies
+from vwarp.cpu_shards import ShardLauncher, check_cpu_threads, shard_ranges, sharding_applies
 from vwarp.terrain.device import TerrainData, terrain_height
 
 #: Side of a patch in pixels (the paper's 64 x 64).
@@ -333,7 +333,7 @@ class PatchSampler:
         self.cpu_threads = check_cpu_threads(cpu_threads)
         self._torch = None
         self._row_stats_torch = None
-        self._loaded = False
+        self._launch_shards = ShardLauncher()
 
     @property
     def out_torch(self):
@@ -375,12 +375,7 @@ class PatchSampler:
             xs, ys, yaws, ws, zs, o, *stats = shard
             self._cut(xs, ys, yaws, ws, zs, o, tuple(stats) if stats else None)
 
-        if self._loaded:
-            run_sharded(cut, shards)
-        else:  # the first launch loads the kernels' module: do it in one thread
-            for shard in shards:
-                cut(shard)
-            self._loaded = True
+        self._launch_shards(cut, shards)
         return out
 
     def _cut(self, x, y, yaw, w, z, out, row_stats):

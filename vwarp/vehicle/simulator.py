@@ -13,7 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..cpu_shards import check_cpu_threads, run_sharded, shard_ranges, sharding_applies, slice_struct
+from ..cpu_shards import ShardLauncher, check_cpu_threads, shard_ranges, sharding_applies, slice_struct
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
 from .differentiable import substep_kernel
@@ -216,7 +216,7 @@ class Simulator:
         self.cpu_threads = check_cpu_threads(cpu_threads)
         self._scratch: list[State] = []
         self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
-        self._shard_loaded = False
+        self._launch_shards = ShardLauncher()
 
     @property
     def control_dt(self) -> float:
@@ -250,13 +250,7 @@ class Simulator:
             raise ValueError("state_in and state_out must be different State objects (double buffering)")
         m = self.model
         if not self.differentiable and sharding_applies(m.device, self.cpu_threads, m.num_envs):
-            shards = self._step_shards(state_in, state_out, control)
-            if self._shard_loaded:
-                run_sharded(self._launch_shard, shards)
-            else:  # the first launch loads the kernel's module: do it in one thread
-                for shard in shards:
-                    self._launch_shard(shard)
-                self._shard_loaded = True
+            self._launch_shards(self._launch_shard, self._step_shards(state_in, state_out, control))
             return
         if not self.differentiable:
             wp.launch(
@@ -289,17 +283,10 @@ class Simulator:
             return hit[3]
         if len(self._shards) >= 8:
             self._shards.clear()
-        state_names = [name for name, _ in State._FIELDS]
-        model_names = ["level_weight", "mass_scale", "friction_scale", "motor_scale"]
-        shards = []
-        for lo, hi in shard_ranges(self.model.num_envs, self.cpu_threads):
-            shards.append((
-                hi - lo,
-                slice_struct(self.model.arrays, model_names, lo, hi),
-                slice_struct(control.arrays, ["speed", "steer"], lo, hi),
-                slice_struct(state_in.arrays, state_names, lo, hi),
-                slice_struct(state_out.arrays, state_names, lo, hi),
-            ))
+        shards = [
+            (hi - lo, *(slice_struct(a, lo, hi) for a in (self.model.arrays, control.arrays, state_in.arrays, state_out.arrays)))
+            for lo, hi in shard_ranges(self.model.num_envs, self.cpu_threads)
+        ]
         self._shards[key] = (state_in, state_out, control, shards)
         return shards
 
