@@ -263,7 +263,8 @@ def section_train(quick):
         wall = time.perf_counter() - t0
         import csv
 
-        rows = list(csv.DictReader(open(d + "/run/metrics.csv")))
+        with open(d + "/run/metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
         steps = int(rows[-1]["env_steps"])
         # throughput between the two evaluations (excludes start-up and kernel compilation)
         dt = float(rows[-1]["wall_time_s"]) - float(rows[0]["wall_time_s"])
@@ -328,10 +329,11 @@ def _time_to_result(sampler):
     for name in ("summary.json", "curves.csv", "curves.png"):
         if os.path.exists(os.path.join(out, name)):
             shutil.copy(os.path.join(out, name), os.path.join(lease_out, tag))
-    summary = json.load(open(f"{out}/summary.json"))
+    summary = json.loads(Path(out, "summary.json").read_text())
     run = str(next(Path(out).glob(f"*_{sampler}_s0")))  # <preset>_<sampler>_s0 (VWARP_TTR_ARGS may name the preset)
-    rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(open(f"{run}/metrics.csv"))]
-    final = json.load(open(f"{run}/summary.json"))
+    with open(f"{run}/metrics.csv", newline="") as f:
+        rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(f)]
+    final = json.loads(Path(run, "summary.json").read_text())
     _bring_back(run, os.path.join(lease_out, f"{tag}_run"))
     return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})
 
