@@ -258,6 +258,12 @@ def test_newton_backend_masked_reset_places_only_masked_envs(newton_env_run):
     with pytest.raises(ValueError, match="level"):
         env.sim.reset_masked(env.state, mask, poses)
     env.model.level_weight.assign(np.ones(2, dtype=np.float32))
+    # domain-randomisation scales are not applied by Newton: refused, not silently ignored
+    env.model.friction_scale.assign(np.array([1.0, 0.7], dtype=np.float32))
+    with pytest.raises(ValueError, match="friction_scale"):
+        env.sim.reset_masked(env.state, mask, poses)
+    env.sim.reset_masked(env.state, wp.array([True, False], dtype=wp.bool, device="cpu"), poses)  # env 0 keeps scale 1: allowed
+    env.model.friction_scale.assign(np.ones(2, dtype=np.float32))
 
 
 def test_backend_switch_refuses_bad_input(monkeypatch):

@@ -30,7 +30,8 @@ Limits (checked, with a clear error): one terrain level for every env, fixed at 
 Newton world carries its level as a heightfield; a curriculum that changes levels per episode is
 refused at the first reset on another level); no differentiable mode (``wp.Tape`` does not reach
 through the Newton solvers here); the model's domain-randomisation scales (``mass_scale``,
-``friction_scale``, ``motor_scale``) are not applied by Newton (see :mod:`vwarp.newton_ref`).
+``friction_scale``, ``motor_scale``) are not applied by Newton (see :mod:`vwarp.newton_ref`): a reset of an env
+whose scales are not 1 is refused.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ import warp as wp
 
 from ..vehicle import kernels as K
 from ..vehicle.simulator import Control, Model, Simulator, State
+
+#: the model's per-env domain-randomisation multipliers, which the Newton vehicle does not apply
+DR_SCALES = ("mass_scale", "friction_scale", "motor_scale")
 
 
 def _require_newton(solver: str) -> None:
@@ -184,6 +188,17 @@ class NewtonSimulator(Simulator):
                 f"weight(s) {np.unique(w[~np.isclose(w, self._level_weight, atol=1e-6)])[:5].tolist()}: per-episode levels need backend='vwarp'"
             )
 
+    def _check_scales(self, ids: np.ndarray) -> None:
+        """Refuse domain-randomisation scales other than 1 on envs ``ids``: Newton's model does not apply them."""
+        for name in DR_SCALES:
+            v = getattr(self.model, name).numpy()[ids]
+            off = ~np.isclose(v, 1.0, rtol=0.0, atol=1e-6)
+            if off.any():
+                raise ValueError(
+                    f"the newton backend does not apply the model's {name} (env(s) {ids[off][:10].tolist()} have "
+                    f"{np.unique(v[off])[:5].tolist()}): its vehicle is built from the preset's parameters alone; use backend='vwarp' for domain randomisation"
+                )
+
     def reset(self, state: State, env_ids, poses, drop: float = 0.0) -> None:
         """Place envs ``env_ids`` at ``poses`` (rows ``(x, y, yaw)``: m, m, rad) at rest on the Newton terrain, ``drop`` m higher.
 
@@ -197,6 +212,7 @@ class NewtonSimulator(Simulator):
         if ids.size == 0:
             return
         self._check_levels(ids)
+        self._check_scales(ids)
         self.newton.reset(ids, ps, drop=float(drop))
         mask = np.zeros(self.model.num_envs, dtype=bool)
         mask[ids] = True
@@ -211,6 +227,7 @@ class NewtonSimulator(Simulator):
         if ids.size == 0:
             return
         self._check_levels(ids)
+        self._check_scales(ids)
         self.newton.reset(ids, poses.numpy()[ids].astype(np.float64), drop=float(drop))
         self._copy_out(state, mask)
 
