@@ -28,7 +28,7 @@ state_out, control)`` runs one Newton control step with ``control.speed`` (m/s) 
 xyzw, ``vel`` m/s of the CG, ``omega`` rad/s, ``susp`` m, ``spin`` rad/s, ``steer`` rad; no host round
 trip); ``reset`` / ``reset_masked`` re-place the Newton joints on the host. One terrain level for all
 envs, fixed at construction (no curriculum); not differentiable; the model's domain-randomisation scales
-are not applied. The vwarp backend never imports newton.
+are not applied (a reset of an env whose scales are not 1 is refused). The vwarp backend never imports newton.
 
 The model (:func:`build_vehicle`, one Newton world per env via ``ModelBuilder.replicate``):
 
