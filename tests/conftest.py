@@ -1,7 +1,6 @@
 """Shared test set-up: Warp on the CPU device, quiet, one kernel cache for the whole run."""
 
 import os
-
 import sys
 
 # Several pytest-xdist workers share the cores: one torch (OpenMP) thread each, also in the notebook

@@ -7,7 +7,8 @@ recorded by 04 (each notebook also runs alone: it trains or records what it miss
 fails the test with the cell's traceback. The notebooks are committed without outputs, which is
 checked too.
 
-Run just these: ``pytest tests/test_notebooks.py -s`` (``-s`` shows the per-notebook durations).
+Run just these: ``pytest tests/test_notebooks.py -s -n 0`` (``-s`` shows the per-notebook durations; ``-n 0``
+in one process, as pytest-xdist's workers do not pass printed output on).
 """
 
 from __future__ import annotations
