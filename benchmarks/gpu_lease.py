@@ -261,10 +261,7 @@ def section_train(quick):
         t0 = time.perf_counter()
         rc = train.main(["--preset", "hmmwv", "--sampler", "vs", "--num-envs", str(n), "--iterations", "20", "--eval-every", "10", "--device", "cuda:0", "--run-dir", d + "/run", "--quiet"])
         wall = time.perf_counter() - t0
-        import csv
-
-        with open(d + "/run/metrics.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+        rows = train.metrics_rows(d + "/run")
         steps = int(rows[-1]["env_steps"])
         # throughput between the two evaluations (excludes start-up and kernel compilation)
         dt = float(rows[-1]["wall_time_s"]) - float(rows[0]["wall_time_s"])
@@ -311,7 +308,7 @@ def section_train_throughput(quick):
 
 
 def _time_to_result(sampler):
-    import csv
+    from vwarp.train import metrics_rows
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import train_efficiency as E
@@ -331,8 +328,7 @@ def _time_to_result(sampler):
             shutil.copy(os.path.join(out, name), os.path.join(lease_out, tag))
     summary = json.loads(Path(out, "summary.json").read_text())
     run = str(next(Path(out).glob(f"*_{sampler}_s0")))  # <preset>_<sampler>_s0 (VWARP_TTR_ARGS may name the preset)
-    with open(f"{run}/metrics.csv", newline="") as f:
-        rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in csv.DictReader(f)]
+    rows = [{k: r[k] for k in ("iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials")} for r in metrics_rows(run)]
     final = json.loads(Path(run, "summary.json").read_text())
     _bring_back(run, os.path.join(lease_out, f"{tag}_run"))
     return dict(argv=argv, summary=summary, curve=rows, final={k: final[k] for k in ("iterations", "env_steps", "wall_time_s", "test", "easy")})

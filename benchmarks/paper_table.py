@@ -25,7 +25,6 @@ of |roll| / |pitch| over all steps, deg), as the paper reports one model per met
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import shlex
@@ -180,13 +179,12 @@ def table_markdown(args, results: dict) -> str:
 
 def read_curve(run_dir: Path):
     """``(env_steps, success_rate)`` lists from a run's metrics.csv."""
-    p = Path(run_dir) / "metrics.csv"
-    if not p.is_file():
+    from vwarp.train import metrics_rows
+
+    if not (Path(run_dir) / "metrics.csv").is_file():
         return [], []
     xs, ys = [], []
-    with p.open() as fh:
-        rows = list(csv.DictReader(fh))
-    for row in rows:
+    for row in metrics_rows(run_dir):
         try:
             xs.append(float(row["env_steps"]))
             ys.append(float(row["test_successes"]) / max(1.0, float(row["test_trials"])))

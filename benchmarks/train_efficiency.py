@@ -53,11 +53,11 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
 
 def read_curves(runs: dict) -> list[dict]:
     """Rows of all runs' metrics.csv with sampler and seed added."""
+    from vwarp.train import metrics_rows
+
     rows = []
     for (sampler, seed), run in runs.items():
-        with (run / "metrics.csv").open() as fh:
-            metrics = list(csv.DictReader(fh))
-        for r in metrics:
+        for r in metrics_rows(run):
             rows.append(dict(sampler=sampler, seed=seed, iteration=int(r["iteration"]), env_steps=int(r["env_steps"]), wall_time_s=float(r["wall_time_s"]),
                              test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"])))
     return rows

@@ -1,6 +1,5 @@
 """Training on the CPU: the paper's network, python -m vwarp.train, checkpoints, resume, export, safety."""
 
-import csv
 import json
 import os
 import pickle
@@ -70,8 +69,7 @@ def vs_run(tmp_path_factory):
 
 
 def _rows(run):
-    with (run / "metrics.csv").open() as f:
-        return list(csv.DictReader(f))
+    return train.metrics_rows(run)
 
 
 def test_run_directory_contents(vs_run):

@@ -248,6 +248,12 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
     return None
 
 
+def metrics_rows(run_dir) -> list[dict]:
+    """The rows of ``run_dir/metrics.csv`` as dicts of strings (one per evaluation; column names in the module docstring)."""
+    with (Path(run_dir) / "metrics.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def latest_checkpoint(run_dir: Path) -> Path | None:
     """The checkpoint with the highest iteration in ``run_dir/checkpoints``."""
     ck = sorted((run_dir / "checkpoints").glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
@@ -541,8 +547,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     t0 = time.time()
     prior_wall = 0.0
     if not new_file:
-        with metrics_path.open() as f:
-            rows = list(csv.DictReader(f))
+        rows = metrics_rows(run_dir)
         if rows:
             prior_wall = float(rows[-1]["wall_time_s"])
     log_file = (run_dir / "rsl_rl.log").open("a")
