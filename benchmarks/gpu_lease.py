@@ -363,8 +363,12 @@ def section_paper_table(quick):
     t0 = time.perf_counter()
     rc = P.main(argv)
     args = P.parse_args(argv)
+    # only this call's methods: several calls may train side by side into the same runs directory
+    prefixes = tuple(f"{args.preset}_{m.lower()}_s" for m in args.methods)
     copied = []
     for run in sorted(Path(args.runs_dir).glob("*")) if Path(args.runs_dir).is_dir() else []:
+        if not run.name.startswith(prefixes):
+            continue
         _bring_back(str(run), os.path.join(lease_out, "pt_runs", run.name))
         copied.append(run.name)
     return dict(argv=argv, rc=rc, wall_s=time.perf_counter() - t0, runs=copied)
