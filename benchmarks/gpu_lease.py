@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import shutil
 import sys
@@ -439,7 +438,9 @@ def main():
         wp.config.log_level = wp.LOG_WARNING
     wp.config.quiet = not args.verbose
     wp.init()
-    card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    from vwarp.train import device_name
+
+    card = device_name("cuda:0" if torch.cuda.is_available() else "cpu")
     res = dict(device=card, warp=wp.__version__, torch=torch.__version__, date=time.strftime("%Y-%m-%d"))
     for name in args.sections.split(","):
         t0 = time.perf_counter()

@@ -12,6 +12,12 @@ the first evaluation with at least ``--target`` successes out of 50 — the pape
 and training throughput in env-steps/s including PPO updates). ``--quick`` shrinks everything for a
 smoke run on a CPU. Existing run directories are reused (``--resume`` semantics are not used: delete
 them to retrain).
+
+    python benchmarks/train_efficiency.py --from-runs DIR [--out OUT]
+
+trains nothing: it summarises every finished run directory under ``DIR`` (any names, e.g. the
+``<preset>_<vs|mc|vr>_s<seed>`` runs of ``benchmarks/paper_table.py``), taking sampler, seed and device
+from each run's ``config.json`` / ``summary.json``, so one set of GPU runs gives both Table I and these curves.
 """
 
 from __future__ import annotations
@@ -49,6 +55,33 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
                     raise RuntimeError(f"training {sampler} seed {seed} failed with exit code {rc}")
             runs[(sampler, seed)] = run
     return runs
+
+
+def find_runs(root: Path) -> tuple[dict, dict]:
+    """Finished runs under ``root`` (directories with ``config.json`` and ``summary.json``):
+    ``({(sampler, seed): run_dir}, info)`` where ``info`` has the runs' preset, num_envs, iterations and
+    device names. Raises ``SystemExit`` with a clear message when there are none, when two runs share a
+    (sampler, seed), or when the runs differ in preset or env count (their curves would not compare)."""
+    runs, presets, envs, devices, its = {}, set(), set(), set(), set()
+    for d in sorted(p for p in Path(root).iterdir() if p.is_dir()) if Path(root).is_dir() else []:
+        if not ((d / "config.json").is_file() and (d / "summary.json").is_file()):
+            continue
+        st = json.loads((d / "config.json").read_text())["settings"]
+        key = (st["sampler"], int(st["seed"]))
+        if key in runs:
+            raise SystemExit(f"error: {runs[key]} and {d} are both sampler {key[0]!r} seed {key[1]}; keep one")
+        runs[key] = d
+        presets.add(st["preset"])
+        envs.add(int(st["num_envs"]))
+        summary = json.loads((d / "summary.json").read_text())
+        its.add(int(summary["iterations"]))
+        devices.add(summary.get("device_name") or st["device"])
+    if not runs:
+        raise SystemExit(f"error: no finished run (config.json and summary.json) under {root}")
+    for what, vals in (("presets", presets), ("env counts", envs)):
+        if len(vals) > 1:
+            raise SystemExit(f"error: the runs under {root} mix {what} {sorted(vals)}; their curves do not compare")
+    return runs, dict(preset=presets.pop(), num_envs=envs.pop(), iterations=sorted(its), devices=sorted(devices))
 
 
 def read_curves(runs: dict) -> list[dict]:
@@ -116,14 +149,6 @@ def plot(rows: list[dict], path: Path, target: int) -> None:
     fig.savefig(path, dpi=110)
 
 
-def _device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        import torch
-
-        return torch.cuda.get_device_name(torch.device(device))
-    return "CPU"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samplers", default="vs,uniform,manual")
@@ -142,10 +167,14 @@ def main(argv=None) -> int:
     ap.add_argument("--goal-bonus", type=float, default=None, help="passed to vwarp.train (default: its own)")
     ap.add_argument("--train-args", default="", help="further vwarp.train arguments, e.g. \"--relief-obs --privileged-critic\" (use a separate --out per setting)")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
+    ap.add_argument("--from-runs", default=None, metavar="DIR", help="train nothing: summarise the finished runs under DIR (e.g. paper_table.py's --runs-dir)")
     args = ap.parse_args(argv)
+    if args.from_runs:
+        runs, info = find_runs(Path(args.from_runs))
+        return write_results(runs, Path(args.out), args.target, dict(source=str(args.from_runs), **info))
     if args.quick:
         args.num_envs, args.iterations, args.eval_every, args.eval_trials, args.preset = 16, 4, 2, 8, "v4w"
-    from vwarp.train import default_device
+    from vwarp.train import default_device, device_name
 
     device = args.device or default_device()
     out = Path(args.out)
@@ -155,14 +184,22 @@ def main(argv=None) -> int:
     extra += ["--goal-bonus", str(args.goal_bonus)] if args.goal_bonus is not None else []
     extra += shlex.split(args.train_args)
     runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
+    return write_results(runs, out, args.target, dict(device=device, device_name=device_name(device), preset=args.preset, extra_train_args=extra, num_envs=args.num_envs, iterations=args.iterations))
+
+
+def write_results(runs: dict, out: Path, target: int, info: dict) -> int:
+    """Write ``curves.csv``, ``summary.json`` (``info`` plus the per-sampler summary) and ``curves.png`` to ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
     rows = read_curves(runs)
+    if not rows:
+        raise SystemExit("error: the runs have no metrics.csv rows (no periodic evaluation ran)")
     with (out / "curves.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    summary = dict(device=device, device_name=_device_name(device), preset=args.preset, extra_train_args=extra, num_envs=args.num_envs, iterations=args.iterations, target=args.target, samplers=summarise(rows, args.target))
+    summary = dict(**info, target=target, samplers=summarise(rows, target))
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot(rows, out / "curves.png", args.target)
+    plot(rows, out / "curves.png", target)
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -272,16 +272,6 @@ def print_table(res: dict) -> None:
         print(f"  {k}: " + ", ".join(f"{n} {t:.3f}" for n, t in sorted(ph.items(), key=lambda kv: -kv[1])))
 
 
-def device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        import torch
-
-        return torch.cuda.get_device_name(torch.device(device))
-    import platform
-
-    return f"CPU ({platform.processor() or platform.machine()})"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--envs", default=None, help="comma-separated env counts (default 1024,4096,16384,65536 on CUDA, 64,256 on CPU)")
@@ -298,7 +288,7 @@ def main(argv=None) -> int:
 
     wp.config.quiet = True
     wp.init()
-    from vwarp.train import default_device
+    from vwarp.train import default_device, device_name
 
     device = args.device or default_device()
     if args.quick:

@@ -3,6 +3,7 @@
 import json
 import os
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -79,6 +80,7 @@ def test_run_directory_contents(vs_run):
     assert any(p.name.startswith("events.out.tfevents") for p in vs_run.iterdir())
     summary = json.loads((vs_run / "summary.json").read_text())
     assert summary["iterations"] == 3 and summary["env_steps"] == 3 * 16 * 32
+    assert summary["device_name"] == train.device_name("cpu") and summary["device_name"].startswith("CPU: ")
     assert summary["test"]["policy"]["trials"] == 4
     assert summary["easy"]["policy"]["trials"] == 4 and summary["easy"]["straight_to_goal"]["trials"] == 4
     # the training reward carries the goal bonus of the authors' code by default
@@ -89,6 +91,31 @@ def test_run_directory_contents(vs_run):
     assert cfg["settings"]["encoder_precision"] == ("bf16" if native_bf16("cpu") else "fp32")
     rows = _rows(vs_run)
     assert [int(r["iteration"]) for r in rows] == [3]
+
+
+def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch):
+    """``train_efficiency.py --from-runs`` reads sampler, seed and curve from the runs themselves, and
+    refuses two runs of one (sampler, seed)."""
+    import shutil
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import train_efficiency
+
+    root = tmp_path / "runs"
+    shutil.copytree(vs_run, root / "hmmwv_vs_s0")  # a name that says nothing true: the config decides
+    (root / "not_a_run").mkdir()
+    out = tmp_path / "out"
+    assert train_efficiency.main(["--from-runs", str(root), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    row = _rows(vs_run)[-1]
+    seed0 = summary["samplers"]["vs"]["seeds"]["0"]
+    assert summary["preset"] == "v4w" and summary["num_envs"] == 16 and summary["iterations"] == [3]
+    assert summary["devices"] == [train.device_name("cpu")]
+    assert (seed0["final_successes"], seed0["final_trials"]) == (int(row["test_successes"]), int(row["test_trials"]))
+    assert (out / "curves.png").stat().st_size > 0 and len((out / "curves.csv").read_text().splitlines()) == 2
+    shutil.copytree(vs_run, root / "copy")
+    with pytest.raises(SystemExit, match="both sampler 'vs' seed 0"):
+        train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
 
 
 def test_goal_bonus_setting_reaches_the_task():
@@ -320,7 +347,6 @@ def test_throughput_benchmark_rollout_follows_rsl_rl(monkeypatch):
     """benchmarks/train_throughput.py times rsl-rl's own rollout loop: it steps the envs, leaves the
     storage empty, and raises as rsl-rl does when the env returns a non-finite reward."""
     import sys
-    from pathlib import Path
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
     sys.modules.pop("train_throughput", None)

@@ -175,6 +175,24 @@ def default_device() -> str:
     return "cuda:0" if wp.is_cuda_available() else "cpu"
 
 
+def device_name(device: str) -> str:
+    """The card or CPU that ``device`` (``"cpu"``, ``"cuda:0"``, ...) names, for records of where a figure was
+    measured: e.g. ``"NVIDIA H100 80GB HBM3"`` or ``"CPU: Intel(R) Xeon(R) Processor @ 2.00GHz, 2 cores"``."""
+    if str(device).startswith("cuda"):
+        import torch
+
+        return torch.cuda.get_device_name(torch.device(device))
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    return f"CPU: {model}, {os.cpu_count()} cores"
+
+
 def parse_args(argv=None):
     from .cli import HelpFormatter
 
@@ -615,6 +633,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         "iterations": it,
         "env_steps": it * steps_per_iter,
         "wall_time_s": round(prior_wall + time.time() - t0, 1),
+        "device_name": device_name(settings.device),
         "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
         "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict()},
     }
