@@ -361,12 +361,11 @@ def section_paper_table(quick):
         argv.append("--quick")
     t0 = time.perf_counter()
     rc = P.main(argv)
-    args = P.parse_args(argv)
-    # only this call's methods: several calls may train side by side into the same runs directory
-    prefixes = tuple(f"{args.preset}_{m.lower()}_s" for m in args.methods)
+    args = P.resolve_defaults(P.parse_args(argv))
+    # only this call's runs: several calls may train side by side into the same runs directory
     copied = []
-    for run in sorted(Path(args.runs_dir).glob("*")) if Path(args.runs_dir).is_dir() else []:
-        if not run.name.startswith(prefixes):
+    for run in sorted({P.run_dir(args, m, seed) for m in args.methods for seed in args.seeds}):
+        if not run.is_dir():
             continue
         _bring_back(str(run), os.path.join(lease_out, "pt_runs", run.name))
         copied.append(run.name)

@@ -77,6 +77,11 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
+def run_dir(args, method: str, seed: int) -> Path:
+    """The run directory of ``method`` (VS, MC, VR) and ``seed`` under ``--runs-dir``."""
+    return Path(args.runs_dir) / f"{args.preset}_{method.lower()}_s{seed}"
+
+
 def train_runs(args, log=print) -> dict:
     """Train (or reuse) every run; returns ``{method: [run_dir, ...]}``."""
     from vwarp import train as vtrain
@@ -87,7 +92,7 @@ def train_runs(args, log=print) -> dict:
         if key not in RL_METHODS:
             raise SystemExit(f"error: unknown method {m!r}; choose from {', '.join(RL_METHODS)}")
         for seed in args.seeds:
-            d = Path(args.runs_dir) / f"{args.preset}_{key.lower()}_s{seed}"
+            d = run_dir(args, key, seed)
             done = (d / "summary.json").is_file()
             if args.skip_training or (done and not args.retrain):
                 if done or vtrain.latest_checkpoint(d) is not None:
@@ -229,8 +234,8 @@ def plot_curves(runs: dict, path: Path, title: str) -> Path | None:
     return path
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
+def resolve_defaults(args):
+    """Fill in the defaults that depend on ``--quick`` (seeds, budgets, trials, runs directory); returns ``args``."""
     if args.seeds is None:
         args.seeds = [0] if args.quick else [0, 1, 2]
     if args.quick:
@@ -240,6 +245,11 @@ def main(argv=None) -> int:
         args.trials = 4 if args.trials == 50 else args.trials
         if args.runs_dir == "runs/paper_table":
             args.runs_dir = "runs/paper_table_quick"
+    return args
+
+
+def main(argv=None) -> int:
+    args = resolve_defaults(parse_args(argv))
     import warp as wp
 
     wp.config.quiet = True
