@@ -179,9 +179,9 @@ def device_name(device: str) -> str:
     """The card or CPU that ``device`` (``"cpu"``, ``"cuda:0"``, ...) names, for records of where a figure was
     measured: e.g. ``"NVIDIA H100 80GB HBM3"`` or ``"CPU: Intel(R) Xeon(R) Processor @ 2.00GHz, 2 cores"``."""
     if str(device).startswith("cuda"):
-        import torch
+        import warp as wp
 
-        return torch.cuda.get_device_name(torch.device(device))
+        return wp.get_device(device).name
     import platform
 
     model = platform.processor() or platform.machine()
