@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
 # Table I (issue #6) on one GPU within one device call of at most 10 minutes.
 #
-#   bash benchmarks/gpu_table1.sh [ITERATIONS] [NUM_ENVS]     (defaults 30 and 8192)
+#   OUT=$OUT bash benchmarks/gpu_table1.sh [ITERATIONS] [NUM_ENVS]     (defaults 30 and 8192)
 #
 # Run on the lease machine with PYTHONPATH set (benchmarks/gpu_lease.py's header, ../shared/tools/gpu-stage).
+# Everything is written under VWARP_WORK (default /tmp/gpu_table1):
 # 1. a tiny warm-up run fills Warp's kernel cache (so nine processes do not compile the same modules at once);
 # 2. VS, MC and VR x seeds 0 1 2 train as nine `gpu_lease.py --sections paper_table` processes side by side
-#    on the one card, each into /tmp/pt (run directories stay off $OUT: tensorboard files are many) and each
-#    bringing back only its own run (config, metrics, summary, last checkpoint) to $OUT/pt_runs/;
-# 3. one `--skip-training` call evaluates all nine runs and the planners and writes the table to $OUT/pt_all/.
-# Logs: $OUT/pt_<method>_<seed>.log, $OUT/pt_all.log. Afterwards, on any machine:
-#   python benchmarks/train_efficiency.py --from-runs <fetched>/pt_runs --out <dir>   (the #5 curves)
+#    on the one card, each into /tmp/pt (tensorboard files and all checkpoints stay there) and each
+#    bringing back only its own run (config, metrics, summary, last checkpoint) to pt_runs/;
+# 3. one `--skip-training` call evaluates all nine runs and the planners and writes the table to pt_all/.
+# A device call returns at most 8 files of $OUT, 2 folders down: so with OUT set the work folder is packed
+# into $OUT/table1.tgz (~7 MB, the nine checkpoints most of it), and the table is copied to $OUT/paper_table.md.
+# Afterwards, on any machine: tar xzf table1.tgz, then
+#   python benchmarks/train_efficiency.py --from-runs pt_runs --out <dir>   (the #5 curves)
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
 # four) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
@@ -18,24 +21,28 @@
 set -u
 its=${1:-30}
 envs=${2:-8192}
-out=${OUT:-/tmp/gpu_table1}
+work=${VWARP_WORK:-/tmp/gpu_table1}
 dev=${VWARP_DEVICE:-cuda:0}
 planners=${VWARP_PLANNERS:-op np wmvct mppi}
 train_s=${VWARP_TRAIN_S:-420}
-mkdir -p "$out"
+mkdir -p "$work"
 t0=$(date +%s)
 python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
-    --run-dir /tmp/pt_warmup --overwrite --quiet > "$out/warmup.log" 2>&1
+    --run-dir /tmp/pt_warmup --overwrite --quiet > "$work/warmup.log" 2>&1
 echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
 for m in VS MC VR; do
     for s in 0 1 2; do
-        VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --num-envs $envs --iterations $its --train-args=--no-nan-check --methods $m --seeds $s --planners --out $out/pt_${m}_$s" \
-            timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$out/pt_${m}_$s.json" > "$out/pt_${m}_$s.log" 2>&1 &
+        OUT="$work" VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --num-envs $envs --iterations $its --train-args=--no-nan-check --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
+            timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
     done
 done
 wait
 echo "training: done after $(( $(date +%s) - t0 )) s"
-VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --skip-training --planners $planners --out $out/pt_all" \
-    python3 benchmarks/gpu_lease.py --sections paper_table --out "$out/pt_all.json" > "$out/pt_all.log" 2>&1
+OUT="$work" VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
+    python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
 echo "table: rc $? after $(( $(date +%s) - t0 )) s"
-tail -n 20 "$out/pt_all.log"
+tail -n 20 "$work/pt_all.log"
+if [ -n "${OUT:-}" ]; then
+    cp "$work/pt_all/paper_table.md" "$OUT/" 2>/dev/null
+    tar czf "$OUT/table1.tgz" -C "$work" . && echo "packed: $(du -h "$OUT/table1.tgz" | cut -f1) in $OUT/table1.tgz"
+fi
