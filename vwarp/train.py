@@ -185,11 +185,8 @@ def device_name(device: str) -> str:
     import platform
 
     model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
-    except OSError:
-        pass
+    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:  # Linux; elsewhere platform's answer
+        model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
     return f"CPU: {model}, {os.cpu_count()} cores"
 
 
