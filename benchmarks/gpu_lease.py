@@ -334,9 +334,10 @@ def _time_to_result(sampler):
 
 
 def _bring_back(run, dest):
-    """Copy what the lease can return of a run directory (files at most 3 levels under $OUT, few files)
-    into one flat folder: config, metrics, summary and the latest checkpoint, so that the trained policy
-    can be evaluated afterwards (e.g. ``cross_check.py --policy``)."""
+    """Copy the files that matter of a run directory into ``dest``: config, metrics, summary and the latest
+    checkpoint (in ``dest/checkpoints``), so that the trained policy can be evaluated afterwards (e.g.
+    ``cross_check.py --policy``). A device call returns at most 8 files of $OUT, 2 folders down: give
+    ``dest`` outside $OUT and pack it into one archive there (as ``gpu_table1.sh`` does)."""
     from vwarp.train import latest_checkpoint
 
     os.makedirs(dest, exist_ok=True)
