@@ -8,7 +8,8 @@
 # 1. a tiny warm-up run fills Warp's kernel cache (so nine processes do not compile the same modules at once);
 # 2. VS, MC and VR x seeds 0 1 2 train as nine `gpu_lease.py --sections paper_table` processes side by side
 #    on the one card, each into /tmp/pt (tensorboard files and all checkpoints stay there) and each
-#    bringing back only its own run (config, metrics, summary, last checkpoint) to pt_runs/;
+#    bringing back only its own run (config, metrics, summary, last checkpoint) to pt_runs/ (afterwards every
+#    run in /tmp/pt is collected there again, so that a process stopped by VWARP_TRAIN_S is not missing);
 # 3. one `--skip-training` call evaluates all nine runs and the planners and writes the table to pt_all/.
 # A device call returns at most 8 files of $OUT, 2 folders down: so with OUT set the work folder is packed
 # into $OUT/table1.tgz (~7 MB, the nine checkpoints most of it), and the table is copied to $OUT/paper_table.md.
@@ -38,6 +39,9 @@ for m in VS MC VR; do
 done
 wait
 echo "training: done after $(( $(date +%s) - t0 )) s"
+# a process stopped by VWARP_TRAIN_S brought nothing back: collect every run's files from the runs directory
+python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('/tmp/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
+    || echo "collecting the runs failed"
 OUT="$work" VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
     python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
 echo "table: rc $? after $(( $(date +%s) - t0 )) s"
