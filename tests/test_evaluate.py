@@ -148,3 +148,31 @@ def test_policy_from_run_directory(tmp_path, capsys, fresh_encoder):
     assert rc == 0, err
     rc, _, err = _run(["--policy", str(run), "--preset", "hmmwv", "--device", "cpu"], capsys)
     assert rc == 2 and "differs from the policy's preset v4w" in err
+
+
+def test_paired_comparison_sign_test():
+    """Exact two-sided sign test on the discordant trials, against values worked by hand and a simulation."""
+    from vwarp.eval import TrialResult, paired_comparison
+
+    def result(outcomes):
+        return TrialResult("x", len(outcomes), outcomes.count("success"), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, outcomes)
+
+    s, f = "success", "timeout"
+    # 8 trials only a reached, 2 only b, 5 both, 5 neither: p = 2 (C(10,0) + C(10,1) + C(10,2)) / 2^10
+    a = result([s] * 8 + [f] * 2 + [s] * 5 + [f] * 5)
+    b = result([f] * 8 + [s] * 2 + [s] * 5 + ["flipped"] * 5)
+    r = paired_comparison(a, b)
+    assert (r["a_only"], r["b_only"]) == (8, 2)
+    assert r["p_value"] == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    assert paired_comparison(b, a)["p_value"] == pytest.approx(r["p_value"])
+    # an even split and no discordant trial at all: no evidence either way
+    assert paired_comparison(result([s, f] * 3), result([f, s] * 3))["p_value"] == 1.0
+    assert paired_comparison(a, a) == {"a_only": 0, "b_only": 0, "p_value": 1.0}
+    # Monte Carlo: with fair coins, a split at least as uneven as 8:2 comes up with about that probability
+    rng = np.random.default_rng(0)
+    heads = rng.binomial(10, 0.5, size=200_000)
+    assert np.mean(np.minimum(heads, 10 - heads) <= 2) == pytest.approx(r["p_value"], abs=0.005)
+    with pytest.raises(ValueError, match="same trials"):
+        paired_comparison(a, result([s] * 3))
+    with pytest.raises(ValueError, match="outcomes"):
+        paired_comparison(a, TrialResult("y", 20, 10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))

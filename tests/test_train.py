@@ -82,6 +82,11 @@ def test_run_directory_contents(vs_run):
     assert summary["device_name"] == train.device_name("cpu") and summary["device_name"].startswith("CPU: ")
     assert summary["test"]["policy"]["trials"] == 4
     assert summary["easy"]["policy"]["trials"] == 4 and summary["easy"]["straight_to_goal"]["trials"] == 4
+    # the paired comparison counts, trial by trial, the successes only one of the two had
+    pol, stg = summary["easy"]["policy"]["outcomes"], summary["easy"]["straight_to_goal"]["outcomes"]
+    a_only = sum(p == "success" and q != "success" for p, q in zip(pol, stg))
+    b_only = sum(q == "success" and p != "success" for p, q in zip(pol, stg))
+    assert (summary["easy"]["paired"]["a_only"], summary["easy"]["paired"]["b_only"]) == (a_only, b_only)
     # the training reward carries the goal bonus of the authors' code by default
     assert cfg["settings"]["goal_bonus"] == 3000.0 and cfg["task"]["reward"]["goal_bonus"] == 3000.0
     # the default encoder precision "auto" is recorded as what it resolved to on this CPU

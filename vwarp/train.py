@@ -550,7 +550,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     import torch
     from tqdm import tqdm
 
-    from .eval.trials import TABLE_HEADER, policy_actor
+    from .eval.trials import TABLE_HEADER, paired_comparison, policy_actor
 
     evaluator = Evaluator(settings)
     metrics_path = run_dir / "metrics.csv"
@@ -626,13 +626,14 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     res_easy = easy(policy_actor(policy), "policy")
     res_easy_op = easy(straight_to_goal, "straight-to-goal")
     res_test_op = evaluator(straight_to_goal, "straight-to-goal")
+    paired = paired_comparison(res_easy, res_easy_op)  # the same trials: which ones only one of them reached
     summary = {
         "iterations": it,
         "env_steps": it * steps_per_iter,
         "wall_time_s": round(prior_wall + time.time() - t0, 1),
         "device_name": device_name(settings.device),
         "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
-        "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict()},
+        "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict(), "paired": paired},
     }
     from .learn.export import export_policy
 
@@ -651,7 +652,11 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     print(res_easy.row())
     print(res_easy_op.row())
     verdict = "beats" if res_easy.successes > res_easy_op.successes else ("ties with" if res_easy.successes == res_easy_op.successes else "does not beat")
-    print(f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials})")
+    sig = "a significant difference" if paired["p_value"] < 0.05 else "not a significant difference"
+    print(
+        f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials}; "
+        f"{paired['a_only']} trials only the policy reached, {paired['b_only']} only straight-to-goal; paired sign test p = {paired['p_value']:.2f}: {sig})"
+    )
     print()
     print(f"run directory : {run_dir}")
     print(f"  config      : {run_dir / 'config.json'}")

@@ -10,6 +10,7 @@ standard deviation, s); roll and pitch: mean and variance (degrees^2, as the pap
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Callable
 
@@ -70,6 +71,26 @@ def metrics_from_trajectories(method: str, success: np.ndarray, times: np.ndarra
         pitch_var=float(pitch.var()) if pitch.size else float("nan"),
         outcomes=list(outcomes) if outcomes is not None else None,
     )
+
+
+def paired_comparison(a: TrialResult, b: TrialResult) -> dict:
+    """Compare two controllers evaluated on the same trials (same terrain level, same start/goal seed).
+
+    Counts the trials only ``a`` reached (``a_only``) and only ``b`` reached (``b_only``) and gives the exact
+    two-sided sign test (McNemar's exact test) of "neither is better": ``p_value`` is the probability, with
+    each discordant trial a fair coin, of a split at least as uneven as the one seen (1.0 when none differs).
+    Raises ``ValueError`` if the two results do not come from the same number of trials or lack outcomes.
+    """
+    if a.outcomes is None or b.outcomes is None:
+        raise ValueError("paired_comparison needs per-trial outcomes in both results")
+    if len(a.outcomes) != len(b.outcomes):
+        raise ValueError(f"paired_comparison needs the same trials: {len(a.outcomes)} against {len(b.outcomes)}")
+    sa = np.array([o == "success" for o in a.outcomes])
+    sb = np.array([o == "success" for o in b.outcomes])
+    a_only, b_only = int((sa & ~sb).sum()), int((sb & ~sa).sum())
+    n, k = a_only + b_only, min(a_only, b_only)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n if n else 0.5
+    return {"a_only": a_only, "b_only": b_only, "p_value": min(1.0, 2.0 * tail)}
 
 
 def run_trials(env, act: Callable, method: str = "policy", record: Callable | None = None) -> TrialResult:
