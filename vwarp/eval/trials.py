@@ -89,7 +89,7 @@ def paired_comparison(a: TrialResult, b: TrialResult) -> dict:
     sb = np.array([o == "success" for o in b.outcomes])
     a_only, b_only = int((sa & ~sb).sum()), int((sb & ~sa).sum())
     n, k = a_only + b_only, min(a_only, b_only)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n if n else 0.5
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n if n else 0.5  # exact integers: no overflow for any n
     return {"a_only": a_only, "b_only": b_only, "p_value": min(1.0, 2.0 * tail)}
 
 
