@@ -1,6 +1,7 @@
 """``python -m vwarp.evaluate``: the Table I row, the JSON and rollout files, terrain specs, policies, bad input."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -173,8 +174,6 @@ def test_paired_comparison_sign_test():
     heads = rng.binomial(10, 0.5, size=200_000)
     assert np.mean(np.minimum(heads, 10 - heads) <= 2) == pytest.approx(r["p_value"], abs=0.005)
     # thousands of trials (no float overflow): the continuity-corrected normal approximation
-    import math
-
     big = paired_comparison(result([s] * 1400 + [f] * 1500), result([f] * 1400 + [s] * 1500))
     assert (big["a_only"], big["b_only"]) == (1400, 1500)
     assert big["p_value"] == pytest.approx(math.erfc((100 - 1) / math.sqrt(2900) / math.sqrt(2)), abs=0.002)

@@ -655,7 +655,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     sig = "a significant difference" if paired["p_value"] < 0.05 else "not a significant difference"
     print(
         f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials}; "
-        f"{paired['a_only']} trials only the policy reached, {paired['b_only']} only straight-to-goal; paired sign test p = {paired['p_value']:.2f}: {sig})"
+        f"{paired['a_only']} trials only the policy reached, {paired['b_only']} only straight-to-goal; paired sign test p = {paired['p_value']:.2g}: {sig})"
     )
     print()
     print(f"run directory : {run_dir}")
