@@ -181,3 +181,25 @@ def test_paired_comparison_sign_test():
         paired_comparison(a, result([s] * 3))
     with pytest.raises(ValueError, match="outcomes"):
         paired_comparison(a, TrialResult("y", 20, 10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_compare_with_a_planner_on_the_same_trials(tmp_path, capsys):
+    """``--compare op`` runs straight-to-goal on the same trials: against itself every trial agrees; against
+    another planner the paired counts follow the two outcome lists; an unknown planner is a clear error."""
+    js = tmp_path / "same.json"
+    rc, out, err = _run(["--planner", "op", "--compare", "op", "--preset", "v4w", "--trials", "6", "--device", "cpu", "--json", str(js)], capsys)
+    assert rc == 0, err
+    d = json.loads(js.read_text())
+    assert d["compare"]["outcomes"] == d["outcomes"] and d["compare"]["time_mean"] == d["time_mean"]
+    assert d["compare"]["paired"] == {"a_only": 0, "b_only": 0, "p_value": 1.0}
+    assert "paired: 0 trials only op reached, 0 only op" in out
+    js = tmp_path / "np.json"
+    rc, out, err = _run(["--planner", "np", "--compare", "op", "--preset", "v4w", "--trials", "6", "--device", "cpu", "--json", str(js)], capsys)
+    assert rc == 0, err
+    d = json.loads(js.read_text())
+    assert d["method"] == "np" and d["compare"]["method"] == "op" and d["compare"]["trials"] == 6
+    a_only = sum(p == "success" and q != "success" for p, q in zip(d["outcomes"], d["compare"]["outcomes"]))
+    b_only = sum(q == "success" and p != "success" for p, q in zip(d["outcomes"], d["compare"]["outcomes"]))
+    assert (d["compare"]["paired"]["a_only"], d["compare"]["paired"]["b_only"]) == (a_only, b_only)
+    rc, out, err = _run(["--planner", "op", "--compare", "nope", "--preset", "v4w", "--trials", "2", "--device", "cpu"], capsys)
+    assert rc == 2 and "--compare: unknown planner 'nope'" in err and "Success" not in out  # refused before any trial

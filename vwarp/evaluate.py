@@ -362,6 +362,7 @@ def parse_args(argv=None):
     ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (1 is fastest for small batches on a busy CPU)")
     ap.add_argument("--method", default=None, help="name of the row (default: the planner's name, or 'policy (<sampler>)')")
     ap.add_argument("--backend", default="vwarp", choices=BACKENDS, help="vehicle physics: vwarp's simulator or the Newton multibody reference (needs newton, mujoco-warp)")
+    ap.add_argument("--compare", default=None, metavar="PLANNER", help="also run this planner (its default options; e.g. op: straight-to-goal) on the same trials and print the paired comparison: the trials only one of the two reached and the exact sign test (JSON: compare)")
     return ap.parse_args(argv)
 
 
@@ -377,6 +378,12 @@ def main(argv=None) -> int:
         import torch
 
         torch.set_num_threads(args.torch_threads)
+    if args.compare is not None:
+        from .planners import PLANNERS
+
+        if args.compare.lower() not in PLANNERS:  # before the main evaluation, not after it
+            print(f"error: --compare: unknown planner {args.compare!r}; choose one of {', '.join(PLANNERS)}", file=sys.stderr)
+            return 2
     try:
         extent = _pair(args.extent, "--extent") if args.extent else None
         z_range = _pair(args.z_range, "--z-range") if args.z_range else None
@@ -385,6 +392,13 @@ def main(argv=None) -> int:
             preset=args.preset, extent=extent, z_range=z_range, save_rollouts=args.save_rollouts,
             planner_options=parse_planner_options(args.planner_opt), method=args.method, backend=args.backend,
         )
+        base = None
+        if args.compare:
+            # the same terrain, level, trials and start/goal seed: trial i of both starts from the same pose
+            base = run_evaluation(
+                planner=args.compare, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
+                extent=extent, z_range=z_range, backend=args.backend,
+            )
     except (EvaluateError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -394,10 +408,24 @@ def main(argv=None) -> int:
     print(TABLE_HEADER)
     print(res.row())
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common()))
+    out = result_json(info)
+    if base is not None:
+        from .eval.trials import paired_comparison
+
+        b = base["result"]
+        paired = paired_comparison(res, b)
+        print(b.row())
+        print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(b.outcomes or []).most_common()))
+        sig = "a significant difference" if paired["p_value"] < 0.05 else "not a significant difference"
+        print(
+            f"paired: {paired['a_only']} trials only {res.method} reached, {paired['b_only']} only {b.method}; "
+            f"exact sign test p = {paired['p_value']:.2g} ({sig})"
+        )
+        out["compare"] = dict(result_json(base), paired=paired)
     if args.json:
         p = Path(args.json)
         p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(result_json(info), indent=2))
+        p.write_text(json.dumps(out, indent=2))
         print(f"metrics  : {p}")
     if info.get("rollouts"):
         print(f"rollouts : {info['rollouts']}  (python -m vwarp.view --rollout {info['rollouts']})")
