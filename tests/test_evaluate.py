@@ -153,7 +153,7 @@ def test_policy_from_run_directory(tmp_path, capsys, fresh_encoder):
 
 def test_paired_comparison_sign_test():
     """Exact two-sided sign test on the discordant trials, against values worked by hand and a simulation."""
-    from vwarp.eval import TrialResult, paired_comparison
+    from vwarp.eval import TrialResult, describe_paired, paired_comparison
 
     def result(outcomes):
         return TrialResult("x", len(outcomes), outcomes.count("success"), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, outcomes)
@@ -166,6 +166,8 @@ def test_paired_comparison_sign_test():
     assert (r["a_only"], r["b_only"]) == (8, 2)
     assert r["p_value"] == pytest.approx(2 * (1 + 10 + 45) / 1024)
     assert paired_comparison(b, a)["p_value"] == pytest.approx(r["p_value"])
+    assert describe_paired(r, "a", "b") == "8 trials only a reached, 2 only b; exact sign test p = 0.11 (not a significant difference)"
+    assert describe_paired(paired_comparison(a, result([f] * 20)), "a", "b").endswith("13 trials only a reached, 0 only b; exact sign test p = 0.00024 (a significant difference at 5 %)")
     # an even split and no discordant trial at all: no evidence either way
     assert paired_comparison(result([s, f] * 3), result([f, s] * 3))["p_value"] == 1.0
     assert paired_comparison(a, a) == {"a_only": 0, "b_only": 0, "p_value": 1.0}

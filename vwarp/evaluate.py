@@ -410,17 +410,13 @@ def main(argv=None) -> int:
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common()))
     out = result_json(info)
     if base is not None:
-        from .eval.trials import paired_comparison
+        from .eval.trials import describe_paired, paired_comparison
 
         b = base["result"]
         paired = paired_comparison(res, b)
         print(b.row())
         print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(b.outcomes or []).most_common()))
-        sig = "a significant difference" if paired["p_value"] < 0.05 else "not a significant difference"
-        print(
-            f"paired: {paired['a_only']} trials only {res.method} reached, {paired['b_only']} only {b.method}; "
-            f"exact sign test p = {paired['p_value']:.2g} ({sig})"
-        )
+        print("paired: " + describe_paired(paired, res.method, b.method))
         out["compare"] = dict(result_json(base), paired=paired)
     if args.json:
         p = Path(args.json)

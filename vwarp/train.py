@@ -550,7 +550,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     import torch
     from tqdm import tqdm
 
-    from .eval.trials import TABLE_HEADER, paired_comparison, policy_actor
+    from .eval.trials import TABLE_HEADER, describe_paired, paired_comparison, policy_actor
 
     evaluator = Evaluator(settings)
     metrics_path = run_dir / "metrics.csv"
@@ -652,10 +652,9 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     print(res_easy.row())
     print(res_easy_op.row())
     verdict = "beats" if res_easy.successes > res_easy_op.successes else ("ties with" if res_easy.successes == res_easy_op.successes else "does not beat")
-    sig = "a significant difference" if paired["p_value"] < 0.05 else "not a significant difference"
     print(
         f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials}; "
-        f"{paired['a_only']} trials only the policy reached, {paired['b_only']} only straight-to-goal; paired sign test p = {paired['p_value']:.2g}: {sig})"
+        f"{describe_paired(paired, 'the policy', 'straight-to-goal')})"
     )
     print()
     print(f"run directory : {run_dir}")

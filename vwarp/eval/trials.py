@@ -93,6 +93,13 @@ def paired_comparison(a: TrialResult, b: TrialResult) -> dict:
     return {"a_only": a_only, "b_only": b_only, "p_value": min(1.0, 2.0 * tail)}
 
 
+def describe_paired(paired: dict, a_name: str, b_name: str) -> str:
+    """One line of :func:`paired_comparison`'s result, e.g. "2 trials only policy reached, 13 only op; exact sign
+    test p = 0.0074 (a significant difference at 5 %)"."""
+    sig = "a significant difference at 5 %" if paired["p_value"] < 0.05 else "not a significant difference"
+    return f"{paired['a_only']} trials only {a_name} reached, {paired['b_only']} only {b_name}; exact sign test p = {paired['p_value']:.2g} ({sig})"
+
+
 def run_trials(env, act: Callable, method: str = "policy", record: Callable | None = None) -> TrialResult:
     """Run one episode in each of ``env.num_envs`` envs with ``act(obs, env) -> actions (N, 2)``.
 
