@@ -214,6 +214,21 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
+def planner_key(name: str) -> str:
+    """The registry key of planner ``name`` (case-insensitive); :class:`EvaluateError` for an unknown one."""
+    from .planners import PLANNERS
+
+    key = str(name).lower()
+    if key not in PLANNERS:
+        raise EvaluateError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+    return key
+
+
+def _outcome_line(res) -> str:
+    """``outcomes: success 28, timeout 13, ...`` of a :class:`~vwarp.eval.trials.TrialResult`, most common first."""
+    return "outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common())
+
+
 def run_evaluation(
     planner: str | None = None,
     policy: str | None = None,
@@ -257,11 +272,9 @@ def run_evaluation(
     info: dict = {}
     encoder = False
     if planner is not None:
-        from .planners import PLANNERS, make_planner, planner_options as valid_options
+        from .planners import make_planner, planner_options as valid_options
 
-        key = str(planner).lower()
-        if key not in PLANNERS:
-            raise EvaluateError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        key = planner_key(planner)
         opts = dict(planner_options or {})
         if "seed" in valid_options(key) and "seed" not in opts:
             opts["seed"] = int(seed)
@@ -378,13 +391,12 @@ def main(argv=None) -> int:
         import torch
 
         torch.set_num_threads(args.torch_threads)
-    if args.compare is not None:
-        from .planners import PLANNERS
-
-        if args.compare.lower() not in PLANNERS:  # before the main evaluation, not after it
-            print(f"error: --compare: unknown planner {args.compare!r}; choose one of {', '.join(PLANNERS)}", file=sys.stderr)
-            return 2
     try:
+        if args.compare is not None:
+            try:
+                planner_key(args.compare)  # before the main evaluation, not after it
+            except EvaluateError as e:
+                raise EvaluateError(f"--compare: {e}") from None
         extent = _pair(args.extent, "--extent") if args.extent else None
         z_range = _pair(args.z_range, "--z-range") if args.z_range else None
         info = run_evaluation(
@@ -407,7 +419,7 @@ def main(argv=None) -> int:
     print(f"{info['preset']} on {info['terrain']}, {res.trials} trials, seed {info['seed']}, {info['device']}{on} ({info['wall_s']:.1f} s)")
     print(TABLE_HEADER)
     print(res.row())
-    print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(res.outcomes or []).most_common()))
+    print(_outcome_line(res))
     out = result_json(info)
     if base is not None:
         from .eval.trials import describe_paired, paired_comparison
@@ -415,7 +427,7 @@ def main(argv=None) -> int:
         b = base["result"]
         paired = paired_comparison(res, b)
         print(b.row())
-        print("outcomes: " + ", ".join(f"{k} {v}" for k, v in Counter(b.outcomes or []).most_common()))
+        print(_outcome_line(b))
         print("paired: " + describe_paired(paired, res.method, b.method))
         out["compare"] = dict(result_json(base), paired=paired)
     if args.json:
