@@ -381,37 +381,38 @@ def section_ttr_uniform(quick):
     return _time_to_result("uniform")
 
 
-def section_sim_variants(quick):
-    """The fused kernel per register cap and block size (plain launches), and whether the final states
-    agree bit for bit with the default build."""
+def section_sim_variants(quick, device="cuda:0", counts=None):
+    """The fused kernel per register cap and terrain ray cast (plain launches, 256 threads a block: 64-256
+    measured the same in GPU lease 3), and whether the final states agree bit for bit with the default build.
+    ``device`` and ``counts`` (env counts) for a smoke run on the CPU."""
     import numpy as np
 
     from vwarp.vehicle import Simulator
-    from vwarp.vehicle.fused import REGISTER_CAPS
+    from vwarp.vehicle.fused import RAY_CASTS, REGISTER_CAPS
 
-    counts = [65536] if quick else [65536, 262144]
+    counts = counts or ([65536] if quick else [65536, 262144])
     out = []
     for preset in ("hmmwv", "v4w"):
         for n in counts:
-            model, poses, c = _sim_scene(preset, n)
+            model, poses, c = _sim_scene(preset, n, device=device)
             ref = None
             print(f"sim_variants {preset} {n}: model built", file=sys.stderr, flush=True)
-            for cap in REGISTER_CAPS:
-                for bd in (64, 128, 256):
-                    sim = Simulator(model, register_cap=cap, block_dim=bd)
+            for rc in RAY_CASTS:
+                for cap in REGISTER_CAPS:
+                    sim = Simulator(model, register_cap=cap, ray_cast=rc)
                     s0, s1 = model.state(), model.state()
                     sim.reset(s0, np.arange(n), poses)
                     step = _two_steps(sim, s0, s1, c)
                     for _ in range(3):  # the same 6 steps for every variant, then compare
                         step()
                     pos = s0.pos.numpy().copy()  # on the CPU numpy() is a view of the state the timing steps on
-                    print(f"sim_variants {preset} {n} cap={cap} block={bd}: 6 steps done", file=sys.stderr, flush=True)
+                    print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc}: 6 steps done", file=sys.stderr, flush=True)
                     if ref is None:
                         ref = pos
                     same = bool(np.array_equal(pos, ref))
                     dt = _timeit(step) / 2
-                    out.append(dict(preset=preset, envs=n, register_cap=cap, block_dim=bd, env_steps_per_s=n / dt, identical_to_default=same))
-                    print(f"sim_variants {preset} {n} cap={cap} block={bd}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)
+                    out.append(dict(preset=preset, envs=n, register_cap=cap, ray_cast=rc, block_dim=sim.block_dim, env_steps_per_s=n / dt, identical_to_default=same))
+                    print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)
             del model
     return out
 

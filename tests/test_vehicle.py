@@ -8,7 +8,9 @@ import warp as wp
 
 from vwarp import validate
 from vwarp.terrain import TerrainSet, flat, named_terrain
+from vwarp.terrain.device import TerrainData as TerrainDataT
 from vwarp.vehicle import GRAVITY, Model, Simulator, VehicleParams, vehicle_preset
+from vwarp.vehicle.kernels import ray_cast_terrain, ray_cast_terrain_batched
 
 PRESETS = ["v4w", "hmmwv"]
 
@@ -135,6 +137,62 @@ def test_reset_aligns_with_a_slope(device):
     z = st.pos.numpy()[0, 2]
     # height above the plane measured along its normal is close to the ride height
     assert abs(z * math.cos(math.radians(20.0)) - p.cg_height) < 0.01
+
+
+@wp.kernel(enable_backward=False)
+def _two_ray_casts(t: TerrainDataT, w: float, origins: wp.array(dtype=wp.vec3), dirs: wp.array(dtype=wp.vec3), length: float, out_a: wp.array(dtype=wp.vec4), out_b: wp.array(dtype=wp.vec4)):
+    i = wp.tid()
+    out_a[i] = ray_cast_terrain(t, w, origins[i], dirs[i], length)
+    out_b[i] = ray_cast_terrain_batched(t, w, origins[i], dirs[i], length)
+
+
+def test_batched_ray_cast_is_the_march_bit_for_bit():
+    """``ray_cast_terrain_batched`` (independent lookups) returns the marching ray cast's depth and hit point
+    bit for bit on rays of every kind: culled, ending above ground, crossing in each of the four segments,
+    starting below ground; and the fused kernel built with it steps the same states."""
+    ts = named_terrain("train", "hmmwv", device="cpu")
+    n = 20000
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-0.4, 0.4, (n, 2)) * [ts.size_x, ts.size_y]
+    level = 60
+    w = float(ts.level_weight(level))
+    m = ts.level_map(level)
+    fi, fj = m.world_to_index(xy[:, 0], xy[:, 1])
+    z = m.heights[np.rint(fi).astype(int), np.rint(fj).astype(int)] + rng.uniform(-0.3, 1.5, n)  # near the ground
+    origins = np.concatenate([xy, z[:, None]], 1).astype(np.float32)
+    a = rng.uniform(0, 2 * np.pi, n)
+    down = rng.uniform(0.2, 1.0, n)
+    dirs = np.stack([np.cos(a) * np.sqrt(1 - down**2), np.sin(a) * np.sqrt(1 - down**2), -down], 1).astype(np.float32)
+    arr = lambda x, dt: wp.array(x, dtype=dt, device="cpu")
+    out_a, out_b = wp.zeros(n, dtype=wp.vec4, device="cpu"), wp.zeros(n, dtype=wp.vec4, device="cpu")
+    length = 1.0
+    wp.launch(_two_ray_casts, n, inputs=[ts.data, w, arr(origins, wp.vec3), arr(dirs, wp.vec3), length, out_a, out_b], device="cpu")
+    ra, rb = out_a.numpy(), out_b.numpy()
+    assert np.array_equal(ra, rb)
+    depth = ra[:, 0]
+    # every kind of ray occurred: no contact, a crossing in each quarter of the ray, the origin below ground
+    s_hit = 1.0 - depth / length
+    kinds = [np.sum(depth == 0.0), np.sum(depth == length)] + [np.sum((depth > 0) & (depth < length) & (s_hit > q) & (s_hit <= q + 0.25)) for q in (0.0, 0.25, 0.5, 0.75)]
+    assert min(kinds) > 20, kinds
+    # the whole fused step with either ray cast
+    p, ts, model, march = _scene("hmmwv", 6, "cpu")
+    batched = Simulator(model, ray_cast="batched")
+    poses = np.stack([rng.uniform(-0.3, 0.3, 6) * ts.size_x, rng.uniform(-0.3, 0.3, 6) * ts.size_y, rng.uniform(-3, 3, 6)], 1)
+    a0, a1, b0, b1 = (model.state() for _ in range(4))
+    march.reset(a0, np.arange(6), poses)
+    batched.reset(b0, np.arange(6), poses)
+    c = model.control()
+    for _ in range(4):
+        c.speed.assign(rng.uniform(-1, 1, 6).astype(np.float32) * p.max_speed)
+        c.steer.assign(rng.uniform(-1, 1, 6).astype(np.float32) * p.max_steer)
+        march.step(a0, a1, c)
+        batched.step(b0, b1, c)
+        a0, a1, b0, b1 = a1, a0, b1, b0
+    sa, sb = a0.numpy(), b0.numpy()
+    for k in sa:
+        assert np.array_equal(sa[k], sb[k]), k
+    with pytest.raises(ValueError, match="ray_cast"):
+        Simulator(model, ray_cast="fast")
 
 
 def test_state_in_and_out_must_differ(device):

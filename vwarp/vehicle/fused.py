@@ -19,46 +19,62 @@ from __future__ import annotations
 import warp as wp
 
 from ..terrain.device import TerrainData
-from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars, substep
+from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars, substep, substep_batched
 
 wp.set_module_options({"max_unroll": 1})
 
 
-def _step_fused(
-    vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
-):
-    """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
-    e = wp.tid()
-    v = load_vars(state_in, e)
-    w = model.level_weight[e]
-    ms = model.mass_scale[e]
-    fs = model.friction_scale[e]
-    mo = model.motor_scale[e]
-    sp = control.speed[e]
-    st = control.steer[e]
-    for _k in range(vc.num_substeps):
-        v = substep(vc, t, w, ms, fs, mo, v, sp, st)
-    store_vars(state_out, e, v)
+def _make_step_fused(substep_func):
+    """The fused kernel's function with ``substep_func`` as its substep."""
+
+    def _step_fused(
+        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
+    ):
+        """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
+        e = wp.tid()
+        v = load_vars(state_in, e)
+        w = model.level_weight[e]
+        ms = model.mass_scale[e]
+        fs = model.friction_scale[e]
+        mo = model.motor_scale[e]
+        sp = control.speed[e]
+        st = control.steer[e]
+        for _k in range(vc.num_substeps):
+            v = substep_func(vc, t, w, ms, fs, mo, v, sp, st)
+        store_vars(state_out, e, v)
+
+    return _step_fused
 
 
 #: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (205 on sm_90)
 REGISTER_CAPS = (0, 168, 128, 96)
 
-#: the fused kernel per register cap; identical code, only the CUDA register allocation differs. The
-#: capped variants live in modules of their own, so they are compiled only when used.
-FUSED_KERNELS = {
-    cap: wp.kernel(
-        _step_fused,
+#: the substep per terrain ray cast offered for the fused kernel: ``"march"``
+#: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before) and
+#: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
+#: lookups). The states are bit-identical; only the order and number of memory reads differ.
+RAY_CASTS = {"march": substep, "batched": substep_batched}
+
+
+def _fused_kernel(cap: int, ray_cast: str):
+    name = f"step_fused_kernel_r{cap}" + ("" if ray_cast == "march" else f"_{ray_cast}")
+    own_module = cap != 0 or ray_cast != "march"
+    return wp.kernel(
+        _make_step_fused(RAY_CASTS[ray_cast]),
         enable_backward=False,
-        name=f"step_fused_kernel_r{cap}",
+        name=name,
         cuda_max_registers=cap or None,
-        **({} if cap == 0 else dict(module="unique", module_options={"max_unroll": 1})),
+        **(dict(module="unique", module_options={"max_unroll": 1}) if own_module else {}),
     )
-    for cap in REGISTER_CAPS
-}
+
+
+#: the fused kernel per (register cap, ray cast); identical results, only the CUDA register allocation and
+#: the order of memory reads differ. All but the default (cap 0, march) live in modules of their own, so
+#: they are compiled only when used.
+FUSED_KERNELS = {(cap, rc): _fused_kernel(cap, rc) for cap in REGISTER_CAPS for rc in RAY_CASTS}
 
 #: the default fused kernel (compiler's register choice)
-step_fused_kernel = FUSED_KERNELS[0]
+step_fused_kernel = FUSED_KERNELS[(0, "march")]
 
 #: the register cap a CUDA :class:`~vwarp.vehicle.Simulator` uses unless told otherwise. Measured on an
 #: H100 at 65,536 envs (``gpu_lease.py --sections sim_variants``, 2026-12-14): caps 0 / 168 / 128 / 96 gave
@@ -68,17 +84,17 @@ step_fused_kernel = FUSED_KERNELS[0]
 CUDA_DEFAULT_REGISTER_CAP = 128
 
 
-def ptxas_report(arch: int = 90, register_cap: int = 0) -> str:
-    """Compile this module ahead of time to PTX for ``sm_<arch>`` and return ``ptxas -v``'s resource lines
-    for the fused kernel with ``register_cap`` (one of :data:`REGISTER_CAPS`): registers, stack frame,
-    spills. Needs ``ptxas`` on PATH; no GPU."""
+def ptxas_report(arch: int = 90, register_cap: int = 0, ray_cast: str = "march") -> str:
+    """Compile the fused kernel with ``register_cap`` (one of :data:`REGISTER_CAPS`) and ``ray_cast`` (one of
+    :data:`RAY_CASTS`) ahead of time to PTX for ``sm_<arch>`` and return ``ptxas -v``'s resource lines:
+    registers, stack frame, spills. Needs ``ptxas`` on PATH; no GPU."""
     import re
     import subprocess
     import tempfile
     from pathlib import Path
 
     d = Path(tempfile.mkdtemp())
-    ptx = wp.compile_aot_module(FUSED_KERNELS[register_cap].module, arch=arch, use_ptx=True, module_dir=str(d))[0]
+    ptx = wp.compile_aot_module(FUSED_KERNELS[(register_cap, ray_cast)].module, arch=arch, use_ptx=True, module_dir=str(d))[0]
     src = Path(ptx).read_bytes().replace(b"\x00", b"")
     # NVRTC may emit a newer PTX ISA than the local ptxas reads; the kernel uses nothing newer than 9.0
     src = re.sub(rb"^\.version 9\.\d+", b".version 9.0", src, flags=re.M)

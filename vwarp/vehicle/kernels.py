@@ -173,6 +173,51 @@ def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
 
 
 @wp.func
+def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """:func:`ray_cast_terrain` with its height lookups issued in two independent batches (the same result, bit for bit).
+
+    :func:`ray_cast_terrain` reads the block bound, then the end point's height, then marches from the
+    origin one segment at a time: up to six lookups each waiting for the one before. Here the bound and
+    the end point's height are read together, then the origin's and the three inner points' heights
+    together, and the first crossing is picked from those values exactly as the march picks it. More
+    reads (a culled ray still reads its end point, a crossing ray all four), but at most two round trips
+    to memory instead of six: for a GPU thread that waits on its loads (the fused kernel is latency
+    bound, benchmarks/RESULTS.md, "GPU lease 2"). Same arguments and return value (m) as :func:`ray_cast_terrain`.
+    """
+    end = origin + direction * length
+    depth = float(0.0)
+    hit = end
+    bound = terrain_upper_bound(t, w, end[0], end[1])
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
+    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
+    if extent <= t.block and wp.min(origin[2], end[2]) > bound:
+        return wp.vec4(depth, hit[0], hit[1], hit[2])
+    if g_end < 0.0:
+        p1 = origin + direction * (0.25 * length)
+        p2 = origin + direction * (0.5 * length)
+        p3 = origin + direction * (0.75 * length)
+        g0 = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
+        g1 = p1[2] - terrain_height_grad(t, w, p1[0], p1[1])[0]
+        g2 = p2[2] - terrain_height_grad(t, w, p2[0], p2[1])[0]
+        g3 = p3[2] - terrain_height_grad(t, w, p3[0], p3[1])[0]
+        # the march's choice: the first of the points 0.25, 0.5, 0.75, 1 at or below ground, the crossing
+        # interpolated from the point before it (the origin itself below ground: s = 0)
+        s_hit = float(0.0)
+        if g0 > 0.0:
+            if g1 <= 0.0:
+                s_hit = 0.0 + (0.25 - 0.0) * g0 / (g0 - g1)
+            elif g2 <= 0.0:
+                s_hit = 0.25 + (0.5 - 0.25) * g1 / (g1 - g2)
+            elif g3 <= 0.0:
+                s_hit = 0.5 + (0.75 - 0.5) * g2 / (g2 - g3)
+            else:
+                s_hit = 0.75 + (1.0 - 0.75) * g3 / (g3 - g_end)
+        depth = (1.0 - s_hit) * length
+        hit = origin + direction * (s_hit * length)
+    return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
 def surface_normal(t: TerrainData, w: float, x: float, y: float):
     """Unit upward normal of the level at (x, y)."""
     hg = terrain_height_grad(t, w, x, y)
@@ -189,213 +234,225 @@ def tyre_update(z: float, slip: float, roll_speed: float, relax: float, dt: floa
     return z * decay + slip * phi
 
 
-@wp.func
-def substep(
-    vc: VehicleConst,
-    t: TerrainData,
-    level_weight: float,
-    mass_scale: float,
-    friction_scale: float,
-    motor_scale: float,
-    s: VehicleVars,
-    speed_cmd: float,
-    steer_cmd: float,
-):
-    """Advance one vehicle by one substep ``vc.dt``; returns the new :class:`VehicleVars`.
+def make_substep(ray_cast):
+    """The substep function (below) with ``ray_cast`` as its terrain ray cast (:func:`ray_cast_terrain` or
+    :func:`ray_cast_terrain_batched`: the same results, another order of memory reads)."""
 
-    ``speed_cmd`` in m/s (clamped to +-max_speed), ``steer_cmd`` in rad (clamped to +-max_steer).
-    """
-    dt = vc.dt
-    m = vc.mass * mass_scale
-    inertia = vc.inertia * mass_scale
-    rot = s.rot
-    ez = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))
-    ex = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
+    @wp.func
+    def substep(
+        vc: VehicleConst,
+        t: TerrainData,
+        level_weight: float,
+        mass_scale: float,
+        friction_scale: float,
+        motor_scale: float,
+        s: VehicleVars,
+        speed_cmd: float,
+        steer_cmd: float,
+    ):
+        """Advance one vehicle by one substep ``vc.dt``; returns the new :class:`VehicleVars`.
 
-    # ---- low-level control: steering servo and PI speed controller -> throttle u in [-1, 1]
-    steer_target = wp.clamp(steer_cmd, -vc.max_steer, vc.max_steer)
-    steer_vel = wp.clamp((steer_target - s.steer) / vc.steer_tau, -vc.steer_rate, vc.steer_rate)
-    steer = s.steer + dt * steer_vel
-    v_target = wp.clamp(speed_cmd, -vc.max_speed, vc.max_speed)
-    v_fwd = wp.dot(s.vel, ex)
-    err = v_target - v_fwd
-    integ = wp.clamp(s.integ + dt * err, -vc.integ_limit, vc.integ_limit)
-    u = wp.tanh(vc.speed_kp * err + vc.speed_ki * integ)
+        ``speed_cmd`` in m/s (clamped to +-max_speed), ``steer_cmd`` in rad (clamped to +-max_steer).
+        """
+        dt = vc.dt
+        m = vc.mass * mass_scale
+        inertia = vc.inertia * mass_scale
+        rot = s.rot
+        ez = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))
+        ex = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
 
-    force = wp.vec3(0.0, 0.0, -m * vc.gravity)
-    torque = wp.vec3(0.0, 0.0, 0.0)
-    drive_torque_tyres = float(0.0)  # sum over wheels of the tyre torques on the drivetrain
+        # ---- low-level control: steering servo and PI speed controller -> throttle u in [-1, 1]
+        steer_target = wp.clamp(steer_cmd, -vc.max_steer, vc.max_steer)
+        steer_vel = wp.clamp((steer_target - s.steer) / vc.steer_tau, -vc.steer_rate, vc.steer_rate)
+        steer = s.steer + dt * steer_vel
+        v_target = wp.clamp(speed_cmd, -vc.max_speed, vc.max_speed)
+        v_fwd = wp.dot(s.vel, ex)
+        err = v_target - v_fwd
+        integ = wp.clamp(s.integ + dt * err, -vc.integ_limit, vc.integ_limit)
+        u = wp.tanh(vc.speed_kp * err + vc.speed_ki * integ)
 
-    new_susp = s.susp
-    new_rate = s.susp_rate
-    new_tx = s.tyre_x
-    new_ty = s.tyre_y
-    loads = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        force = wp.vec3(0.0, 0.0, -m * vc.gravity)
+        torque = wp.vec3(0.0, 0.0, 0.0)
+        drive_torque_tyres = float(0.0)  # sum over wheels of the tyre torques on the drivetrain
 
-    for i in range(4):
-        delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
-        cd = wp.cos(delta)
-        sd = wp.sin(delta)
-        fwd = wp.quat_rotate(rot, wp.vec3(cd, sd, 0.0))
-        axle = wp.quat_rotate(rot, wp.vec3(-sd, cd, 0.0))
-        comp = s.susp[i]
-        comp_rate = s.susp_rate[i]
-        local = vc.mounts[i] + wp.vec3(0.0, 0.0, comp)
-        centre = s.pos + wp.quat_rotate(rot, local)
-        r_arm = centre - s.pos
-        v_centre = s.vel + wp.cross(s.omega, r_arm) + ez * comp_rate
+        new_susp = s.susp
+        new_rate = s.susp_rate
+        new_tx = s.tyre_x
+        new_ty = s.tyre_y
+        loads = wp.vec4(0.0, 0.0, 0.0, 0.0)
 
-        # contact of the rim: rays from the centre in the wheel plane
-        n_sum = wp.vec3(0.0, 0.0, 0.0)
-        p_sum = wp.vec3(0.0, 0.0, 0.0)
-        fn_total = float(0.0)
-        for k in range(NUM_WHEEL_RAYS):
-            cs = vc.wheel_rays[k]
-            dirv = -ez * cs[0] + fwd * cs[1]
-            hit = ray_cast_terrain(t, level_weight, centre, dirv, vc.wheel_radius)
+        for i in range(4):
+            delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
+            cd = wp.cos(delta)
+            sd = wp.sin(delta)
+            fwd = wp.quat_rotate(rot, wp.vec3(cd, sd, 0.0))
+            axle = wp.quat_rotate(rot, wp.vec3(-sd, cd, 0.0))
+            comp = s.susp[i]
+            comp_rate = s.susp_rate[i]
+            local = vc.mounts[i] + wp.vec3(0.0, 0.0, comp)
+            centre = s.pos + wp.quat_rotate(rot, local)
+            r_arm = centre - s.pos
+            v_centre = s.vel + wp.cross(s.omega, r_arm) + ez * comp_rate
+
+            # contact of the rim: rays from the centre in the wheel plane
+            n_sum = wp.vec3(0.0, 0.0, 0.0)
+            p_sum = wp.vec3(0.0, 0.0, 0.0)
+            fn_total = float(0.0)
+            for k in range(NUM_WHEEL_RAYS):
+                cs = vc.wheel_rays[k]
+                dirv = -ez * cs[0] + fwd * cs[1]
+                hit = ray_cast(t, level_weight, centre, dirv, vc.wheel_radius)
+                depth = hit[0]
+                if depth > 0.0:
+                    hp = wp.vec3(hit[1], hit[2], hit[3])
+                    n = surface_normal(t, level_weight, hp[0], hp[1])
+                    d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
+                    rate = -wp.dot(v_centre, n)
+                    fn = wp.max(vc.contact_k * d_n + vc.contact_c * rate, 0.0)
+                    n_sum = n_sum + n * fn
+                    p_sum = p_sum + hp * fn
+                    fn_total = fn_total + fn
+
+            f_wheel = wp.vec3(0.0, 0.0, 0.0)
+            tx = s.tyre_x[i]
+            ty = s.tyre_y[i]
+            if fn_total > 0.0:
+                n = wp.normalize(n_sum)
+                cp = p_sum / fn_total
+                t_long = wp.normalize(fwd - n * wp.dot(fwd, n))
+                t_lat = wp.cross(n, t_long)
+                arm = cp - centre
+                v_cp = s.vel + wp.cross(s.omega, cp - s.pos) + ez * comp_rate + wp.cross(axle * s.spin, arm)
+                slip_x = wp.dot(v_cp, t_long)
+                slip_y = wp.dot(v_cp, t_lat)
+                roll_speed = wp.abs(wp.dot(s.vel + wp.cross(s.omega, cp - s.pos), t_long))
+                mu = terrain_friction(t, cp[0], cp[1]) * friction_scale
+                tx = tyre_update(tx, slip_x, roll_speed, vc.tyre_relaxation, dt)
+                ty = tyre_update(ty, slip_y, roll_speed, vc.tyre_relaxation, dt)
+                cap = mu * fn_total
+                # the deflection cannot exceed what the friction circle can hold (sliding)
+                el_x = vc.tyre_k * tx
+                el_y = vc.tyre_k_lat * ty
+                el_len = wp.sqrt(el_x * el_x + el_y * el_y + 1.0e-20)
+                shrink = wp.min(1.0, cap / el_len)
+                tx = tx * shrink
+                ty = ty * shrink
+                fx = -(vc.tyre_k * tx + vc.tyre_c * slip_x)
+                fy = -(vc.tyre_k_lat * ty + vc.tyre_c_lat * slip_y)
+                f_len = wp.sqrt(fx * fx + fy * fy + 1.0e-20)
+                scale = wp.min(1.0, cap / f_len)
+                f_t = (t_long * fx + t_lat * fy) * scale
+                f_wheel = n * fn_total + f_t
+                # tyre torque on the drivetrain about the axle
+                drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
+                # forces off the suspension axis go straight into the chassis, at the contact point
+                f_perp = f_wheel - ez * wp.dot(f_wheel, ez)
+                force = force + f_perp
+                torque = torque + wp.cross(cp - s.pos, f_perp) - axle * wp.dot(wp.cross(arm, f_t), axle)
+            else:
+                tx = 0.0
+                ty = 0.0
+            new_tx = vec4_set(new_tx, i, tx)
+            new_ty = vec4_set(new_ty, i, ty)
+            loads = vec4_set(loads, i, fn_total)
+
+            # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
+            # anti-roll bar: couples the compressions of the two wheels of an axle
+            f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
+            f_stop = float(0.0)
+            if comp < 0.0:
+                f_stop = -vc.stop_k * comp - vc.stop_c * comp_rate
+            if comp > vc.susp_travel:
+                f_stop = -vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate
+            f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
+            f_axial = wp.dot(f_wheel, ez)
+            acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
+            rate_new = comp_rate + dt * acc
+            new_rate = vec4_set(new_rate, i, rate_new)
+            new_susp = vec4_set(new_susp, i, comp + dt * rate_new)
+            mount_world = s.pos + wp.quat_rotate(rot, vc.mounts[i])
+            force = force + ez * f_strut
+            torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
+
+        # ---- chassis contact
+        for k in range(NUM_BODY_RAYS):
+            a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
+            b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
+            seg = b - a
+            length = wp.length(seg)
+            dirv = seg / length
+            hit = ray_cast(t, level_weight, a, dirv, length)
             depth = hit[0]
             if depth > 0.0:
                 hp = wp.vec3(hit[1], hit[2], hit[3])
                 n = surface_normal(t, level_weight, hp[0], hp[1])
                 d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
-                rate = -wp.dot(v_centre, n)
-                fn = wp.max(vc.contact_k * d_n + vc.contact_c * rate, 0.0)
-                n_sum = n_sum + n * fn
-                p_sum = p_sum + hp * fn
-                fn_total = fn_total + fn
+                v_p = s.vel + wp.cross(s.omega, hp - s.pos)
+                fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n), 0.0)
+                v_t = v_p - n * wp.dot(v_p, n)
+                mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
+                f_t = -v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
+                f = n * fn + f_t
+                force = force + f
+                torque = torque + wp.cross(hp - s.pos, f)
 
-        f_wheel = wp.vec3(0.0, 0.0, 0.0)
-        tx = s.tyre_x[i]
-        ty = s.tyre_y[i]
-        if fn_total > 0.0:
-            n = wp.normalize(n_sum)
-            cp = p_sum / fn_total
-            t_long = wp.normalize(fwd - n * wp.dot(fwd, n))
-            t_lat = wp.cross(n, t_long)
-            arm = cp - centre
-            v_cp = s.vel + wp.cross(s.omega, cp - s.pos) + ez * comp_rate + wp.cross(axle * s.spin, arm)
-            slip_x = wp.dot(v_cp, t_long)
-            slip_y = wp.dot(v_cp, t_lat)
-            roll_speed = wp.abs(wp.dot(s.vel + wp.cross(s.omega, cp - s.pos), t_long))
-            mu = terrain_friction(t, cp[0], cp[1]) * friction_scale
-            tx = tyre_update(tx, slip_x, roll_speed, vc.tyre_relaxation, dt)
-            ty = tyre_update(ty, slip_y, roll_speed, vc.tyre_relaxation, dt)
-            cap = mu * fn_total
-            # the deflection cannot exceed what the friction circle can hold (sliding)
-            el_x = vc.tyre_k * tx
-            el_y = vc.tyre_k_lat * ty
-            el_len = wp.sqrt(el_x * el_x + el_y * el_y + 1.0e-20)
-            shrink = wp.min(1.0, cap / el_len)
-            tx = tx * shrink
-            ty = ty * shrink
-            fx = -(vc.tyre_k * tx + vc.tyre_c * slip_x)
-            fy = -(vc.tyre_k_lat * ty + vc.tyre_c_lat * slip_y)
-            f_len = wp.sqrt(fx * fx + fy * fy + 1.0e-20)
-            scale = wp.min(1.0, cap / f_len)
-            f_t = (t_long * fx + t_lat * fy) * scale
-            f_wheel = n * fn_total + f_t
-            # tyre torque on the drivetrain about the axle
-            drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
-            # forces off the suspension axis go straight into the chassis, at the contact point
-            f_perp = f_wheel - ez * wp.dot(f_wheel, ez)
-            force = force + f_perp
-            torque = torque + wp.cross(cp - s.pos, f_perp) - axle * wp.dot(wp.cross(arm, f_t), axle)
+        # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
+        # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
+        # at a zero speed command the ESC's drag brake holds the wheels (the car parks).
+        free = vc.motor_free_speed
+        spin = s.spin
+        motor = float(0.0)
+        brake = float(0.0)
+        if u * v_fwd >= 0.0:
+            motor = u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
         else:
-            tx = 0.0
-            ty = 0.0
-        new_tx = vec4_set(new_tx, i, tx)
-        new_ty = vec4_set(new_ty, i, ty)
-        loads = vec4_set(loads, i, fn_total)
+            brake = wp.abs(u) * vc.brake_torque
+        drag = wp.clamp(1.0 - wp.abs(v_target) / vc.drag_brake_speed, 0.0, 1.0)
+        motor = motor * (1.0 - drag)
+        brake = wp.max(brake, drag * vc.brake_torque)
+        spin_acc = (motor + drive_torque_tyres - vc.drive_damping * spin) / vc.drive_inertia
+        spin_new = spin + dt * spin_acc
+        # the brake is a friction torque: it reduces |spin| but never reverses it
+        dspin = dt * brake / vc.drive_inertia
+        spin_new = wp.where(spin_new > 0.0, wp.max(spin_new - dspin, 0.0), wp.min(spin_new + dspin, 0.0))
+        # reaction of the motor on the chassis (about the mean axle, the chassis' y axis)
+        ey = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
+        torque = torque - ey * motor
 
-        # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
-        # anti-roll bar: couples the compressions of the two wheels of an axle
-        f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
-        f_stop = float(0.0)
-        if comp < 0.0:
-            f_stop = -vc.stop_k * comp - vc.stop_c * comp_rate
-        if comp > vc.susp_travel:
-            f_stop = -vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate
-        f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
-        f_axial = wp.dot(f_wheel, ez)
-        acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
-        rate_new = comp_rate + dt * acc
-        new_rate = vec4_set(new_rate, i, rate_new)
-        new_susp = vec4_set(new_susp, i, comp + dt * rate_new)
-        mount_world = s.pos + wp.quat_rotate(rot, vc.mounts[i])
-        force = force + ez * f_strut
-        torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
+        # ---- rigid body: semi-implicit Euler, angular part in the body frame
+        vel = s.vel + force * (dt / m)
+        w_b = wp.quat_rotate_inv(rot, s.omega)
+        tau_b = wp.quat_rotate_inv(rot, torque)
+        i_w = wp.cw_mul(inertia, w_b)
+        w_dot = wp.cw_div(tau_b - wp.cross(w_b, i_w), inertia)
+        omega = wp.quat_rotate(rot, w_b + w_dot * dt)
+        pos = s.pos + vel * dt
+        dq = wp.quat(omega[0], omega[1], omega[2], 0.0) * rot
+        rot_new = wp.normalize(wp.quat(rot[0] + 0.5 * dt * dq[0], rot[1] + 0.5 * dt * dq[1], rot[2] + 0.5 * dt * dq[2], rot[3] + 0.5 * dt * dq[3]))
 
-    # ---- chassis contact
-    for k in range(NUM_BODY_RAYS):
-        a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
-        b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
-        seg = b - a
-        length = wp.length(seg)
-        dirv = seg / length
-        hit = ray_cast_terrain(t, level_weight, a, dirv, length)
-        depth = hit[0]
-        if depth > 0.0:
-            hp = wp.vec3(hit[1], hit[2], hit[3])
-            n = surface_normal(t, level_weight, hp[0], hp[1])
-            d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
-            v_p = s.vel + wp.cross(s.omega, hp - s.pos)
-            fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n), 0.0)
-            v_t = v_p - n * wp.dot(v_p, n)
-            mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
-            f_t = -v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
-            f = n * fn + f_t
-            force = force + f
-            torque = torque + wp.cross(hp - s.pos, f)
+        out = VehicleVars()
+        out.pos = pos
+        out.rot = rot_new
+        out.vel = vel
+        out.omega = omega
+        out.susp = new_susp
+        out.susp_rate = new_rate
+        out.tyre_x = new_tx
+        out.tyre_y = new_ty
+        out.spin = spin_new
+        out.spin_angle = s.spin_angle + dt * spin_new
+        out.steer = steer
+        out.integ = integ
+        out.load = loads
+        return out
 
-    # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
-    # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
-    # at a zero speed command the ESC's drag brake holds the wheels (the car parks).
-    free = vc.motor_free_speed
-    spin = s.spin
-    motor = float(0.0)
-    brake = float(0.0)
-    if u * v_fwd >= 0.0:
-        motor = u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
-    else:
-        brake = wp.abs(u) * vc.brake_torque
-    drag = wp.clamp(1.0 - wp.abs(v_target) / vc.drag_brake_speed, 0.0, 1.0)
-    motor = motor * (1.0 - drag)
-    brake = wp.max(brake, drag * vc.brake_torque)
-    spin_acc = (motor + drive_torque_tyres - vc.drive_damping * spin) / vc.drive_inertia
-    spin_new = spin + dt * spin_acc
-    # the brake is a friction torque: it reduces |spin| but never reverses it
-    dspin = dt * brake / vc.drive_inertia
-    spin_new = wp.where(spin_new > 0.0, wp.max(spin_new - dspin, 0.0), wp.min(spin_new + dspin, 0.0))
-    # reaction of the motor on the chassis (about the mean axle, the chassis' y axis)
-    ey = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
-    torque = torque - ey * motor
+    return substep
 
-    # ---- rigid body: semi-implicit Euler, angular part in the body frame
-    vel = s.vel + force * (dt / m)
-    w_b = wp.quat_rotate_inv(rot, s.omega)
-    tau_b = wp.quat_rotate_inv(rot, torque)
-    i_w = wp.cw_mul(inertia, w_b)
-    w_dot = wp.cw_div(tau_b - wp.cross(w_b, i_w), inertia)
-    omega = wp.quat_rotate(rot, w_b + w_dot * dt)
-    pos = s.pos + vel * dt
-    dq = wp.quat(omega[0], omega[1], omega[2], 0.0) * rot
-    rot_new = wp.normalize(wp.quat(rot[0] + 0.5 * dt * dq[0], rot[1] + 0.5 * dt * dq[1], rot[2] + 0.5 * dt * dq[2], rot[3] + 0.5 * dt * dq[3]))
 
-    out = VehicleVars()
-    out.pos = pos
-    out.rot = rot_new
-    out.vel = vel
-    out.omega = omega
-    out.susp = new_susp
-    out.susp_rate = new_rate
-    out.tyre_x = new_tx
-    out.tyre_y = new_ty
-    out.spin = spin_new
-    out.spin_angle = s.spin_angle + dt * spin_new
-    out.steer = steer
-    out.integ = integ
-    out.load = loads
-    return out
+#: one substep with the marching ray cast (the CPU's fused kernel and the differentiable kernel)
+substep = make_substep(ray_cast_terrain)
+#: the same substep with :func:`ray_cast_terrain_batched` (a CUDA variant of the fused kernel)
+substep_batched = make_substep(ray_cast_terrain_batched)
 
 
 @wp.struct

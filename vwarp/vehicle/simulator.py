@@ -17,7 +17,7 @@ from ..cpu_shards import ShardLauncher, check_cpu_threads, shard_ranges, shardin
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
 from .differentiable import substep_kernel
-from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, REGISTER_CAPS
+from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, RAY_CASTS, REGISTER_CAPS
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
@@ -197,22 +197,28 @@ class Simulator:
             :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 22-26 % faster than 0 on an H100)
             on CUDA, 0 on the CPU.
         block_dim: CUDA threads per block of the fused kernel.
+        ray_cast: the fused kernel's terrain ray cast, ``"march"`` (default) or ``"batched"`` (the same
+            states bit for bit; height lookups issued in independent batches, more reads but fewer waits
+            on memory, see :data:`vwarp.vehicle.fused.RAY_CASTS`). The differentiable path always marches.
         cpu_threads: CPU only: the fused step's envs are cut into this many contiguous shards launched
             from as many threads (:mod:`vwarp.cpu_shards`; Warp runs a CPU kernel on one thread). The
             states are bit for bit the same for any count; 1 (default) launches once.
     """
 
-    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march"):
         if register_cap is None:
             register_cap = CUDA_DEFAULT_REGISTER_CAP if wp.get_device(model.device).is_cuda else 0
         if register_cap not in REGISTER_CAPS:
             raise ValueError(f"register_cap must be one of {REGISTER_CAPS}, got {register_cap!r}")
         if not (isinstance(block_dim, int) and 32 <= block_dim <= 1024 and block_dim % 32 == 0):
             raise ValueError(f"block_dim must be a multiple of 32 in [32, 1024], got {block_dim!r}")
+        if ray_cast not in RAY_CASTS:
+            raise ValueError(f"ray_cast must be one of {', '.join(RAY_CASTS)}, got {ray_cast!r}")
         self.model = model
         self.differentiable = differentiable
         self.register_cap = register_cap
         self.block_dim = block_dim
+        self.ray_cast = ray_cast
         self.cpu_threads = check_cpu_threads(cpu_threads)
         self._scratch: list[State] = []
         self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
@@ -254,7 +260,7 @@ class Simulator:
             return
         if not self.differentiable:
             wp.launch(
-                FUSED_KERNELS[self.register_cap],
+                FUSED_KERNELS[(self.register_cap, self.ray_cast)],
                 m.num_envs,
                 inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
                 device=m.device,
@@ -294,7 +300,7 @@ class Simulator:
         n, model_arrays, control_arrays, arrays_in, arrays_out = shard
         m = self.model
         wp.launch(
-            FUSED_KERNELS[self.register_cap],
+            FUSED_KERNELS[(self.register_cap, self.ray_cast)],
             n,
             inputs=[m.const, m.terrain.data, model_arrays, control_arrays, arrays_in, arrays_out],
             device=m.device,
