@@ -1,0 +1,156 @@
+"""What the policy's observation foresees: can it tell, while the car drives, that straight-to-goal is about
+to fail?
+
+    python benchmarks/observation_probe.py [--levels 25,30,35] [--envs 256] [--json PATH]
+
+Straight-to-goal (steering 3 x heading error, full speed) drives one episode per env on each training level
+(hmmwv, the final evaluation's kind of start/goal pairs, a seed per level). Every control step at which the car
+moves (speed observation >= 0.5) and is not yet in trouble is a sample; its label says whether trouble starts
+within the next 2 s: a flip, or the first step after which 3 s bring less than 1 m of progress towards the
+goal (stuck). Small MLP probes (two hidden layers of 64, Adam, fixed seed) are fitted on subsets of the
+observation and scored by the area under the ROC curve on held-out episodes (one fifth, by episode): 0.5 =
+no foresight. Subsets: heading error and speed; plus the SWAE latent (the paper's observation); plus the
+patch's height range (``--relief-obs``); heading error, speed, roll and pitch (privileged); all.
+
+Prints a table (and writes JSON with ``--json``): held-out and training AUC per subset, sample counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+HORIZON_STEPS = 20  # trouble within the next 2 s counts
+STUCK_WINDOW = 30  # 3 s ...
+STUCK_PROGRESS_M = 1.0  # ... bringing less than 1 m of progress = stuck
+MOVING_SPEED = 0.5  # speed observation (fraction of max speed) at which a step is a sample
+
+#: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), 5.. latent
+SUBSETS = {
+    "heading error, speed": [0, 1],
+    "+ SWAE latent (the paper's observation)": [0, 1, "latent"],
+    "+ latent + relief": [0, 1, 2, "latent"],
+    "heading error, speed, roll, pitch (privileged)": [0, 1, 3, 4],
+    "all": [0, 1, 2, 3, 4, "latent"],
+}
+
+
+def collect(levels, num_envs: int, device: str):
+    """Straight-to-goal rollouts, one episode per env and level; returns ``(features, labels, episode ids)``."""
+    import torch
+    import warp as wp
+
+    from vwarp.env.nav_env import TerrainNavEnv
+    from vwarp.terrain import named_terrain
+
+    terrain = named_terrain("train", "hmmwv", device=wp.get_device(device))
+    feats, labels, episodes = [], [], []
+    for li, level in enumerate(levels):
+        env = TerrainNavEnv(num_envs, preset="hmmwv", terrain=terrain, seed=1000 + li, fixed_level=level, validate_actions=False, patch_obs=False)
+        rec = {k: [] for k in ("f", "dist", "speed", "done", "flip", "success")}
+        active = torch.ones(num_envs, dtype=torch.bool, device=env.device)
+        for _ in range(env.max_episode_length):
+            rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent], 1).cpu().numpy())
+            rec["dist"].append(env.dist.cpu().numpy().copy())  # on the CPU numpy() is a view of the live buffer
+            rec["speed"].append(env.speed_obs.cpu().numpy().copy())
+            steer = (3.0 * env.heading_error).clamp(-1.0, 1.0)
+            _, _, done, extras = env.step(torch.stack([steer, torch.ones_like(steer)], 1))
+            d = done.bool() & active
+            rec["done"].append(d.cpu().numpy())
+            rec["flip"].append((d & env.flipped_buf).cpu().numpy())
+            rec["success"].append((d & extras["success"]).cpu().numpy())
+            active &= ~d
+            if not bool(active.any()):
+                break
+        f, dist, speed = (np.stack(rec[k]) for k in ("f", "dist", "speed"))
+        done, flip, success = (np.stack(rec[k]) for k in ("done", "flip", "success"))
+        for e in range(num_envs):
+            ends = np.nonzero(done[:, e])[0]
+            n = int(ends[0]) + 1 if len(ends) else done.shape[0]
+            onset = n - 1 if flip[n - 1, e] else None
+            if not success[n - 1, e]:
+                for k in range(n - STUCK_WINDOW):
+                    if dist[k, e] - dist[k + STUCK_WINDOW, e] < STUCK_PROGRESS_M:
+                        onset = k if onset is None else min(onset, k)
+                        break
+            for k in range(n if onset is None else onset + 1):
+                if speed[k, e] < MOVING_SPEED:
+                    continue
+                feats.append(f[k, e])
+                labels.append(float(onset is not None and onset - k < HORIZON_STEPS))
+                episodes.append(li * num_envs + e)
+    return np.asarray(feats, np.float32), np.asarray(labels, np.float32), np.asarray(episodes)
+
+
+def auc(score: np.ndarray, label: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney U / (positives x negatives)); ties ranked arbitrarily."""
+    order = np.argsort(score, kind="stable")
+    rank = np.empty(len(score))
+    rank[order] = np.arange(1, len(score) + 1)
+    pos = label > 0.5
+    n_pos, n_neg = int(pos.sum()), int((~pos).sum())
+    return float((rank[pos].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def fit_probe(x_train, y_train, x_test, steps: int = 3000, seed: int = 0):
+    """A 2 x 64 ReLU MLP classifier fitted with Adam on standardised features; returns the logits of train and test."""
+    import torch
+
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    xt, xe = torch.tensor((x_train - mu) / sd), torch.tensor((x_test - mu) / sd)
+    yt = torch.tensor(y_train)
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(xt.shape[1], 64), torch.nn.ReLU(), torch.nn.Linear(64, 64), torch.nn.ReLU(), torch.nn.Linear(64, 1))
+    opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-2)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(xt), (512,), generator=gen)
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(net(xt[idx]).squeeze(1), yt[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        return net(xt).squeeze(1).numpy(), net(xe).squeeze(1).numpy()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--levels", default="25,30,35", help="comma-separated training levels (hmmwv 'train' terrain)")
+    ap.add_argument("--envs", type=int, default=256, help="episodes per level")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--json", default=None, help="write the result here")
+    args = ap.parse_args(argv)
+    levels = [int(v) for v in args.levels.split(",")]
+    import warp as wp
+
+    wp.config.quiet = True
+    t0 = time.time()
+    x, y, ep = collect(levels, args.envs, args.device)
+    if len(y) == 0 or y.min() == y.max():
+        print("observation_probe: the rollouts gave no samples of both kinds; try other levels", file=sys.stderr)
+        return 1
+    test = ep % 5 == 0
+    rows = []
+    for name, cols in SUBSETS.items():
+        idx = [c for c in cols if c != "latent"] + (list(range(5, x.shape[1])) if "latent" in cols else [])
+        s_train, s_test = fit_probe(x[~test][:, idx], y[~test], x[test][:, idx])
+        rows.append(dict(features=name, auc_held_out=auc(s_test, y[test]), auc_train=auc(s_train, y[~test])))
+    result = dict(levels=levels, envs_per_level=args.envs, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)
+    print(f"straight-to-goal on hmmwv train levels {levels}: {len(y)} moving samples ({100 * y.mean():.0f} % with trouble within {HORIZON_STEPS * 0.1:g} s), {int(test.sum())} held out")
+    print(f"{'features':50s} {'AUC held-out':>12s} {'AUC train':>10s}")
+    for r in rows:
+        print(f"{r['features']:50s} {r['auc_held_out']:12.3f} {r['auc_train']:10.3f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
