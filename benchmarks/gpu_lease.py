@@ -16,6 +16,9 @@ Sections:
     sim_flat_zero  the fused step (v4w, hmmwv; 65,536 envs, ``VWARP_SIM_DEVICE=cpu``: 1,024) reading both base
              maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
              the default since session 7), alternated three times in one run, and whether the states agree
+    sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
+             ray_cast="march"|"batched")``), 65,536 envs (and 262,144 without --quick), and whether every
+             variant's states equal the default's bit for bit
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
              ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
