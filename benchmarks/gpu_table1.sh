@@ -17,14 +17,14 @@
 #   python benchmarks/train_efficiency.py --from-runs pt_runs --out <dir>   (the #5 curves)
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
-# four) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
+# five) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
 #   OUT=/tmp/t1 VWARP_DEVICE=cpu VWARP_PLANNERS=op VWARP_TRAIN_S=900 bash benchmarks/gpu_table1.sh 1 8
 set -u
 its=${1:-30}
 envs=${2:-8192}
 work=${VWARP_WORK:-/tmp/gpu_table1}
 dev=${VWARP_DEVICE:-cuda:0}
-planners=${VWARP_PLANNERS:-op np wmvct mppi}
+planners=${VWARP_PLANNERS:-op np wmvct mppi lookahead}
 train_s=${VWARP_TRAIN_S:-420}
 mkdir -p "$work"
 t0=$(date +%s)

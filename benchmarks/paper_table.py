@@ -45,10 +45,11 @@ PAPER = {
     "OP": ("14/50", "7.56+-0.37", "10.09+-50.1", "4.59+-13.13"),
     "NP": ("13/50", "8.65+-0.84", "8.68+-28.62", "4.81+-13.43"),
     "MPPI": ("-", "-", "-", "-"),
+    "Lookahead": ("-", "-", "-", "-"),
 }
 #: Method name -> vwarp.train sampler.
 RL_METHODS = {"VS": "vs", "MC": "manual", "VR": "uniform"}
-PLANNER_NAMES = {"op": "OP", "np": "NP", "wmvct": "WMVCT", "mppi": "MPPI"}
+PLANNER_NAMES = {"op": "OP", "np": "NP", "wmvct": "WMVCT", "mppi": "MPPI", "lookahead": "Lookahead"}
 
 
 def parse_args(argv=None):
@@ -57,7 +58,7 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=HelpFormatter)
     ap.add_argument("--preset", default="hmmwv", choices=["hmmwv", "v4w"])
     ap.add_argument("--methods", nargs="*", default=list(RL_METHODS), help="RL methods to train and evaluate (VS MC VR)")
-    ap.add_argument("--planners", nargs="*", default=list(PLANNER_NAMES), help="planners to evaluate (op np wmvct mppi)")
+    ap.add_argument("--planners", nargs="*", default=list(PLANNER_NAMES), help="planners to evaluate (op np wmvct mppi lookahead)")
     ap.add_argument("--seeds", type=int, nargs="*", default=None, help="training seeds (default 0 1 2; --quick: 0)")
     ap.add_argument("--iterations", type=int, default=None, help="PPO iterations per run (default: vwarp.train's)")
     ap.add_argument("--env-steps", type=int, default=None, help="env-steps per run instead of --iterations")

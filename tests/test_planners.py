@@ -1,8 +1,8 @@
-"""Planners (OP, NP, WMVCT, MPPI) and the Table I metrics, on the CPU device.
+"""Planners (OP, NP, WMVCT, MPPI, lookahead) and the Table I metrics, on the CPU device.
 
 Scenarios: flat ground (OP must always arrive); one tall rock whose footprint reaches the straight line
 from start to goal (OP drives into it, NP's column rule steers past); the v4w test terrain's evaluation
-level (MPPI with K = 16 rollouts beats OP); reproducibility of a whole evaluation for a fixed seed.
+level (MPPI with K = 16 rollouts and the lookahead over three steering offsets beat OP); reproducibility of a whole evaluation for a fixed seed.
 """
 
 import math
@@ -183,3 +183,28 @@ def test_mppi_beats_op_on_rugged_terrain():
     assert res["mppi"].successes >= res["op"].successes + 2, (res["mppi"].outcomes, res["op"].outcomes)
     assert res["mppi"].successes >= 7
     assert res["mppi"].roll_mean < res["op"].roll_mean
+
+
+def test_lookahead_beats_op_and_reduces_to_it():
+    """v4w test terrain, evaluation level: trying steering offsets of -0.6 / 0 / +0.6 for 1 s (3 s rollouts in
+    the full simulator) every second gets 7 of 8 trials through where OP gets 4 (measured; seeds 1, 2: 7 and 8
+    against 2 and 2). With the zero offset alone it never deviates, so it drives exactly as OP."""
+    ts = named_terrain("test", "v4w", device="cpu")
+    lvl = NAMED_TERRAINS["test"].eval_level
+    res = {}
+    for name, opts in (("op", {}), ("lookahead", {}), ("zero", {"offsets": (0.0,)})):
+        env = TerrainNavEnv(8, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
+        res[name] = run_trials(env, make_planner("op" if name == "op" else "lookahead", **opts), name)
+    assert res["lookahead"].successes >= res["op"].successes + 2, (res["lookahead"].outcomes, res["op"].outcomes)
+    assert res["lookahead"].successes >= 6
+    assert res["zero"].outcomes == res["op"].outcomes and res["zero"].time_mean == res["op"].time_mean
+
+
+@pytest.mark.parametrize(
+    "opts, message",
+    [({"offsets": (0.3, -0.3)}, "include 0"), ({"offsets": "0.3,x"}, "numbers"), ({"hold": 2.0, "horizon": 1.0}, "hold"), ({"every": 0.0}, "every"), ({"margin": -1.0}, "margin")],
+)
+def test_lookahead_refuses_bad_options(opts, message):
+    with pytest.raises(ValueError, match=message):
+        make_planner("lookahead", **opts)
+    assert make_planner("lookahead", offsets="-0.5,0,0.5").offsets == (-0.5, 0.0, 0.5)

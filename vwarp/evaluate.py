@@ -361,7 +361,7 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m vwarp.evaluate", description="Evaluate a policy or planner: the paper's Table I row.", formatter_class=HelpFormatter)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
-    g.add_argument("--planner", help="op, np, wmvct or mppi")
+    g.add_argument("--planner", help="op, np, wmvct, mppi or lookahead")
     ap.add_argument("--terrain", default="test", help="test | test:<level> | train | train:<level> | an elevation-map file")
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")

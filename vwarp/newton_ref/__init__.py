@@ -19,7 +19,7 @@ on it unchanged::
 
     env = TerrainNavEnv(num_envs, preset, terrain=..., fixed_level=L, backend="newton",
                         backend_options=dict(solver="mujoco"))     # env.sim is a NewtonSimulator
-    python -m vwarp.evaluate --policy RUN_DIR --backend newton      # or --planner op|np|wmvct|mppi
+    python -m vwarp.evaluate --policy RUN_DIR --backend newton      # or --planner op|np|wmvct|mppi|lookahead
     python benchmarks/cross_check.py --policy RUN_DIR --trials 50   # sim-to-sim transfer, both backends
 
 ``NewtonSimulator(model, level, solver="mujoco", **NewtonVehicleSim kwargs)``: ``step(state_in,

@@ -9,6 +9,8 @@ into :func:`vwarp.eval.trials.run_trials` directly. Build one by name with :func
 ``np``     :class:`NaivePlanner` -- the original's 5-column patch rule.
 ``wmvct``  :class:`WMVCTPlanner` -- sampling over a bicycle model + learned roll/pitch on the footprint.
 ``mppi``   :class:`MPPIPlanner` -- MPPI with rollouts in the 6-DoF simulator itself (beyond the paper).
+``lookahead``  :class:`LookaheadPlanner` -- OP plus the best of a few steering offsets, each tried in the
+           simulator for a few seconds (beyond the paper).
 =========  ==========================================================================================
 """
 
@@ -17,13 +19,14 @@ from __future__ import annotations
 import inspect
 
 from .base import Planner
+from .lookahead import LookaheadPlanner
 from .mppi import MPPIPlanner
 from .naive import NaivePlanner
 from .optimistic import OptimisticPlanner
 from .wmvct import WMVCTPlanner
 
 #: Planner names -> classes.
-PLANNERS: dict[str, type[Planner]] = {"op": OptimisticPlanner, "np": NaivePlanner, "wmvct": WMVCTPlanner, "mppi": MPPIPlanner}
+PLANNERS: dict[str, type[Planner]] = {"op": OptimisticPlanner, "np": NaivePlanner, "wmvct": WMVCTPlanner, "mppi": MPPIPlanner, "lookahead": LookaheadPlanner}
 
 
 def planner_options(name: str) -> dict:
@@ -34,7 +37,7 @@ def planner_options(name: str) -> dict:
 
 
 def make_planner(name: str, **options) -> Planner:
-    """The planner called ``name`` (``op``, ``np``, ``wmvct``, ``mppi``) with constructor ``options``.
+    """The planner called ``name`` (``op``, ``np``, ``wmvct``, ``mppi``, ``lookahead``) with constructor ``options``.
 
     Raises:
         ValueError: unknown name or option (the message lists the valid ones).
@@ -49,4 +52,4 @@ def make_planner(name: str, **options) -> Planner:
     return PLANNERS[key](**options)
 
 
-__all__ = ["MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_options"]
+__all__ = ["LookaheadPlanner", "MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_options"]

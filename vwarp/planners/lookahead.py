@@ -1,0 +1,162 @@
+"""Lookahead over steering offsets in the full batched simulator (beyond the paper): straight-to-goal that
+tries a few detours before committing to one.
+
+Every ``every`` seconds, for all ``N`` envs at once:
+
+1. Each env's full vehicle state is copied into ``K = len(offsets)`` slots of a second
+   :class:`vwarp.vehicle.Model` on the env's terrain (the same level weights and domain-randomisation
+   scales; the machinery of :class:`~vwarp.planners.mppi.MPPIPlanner`).
+2. Rollout ``k`` drives closed loop for ``horizon`` seconds: the optimistic rule (steering
+   ``clamp(kp * heading error, -1, 1)``, full speed) plus the steering offset ``offsets[k]`` (action units)
+   for the first ``hold`` seconds, the plain rule after that.
+3. Cost of a rollout (:data:`~vwarp.planners.kernels.mppi_cost_kernel` with only its goal and flip terms):
+   the change of the goal distance over the rollout (up to the step it reaches the goal) plus a large
+   penalty if it flips or leaves the map.
+4. The env drives with the offset of the cheapest rollout until the next decision — but only if that
+   rollout ends at least ``margin`` metres better than the zero offset's; otherwise straight on.
+
+With the default three offsets and 3 s of lookahead a decision costs ``3 * 30`` control steps of the
+simulator per env, ten times less than :class:`~vwarp.planners.mppi.MPPIPlanner`'s defaults at the same
+replanning rate. Measured (hmmwv, 50 trials each, start/goal seed 12345, ``benchmarks/RESULTS.md``, session 13):
+44/50 on train level 30 (OP 31 on the same trials), 37/50 on the test terrain (OP 11; MPPI 42, the paper's VS 32).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import warp as wp
+
+from ..vehicle import Model, Simulator
+from . import kernels as PK
+from .base import Planner, goal_heading_error, steer_towards
+
+
+class LookaheadPlanner(Planner):
+    """Straight-to-goal with a simulated choice among steering offsets (see the module docstring).
+
+    Args:
+        offsets: steering offsets tried (action units, [-1, 1] range); must include 0 (the fallback). A
+            comma-separated string is accepted (``--planner-opt offsets=-0.6,0,0.6``).
+        hold: seconds an offset is applied at the start of its rollout (and, once chosen, at most until
+            the next decision).
+        horizon: seconds each rollout lasts (>= ``hold``).
+        every: seconds between decisions.
+        margin: metres of goal distance by which the best rollout must beat the zero offset's to be taken.
+        kp: gain of the optimistic rule, steering action per rad of heading error (as ``op``).
+        flip_deg: a rollout counts as flipped when its up axis is tilted beyond this, deg.
+        substep: physics substep of the rollouts, s (default: the env's).
+    """
+
+    name = "lookahead"
+
+    def __init__(self, offsets=(-0.6, 0.0, 0.6), hold: float = 1.0, horizon: float = 3.0, every: float = 1.0, margin: float = 0.5,
+                 kp: float = 1.0, flip_deg: float = 75.0, substep: float | None = None):
+        super().__init__()
+        if isinstance(offsets, str):  # "-0.6,0,0.6" from the command line (--planner-opt offsets=...)
+            offsets = [o for o in offsets.split(",") if o.strip()]
+        try:
+            offsets = tuple(float(o) for o in (offsets if isinstance(offsets, (list, tuple)) else [offsets]))
+        except (TypeError, ValueError):
+            raise ValueError(f"offsets must be numbers (e.g. offsets=-0.6,0,0.6), got {offsets!r}") from None
+        if not offsets or 0.0 not in offsets or not all(math.isfinite(o) and -2.0 <= o <= 2.0 for o in offsets):
+            raise ValueError(f"offsets must be finite steering offsets in [-2, 2] that include 0, got {offsets}")
+        for name, v in (("hold", hold), ("horizon", horizon), ("every", every)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v}")
+        if hold > horizon:
+            raise ValueError(f"hold ({hold} s) must not exceed horizon ({horizon} s)")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be a non-negative distance in metres, got {margin}")
+        self.offsets, self.hold, self.horizon, self.every, self.margin = offsets, float(hold), float(horizon), float(every), float(margin)
+        self.kp, self.flip = float(kp), math.radians(flip_deg)
+        self.substep = substep
+
+    def options(self) -> dict:
+        return {"offsets": list(self.offsets), "hold": self.hold, "horizon": self.horizon, "every": self.every, "margin": self.margin, "kp": self.kp}
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, env) -> None:
+        super().reset(env)
+        n, K = env.num_envs, len(self.offsets)
+        steps = {k: max(1, int(round(getattr(self, k) / env.dt))) for k in ("hold", "horizon", "every")}
+        self.hold_steps, self.horizon_steps, self.every_steps = steps["hold"], steps["horizon"], steps["every"]
+        params = env.params.replace(substep=self.substep or env.params.substep)
+        self.model = Model(params, env.terrain, n * K, device=env.wp_device)
+        self.sim = Simulator(self.model, cpu_threads=getattr(env, "cpu_threads", 1))
+        self.s0, self.s1 = self.model.state(), self.model.state()
+        self.ctrl = self.model.control()
+        self._steer_t, self._speed_t = wp.to_torch(self.ctrl.steer), wp.to_torch(self.ctrl.speed)
+        self._mscales = [(wp.to_torch(getattr(self.model, k)), wp.to_torch(getattr(env.model, k))) for k in ("level_weight", "mass_scale", "friction_scale", "motor_scale")]
+        dev = env.device
+        self._offsets = torch.tensor(self.offsets, device=dev)
+        self._slot_offset = self._offsets.repeat(n)  # slot j = rollout j % K of env j // K
+        self._zero = self.offsets.index(0.0)
+        self.cost = torch.zeros(n * K, device=dev)
+        self.status = torch.zeros(n * K, dtype=torch.int32, device=dev)
+        self.d0 = torch.zeros(n, device=dev)
+        c = PK.MPPICost()
+        c.samples, c.horizon = K, self.horizon_steps
+        self.inv_dist = 1.0 / (params.max_speed * self.horizon_steps * env.dt)
+        c.inv_dist = self.inv_dist
+        c.success_radius = env.task.success_radius
+        c.half_x, c.half_y = 0.5 * env.terrain.size_x, 0.5 * env.terrain.size_y
+        c.w_goal, c.w_run, c.w_tilt, c.w_angle, c.tilt_threshold = 1.0, 0.0, 0.0, 0.0, 0.0
+        c.w_flip = 100.0  # far beyond any distance term (those are within [-2, 2])
+        c.flip_cos = math.cos(self.flip)
+        self.const = c
+        self.offset = torch.zeros(n, device=dev)
+        self._phase = 0
+        self.last_costs = None
+
+    # ------------------------------------------------------------------ planning
+    def _rollout_heading_error(self, state, goals: torch.Tensor) -> torch.Tensor:
+        """Heading error (rad, wrapped to [-pi, pi]) of every rollout slot towards its env's goal."""
+        pos = wp.to_torch(state.pos)
+        x, y, z, w = wp.to_torch(state.rot).unbind(1)
+        yaw = torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        d = goals - pos[:, :2]
+        return torch.remainder(torch.atan2(d[:, 1], d[:, 0]) - yaw + math.pi, 2.0 * math.pi) - math.pi
+
+    def decide(self, env) -> torch.Tensor:
+        """Roll out every offset for every env; returns the offset each env drives with next, ``(N,)``."""
+        n, K = env.num_envs, len(self.offsets)
+        for dst, src in self._mscales:
+            dst.copy_(src.repeat_interleave(K))
+        wp.launch(PK.replicate_state_kernel, n * K, inputs=[env.state.arrays, K], outputs=[self.s0.arrays], device=env.wp_device)
+        pos = wp.to_torch(env.state.pos)
+        self.d0.copy_(torch.linalg.norm(env.goals - pos[:, :2], dim=1))
+        self.cost.zero_()
+        self.status.zero_()
+        goals_slot = env.goals.repeat_interleave(K, dim=0)
+        goals = wp.from_torch(env.goals.contiguous(), dtype=wp.vec2)
+        cost_wp, status_wp, d0_wp = wp.from_torch(self.cost), wp.from_torch(self.status), wp.from_torch(self.d0)
+        p = env.params
+        a, b = self.s0, self.s1
+        self._speed_t.fill_(p.max_speed)
+        for t in range(self.horizon_steps):
+            steer = steer_towards(self._rollout_heading_error(a, goals_slot), self.kp)
+            if t < self.hold_steps:
+                steer = (steer + self._slot_offset).clamp(-1.0, 1.0)
+            self._steer_t.copy_(steer * p.max_steer)
+            self.sim.step(a, b, self.ctrl)
+            a, b = b, a
+            wp.launch(PK.mppi_cost_kernel, n * K, inputs=[self.const, a.pos, a.rot, goals, d0_wp, t], outputs=[cost_wp, status_wp], device=env.wp_device)
+        c = self.cost.view(n, K)
+        self.last_costs = c
+        best = c.argmin(dim=1)
+        better = c.gather(1, best[:, None])[:, 0] < c[:, self._zero] - self.margin * self.inv_dist
+        return torch.where(better, self._offsets[best], torch.zeros_like(self.d0))
+
+    def plan(self, obs, env) -> torch.Tensor:
+        new = env.episode_length_buf == 0
+        if bool(new.any()):
+            self._phase = 0  # decide now (all trials of an evaluation start together)
+        if self._phase == 0:
+            self.offset = self.decide(env)
+        elif self._phase == self.hold_steps:
+            self.offset = torch.zeros_like(self.offset)  # an offset lasts at most as long as it was tried
+        self._phase = (self._phase + 1) % self.every_steps
+        steer = (steer_towards(goal_heading_error(env), self.kp) + self.offset).clamp(-1.0, 1.0)
+        return torch.stack([steer, torch.ones_like(steer)], 1)
