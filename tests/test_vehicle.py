@@ -70,29 +70,33 @@ def test_fused_and_per_substep_paths_agree(device):
         np.testing.assert_allclose(sa[k], sb[k], rtol=1e-4, atol=1e-5, err_msg=k)
 
 
+def _lockstep(model, p, ts, sim_a, sim_b, rng, steps: int = 4):
+    """Random poses and random commands for every env of ``model``; both simulators step the same ``steps``
+    control steps from the same start. Returns the start state and the two final states (numpy dicts)."""
+    n = model.num_envs
+    poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+    a0, a1, b0, b1 = (model.state() for _ in range(4))
+    sim_a.reset(a0, np.arange(n), poses)
+    sim_b.reset(b0, np.arange(n), poses)
+    start = a0.numpy()
+    c = model.control()
+    for _ in range(steps):
+        c.speed.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_speed)
+        c.steer.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_steer)
+        sim_a.step(a0, a1, c)
+        sim_b.step(b0, b1, c)
+        a0, a1, b0, b1 = a1, a0, b1, b0
+    return start, a0.numpy(), b0.numpy()
+
+
 def test_cpu_shards_give_the_same_states():
     """The fused step cut into env shards launched from several threads (``cpu_threads``) gives the
     states of one launch bit for bit; the shards cover every env once; bad counts are refused."""
     from vwarp.cpu_shards import shard_ranges
 
     assert shard_ranges(7, 3) == [(0, 3), (3, 5), (5, 7)] and shard_ranges(2, 4) == [(0, 1), (1, 2)] and shard_ranges(0, 2) == []
-    n = 7
-    p, ts, model, one = _scene("hmmwv", n, "cpu")
-    three = Simulator(model, cpu_threads=3)
-    rng = np.random.default_rng(2)
-    poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
-    a0, a1, b0, b1 = (model.state() for _ in range(4))
-    one.reset(a0, np.arange(n), poses)
-    three.reset(b0, np.arange(n), poses)
-    start = a0.numpy()
-    c = model.control()
-    c.speed.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_speed)
-    c.steer.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_steer)
-    for _ in range(4):
-        one.step(a0, a1, c)
-        three.step(b0, b1, c)
-        a0, a1, b0, b1 = a1, a0, b1, b0
-    sa, sb = a0.numpy(), b0.numpy()
+    p, ts, model, one = _scene("hmmwv", 7, "cpu")
+    start, sa, sb = _lockstep(model, p, ts, one, Simulator(model, cpu_threads=3), np.random.default_rng(2))
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
     assert np.abs(sa["pos"] - start["pos"]).max() > 0.1  # the cars moved
@@ -176,21 +180,10 @@ def test_batched_ray_cast_is_the_march_bit_for_bit():
     assert min(kinds) > 20, kinds
     # the whole fused step with either ray cast
     p, ts, model, march = _scene("hmmwv", 6, "cpu")
-    batched = Simulator(model, ray_cast="batched")
-    poses = np.stack([rng.uniform(-0.3, 0.3, 6) * ts.size_x, rng.uniform(-0.3, 0.3, 6) * ts.size_y, rng.uniform(-3, 3, 6)], 1)
-    a0, a1, b0, b1 = (model.state() for _ in range(4))
-    march.reset(a0, np.arange(6), poses)
-    batched.reset(b0, np.arange(6), poses)
-    c = model.control()
-    for _ in range(4):
-        c.speed.assign(rng.uniform(-1, 1, 6).astype(np.float32) * p.max_speed)
-        c.steer.assign(rng.uniform(-1, 1, 6).astype(np.float32) * p.max_steer)
-        march.step(a0, a1, c)
-        batched.step(b0, b1, c)
-        a0, a1, b0, b1 = a1, a0, b1, b0
-    sa, sb = a0.numpy(), b0.numpy()
+    start, sa, sb = _lockstep(model, p, ts, march, Simulator(model, ray_cast="batched"), rng)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
+    assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
     with pytest.raises(ValueError, match="ray_cast"):
         Simulator(model, ray_cast="fast")
 
