@@ -271,6 +271,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(["--warm-start-steps", "-1"]) == 2
     assert train.main(["--goal-bonus", "-5"]) == 2
     assert "unknown preset" in capsys.readouterr().err
+    assert train.main(["--warm-start-teacher", "lookahead"]) == 2
+    assert "needs --warm-start-steps" in capsys.readouterr().err
     assert train.main(["--distributed", "--max-minutes", "5"]) == 2
     assert "cannot be combined with --distributed" in capsys.readouterr().err
     for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive")):
@@ -290,13 +292,17 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "holds no run" in capsys.readouterr().err
 
 
-def test_wall_time_budget_shortens_training(tmp_path):
+def test_wall_time_budget_shortens_training(tmp_path, capsys):
     """--max-minutes: after the first chunk the remaining iterations are cut to what fits the budget (here
     none), and the run still ends with its checkpoint, summary and final evaluation; a CPU run that names
     no iteration count gets the default budget, one that does, or runs on a GPU, none. (The run also uses
-    ``--lr-schedule fixed``: its rate survives the updates.)"""
+    ``--lr-schedule fixed``: its rate survives the updates; and a warm start from the lookahead planner.)"""
     run = tmp_path / "budget"
-    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run), "--lr-schedule", "fixed", "--learning-rate", "3e-4"]) == 0
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run), "--lr-schedule", "fixed", "--learning-rate", "3e-4",
+                              "--warm-start-steps", "3", "--warm-start-teacher", "lookahead"]) == 0
+    settings = json.loads((run / "config.json").read_text())["settings"]
+    assert settings["warm_start_teacher"] == "lookahead" and settings["warm_start_steps"] == 3
+    assert f"cloned the lookahead planner from {3 * settings['num_envs']} samples" in capsys.readouterr().err
     assert [r["iteration"] for r in _rows(run)] == ["3"]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"] == 3 and summary["easy"]["policy"]["trials"] == 4

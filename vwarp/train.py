@@ -53,7 +53,10 @@ class TrainSettings:
     eval_trials: int = 50
     easy_level: int = 30
     easy_trials: int = 50
-    warm_start_steps: int = 0  # >0: clone straight-to-goal for this many control steps before PPO (vwarp.learn.warmstart)
+    warm_start_steps: int = 0  # >0: clone the warm-start teacher for this many control steps before PPO (vwarp.learn.warmstart)
+    # the teacher of the warm start: "stg" (straight-to-goal) or "lookahead" (vwarp.planners.LookaheadPlanner: privileged,
+    # it tries steering offsets in the simulator; the student sees only the policy's observation)
+    warm_start_teacher: str = "stg"
     warm_start_std: float = 0.4
     learning_rate: float = 5e-4
     # rsl-rl's schedule: "adaptive" scales the rate by 1.5 per minibatch towards a KL of desired_kl (within
@@ -120,8 +123,11 @@ CPU_DEFAULT_MINUTES = 12.0
 #: Iterations per ``learn()`` call in a chunk where the wall-time budget may bind (see :func:`train_loop`).
 BUDGET_PIECE = 10
 
+#: Teachers of the warm start (``--warm-start-teacher``).
+WARM_START_TEACHERS = ("stg", "lookahead")
+
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None}
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg"}
 
 
 def obs_groups(s: TrainSettings) -> dict:
@@ -208,7 +214,8 @@ def parse_args(argv=None):
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
-    ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone straight-to-goal from this many control steps of every env (0: off)")
+    ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone the warm-start teacher from this many control steps of every env (0: off)")
+    ap.add_argument("--warm-start-teacher", default=None, choices=WARM_START_TEACHERS, help="teacher of --warm-start-steps: stg (straight-to-goal, the default) or lookahead (the lookahead planner, which tries steering offsets in the simulator)")
     ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
     ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
@@ -358,6 +365,8 @@ def main(argv=None) -> int:
         return _fail("--max-minutes cannot be combined with --distributed (every rank must run the same iterations)")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
+    if args.warm_start_teacher is not None and not args.warm_start_steps:
+        return _fail("--warm-start-teacher needs --warm-start-steps N (the control steps the teacher drives)")
     for flag in ("init_std", "learning_rate", "desired_kl"):
         v = getattr(args, flag)
         if v is not None and not (math.isfinite(v) and v > 0):
@@ -440,7 +449,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
@@ -473,9 +482,15 @@ def main(argv=None) -> int:
     if settings.warm_start_steps > 0 and not args.resume:
         from .learn.warmstart import clone_teacher
 
-        ws = clone_teacher(runner, env, straight_to_goal, steps=settings.warm_start_steps, std=settings.warm_start_std, seed=settings.seed)
+        teacher = straight_to_goal
+        if settings.warm_start_teacher == "lookahead":
+            from .planners import make_planner
+
+            teacher = make_planner("lookahead")
+        ws = clone_teacher(runner, env, teacher, steps=settings.warm_start_steps, std=settings.warm_start_std, seed=settings.seed)
         if rank == 0:
-            print(f"warm start: cloned straight-to-goal from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
+            name = "straight-to-goal" if settings.warm_start_teacher == "stg" else "the lookahead planner"
+            print(f"warm start: cloned {name} from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
     return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
