@@ -216,12 +216,12 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
 # ---------------------------------------------------------------------------------------------- evaluation
 def planner_key(name: str) -> str:
     """The registry key of planner ``name`` (case-insensitive); :class:`EvaluateError` for an unknown one."""
-    from .planners import PLANNERS
+    from .planners import planner_key as registry_key
 
-    key = str(name).lower()
-    if key not in PLANNERS:
-        raise EvaluateError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
-    return key
+    try:
+        return registry_key(name)
+    except ValueError as e:
+        raise EvaluateError(str(e)) from None
 
 
 def _outcome_line(res) -> str:

@@ -123,8 +123,8 @@ CPU_DEFAULT_MINUTES = 12.0
 #: Iterations per ``learn()`` call in a chunk where the wall-time budget may bind (see :func:`train_loop`).
 BUDGET_PIECE = 10
 
-#: Teachers of the warm start (``--warm-start-teacher``).
-WARM_START_TEACHERS = ("stg", "lookahead")
+#: Teachers of the warm start (``--warm-start-teacher``) and how the log names them.
+WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
 LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg"}
@@ -215,7 +215,7 @@ def parse_args(argv=None):
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone the warm-start teacher from this many control steps of every env (0: off)")
-    ap.add_argument("--warm-start-teacher", default=None, choices=WARM_START_TEACHERS, help="teacher of --warm-start-steps: stg (straight-to-goal, the default) or lookahead (the lookahead planner, which tries steering offsets in the simulator)")
+    ap.add_argument("--warm-start-teacher", default=None, choices=list(WARM_START_TEACHERS), help="teacher of --warm-start-steps: stg (straight-to-goal, the default) or lookahead (the lookahead planner, which tries steering offsets in the simulator)")
     ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
     ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
@@ -489,8 +489,7 @@ def main(argv=None) -> int:
             teacher = make_planner("lookahead")
         ws = clone_teacher(runner, env, teacher, steps=settings.warm_start_steps, std=settings.warm_start_std, seed=settings.seed)
         if rank == 0:
-            name = "straight-to-goal" if settings.warm_start_teacher == "stg" else "the lookahead planner"
-            print(f"warm start: cloned {name} from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
+            print(f"warm start: cloned {WARM_START_TEACHERS[settings.warm_start_teacher]} from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
     return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)

@@ -29,6 +29,14 @@ from .wmvct import WMVCTPlanner
 PLANNERS: dict[str, type[Planner]] = {"op": OptimisticPlanner, "np": NaivePlanner, "wmvct": WMVCTPlanner, "mppi": MPPIPlanner, "lookahead": LookaheadPlanner}
 
 
+def planner_key(name: str) -> str:
+    """The registry key of planner ``name`` (case-insensitive). Raises ``ValueError`` for an unknown name."""
+    key = str(name).lower()
+    if key not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+    return key
+
+
 def planner_options(name: str) -> dict:
     """Constructor options of planner ``name`` and their defaults."""
     cls = PLANNERS[name]
@@ -42,9 +50,7 @@ def make_planner(name: str, **options) -> Planner:
     Raises:
         ValueError: unknown name or option (the message lists the valid ones).
     """
-    key = str(name).lower()
-    if key not in PLANNERS:
-        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+    key = planner_key(name)
     valid = planner_options(key)
     bad = sorted(set(options) - set(valid))
     if bad:
@@ -52,4 +58,4 @@ def make_planner(name: str, **options) -> Planner:
     return PLANNERS[key](**options)
 
 
-__all__ = ["LookaheadPlanner", "MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_options"]
+__all__ = ["LookaheadPlanner", "MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_key", "planner_options"]

@@ -5,11 +5,11 @@ Every ``every`` seconds, for all ``N`` envs at once:
 
 1. Each env's full vehicle state is copied into ``K = len(offsets)`` slots of a second
    :class:`vwarp.vehicle.Model` on the env's terrain (the same level weights and domain-randomisation
-   scales; the machinery of :class:`~vwarp.planners.mppi.MPPIPlanner`).
+   scales; :class:`~vwarp.planners.rollouts.SimRollouts`, shared with :class:`~vwarp.planners.mppi.MPPIPlanner`).
 2. Rollout ``k`` drives closed loop for ``horizon`` seconds: the optimistic rule (steering
    ``clamp(kp * heading error, -1, 1)``, full speed) plus the steering offset ``offsets[k]`` (action units)
    for the first ``hold`` seconds, the plain rule after that.
-3. Cost of a rollout (:data:`~vwarp.planners.kernels.mppi_cost_kernel` with only its goal and flip terms):
+3. Cost of a rollout (:class:`~vwarp.planners.rollouts.SimRollouts`: only the goal and flip terms of MPPI's cost):
    the change of the goal distance over the rollout (up to the step it reaches the goal) plus a large
    penalty if it flips or leaves the map.
 4. The env drives with the offset of the cheapest rollout until the next decision — but only if that
@@ -28,9 +28,8 @@ import math
 import torch
 import warp as wp
 
-from ..vehicle import Model, Simulator
-from . import kernels as PK
 from .base import Planner, goal_heading_error, steer_towards
+from .rollouts import SimRollouts
 
 
 class LookaheadPlanner(Planner):
@@ -82,30 +81,12 @@ class LookaheadPlanner(Planner):
         n, K = env.num_envs, len(self.offsets)
         steps = {k: max(1, int(round(getattr(self, k) / env.dt))) for k in ("hold", "horizon", "every")}
         self.hold_steps, self.horizon_steps, self.every_steps = steps["hold"], steps["horizon"], steps["every"]
-        params = env.params.replace(substep=self.substep or env.params.substep)
-        self.model = Model(params, env.terrain, n * K, device=env.wp_device)
-        self.sim = Simulator(self.model, cpu_threads=getattr(env, "cpu_threads", 1))
-        self.s0, self.s1 = self.model.state(), self.model.state()
-        self.ctrl = self.model.control()
-        self._steer_t, self._speed_t = wp.to_torch(self.ctrl.steer), wp.to_torch(self.ctrl.speed)
-        self._mscales = [(wp.to_torch(getattr(self.model, k)), wp.to_torch(getattr(env.model, k))) for k in ("level_weight", "mass_scale", "friction_scale", "motor_scale")]
+        weights = dict(w_goal=1.0, w_run=0.0, w_tilt=0.0, w_angle=0.0, w_flip=100.0)  # w_flip far beyond any distance term (within [-2, 2])
+        self.rollouts = SimRollouts(env, K, self.horizon_steps, env.dt, self.substep, weights, 0.0, self.flip)
         dev = env.device
         self._offsets = torch.tensor(self.offsets, device=dev)
         self._slot_offset = self._offsets.repeat(n)  # slot j = rollout j % K of env j // K
         self._zero = self.offsets.index(0.0)
-        self.cost = torch.zeros(n * K, device=dev)
-        self.status = torch.zeros(n * K, dtype=torch.int32, device=dev)
-        self.d0 = torch.zeros(n, device=dev)
-        c = PK.MPPICost()
-        c.samples, c.horizon = K, self.horizon_steps
-        self.inv_dist = 1.0 / (params.max_speed * self.horizon_steps * env.dt)
-        c.inv_dist = self.inv_dist
-        c.success_radius = env.task.success_radius
-        c.half_x, c.half_y = 0.5 * env.terrain.size_x, 0.5 * env.terrain.size_y
-        c.w_goal, c.w_run, c.w_tilt, c.w_angle, c.tilt_threshold = 1.0, 0.0, 0.0, 0.0, 0.0
-        c.w_flip = 100.0  # far beyond any distance term (those are within [-2, 2])
-        c.flip_cos = math.cos(self.flip)
-        self.const = c
         self.offset = torch.zeros(n, device=dev)
         self._phase = 0
         self.last_costs = None
@@ -121,33 +102,20 @@ class LookaheadPlanner(Planner):
 
     def decide(self, env) -> torch.Tensor:
         """Roll out every offset for every env; returns the offset each env drives with next, ``(N,)``."""
-        n, K = env.num_envs, len(self.offsets)
-        for dst, src in self._mscales:
-            dst.copy_(src.repeat_interleave(K))
-        wp.launch(PK.replicate_state_kernel, n * K, inputs=[env.state.arrays, K], outputs=[self.s0.arrays], device=env.wp_device)
-        pos = wp.to_torch(env.state.pos)
-        self.d0.copy_(torch.linalg.norm(env.goals - pos[:, :2], dim=1))
-        self.cost.zero_()
-        self.status.zero_()
-        goals_slot = env.goals.repeat_interleave(K, dim=0)
-        goals = wp.from_torch(env.goals.contiguous(), dtype=wp.vec2)
-        cost_wp, status_wp, d0_wp = wp.from_torch(self.cost), wp.from_torch(self.status), wp.from_torch(self.d0)
-        p = env.params
-        a, b = self.s0, self.s1
-        self._speed_t.fill_(p.max_speed)
+        r = self.rollouts
+        r.start()
+        goals_slot = env.goals.repeat_interleave(len(self.offsets), dim=0)
+        full = torch.ones_like(self._slot_offset)
         for t in range(self.horizon_steps):
-            steer = steer_towards(self._rollout_heading_error(a, goals_slot), self.kp)
+            steer = steer_towards(self._rollout_heading_error(r.state, goals_slot), self.kp)
             if t < self.hold_steps:
                 steer = (steer + self._slot_offset).clamp(-1.0, 1.0)
-            self._steer_t.copy_(steer * p.max_steer)
-            self.sim.step(a, b, self.ctrl)
-            a, b = b, a
-            wp.launch(PK.mppi_cost_kernel, n * K, inputs=[self.const, a.pos, a.rot, goals, d0_wp, t], outputs=[cost_wp, status_wp], device=env.wp_device)
-        c = self.cost.view(n, K)
+            r.step(t, steer, full)
+        c = r.costs()
         self.last_costs = c
         best = c.argmin(dim=1)
-        better = c.gather(1, best[:, None])[:, 0] < c[:, self._zero] - self.margin * self.inv_dist
-        return torch.where(better, self._offsets[best], torch.zeros_like(self.d0))
+        better = c.gather(1, best[:, None])[:, 0] < c[:, self._zero] - self.margin * r.inv_dist
+        return torch.where(better, self._offsets[best], torch.zeros_like(best, dtype=self._offsets.dtype))
 
     def plan(self, obs, env) -> torch.Tensor:
         new = env.episode_length_buf == 0

@@ -34,11 +34,9 @@ from __future__ import annotations
 import math
 
 import torch
-import warp as wp
 
-from ..vehicle import Model, Simulator
-from . import kernels as PK
 from .base import Planner, goal_heading_error, steer_towards
+from .rollouts import SimRollouts
 
 
 class MPPIPlanner(Planner):
@@ -94,31 +92,11 @@ class MPPIPlanner(Planner):
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"MPPI dt ({self.dt} s) must be a whole multiple of the env's control step ({env.dt} s)")
         self.repeat = int(round(ratio))
-        params = env.params.replace(control_dt=self.dt, substep=self.substep or env.params.substep)
-        self.model = Model(params, env.terrain, n * K, device=env.wp_device)
-        self.sim = Simulator(self.model, cpu_threads=getattr(env, "cpu_threads", 1))  # the env's CPU threads (same results)
-        self.s0, self.s1 = self.model.state(), self.model.state()
-        self.ctrl = self.model.control()
-        self._steer_t = wp.to_torch(self.ctrl.steer)
-        self._speed_t = wp.to_torch(self.ctrl.speed)
-        self._mscales = [(wp.to_torch(getattr(self.model, k)), wp.to_torch(getattr(env.model, k))) for k in ("level_weight", "mass_scale", "friction_scale", "motor_scale")]
+        self.rollouts = SimRollouts(env, K, H, self.dt, self.substep, self.w, self.tilt, self.flip)
         dev = env.device
-        self.cost = torch.zeros(n * K, device=dev)
-        self.status = torch.zeros(n * K, dtype=torch.int32, device=dev)
-        self.d0 = torch.zeros(n, device=dev)
         self.U = torch.zeros(n, H, 2, device=dev)
         self._sigma = torch.tensor(self.sigma, device=dev)
         self.gen = torch.Generator(device=dev).manual_seed(self.seed)
-        c = PK.MPPICost()
-        c.samples, c.horizon = K, H
-        c.inv_dist = 1.0 / (params.max_speed * H * self.dt)
-        c.success_radius = env.task.success_radius
-        c.half_x, c.half_y = 0.5 * env.terrain.size_x, 0.5 * env.terrain.size_y
-        for k, v in self.w.items():
-            setattr(c, k, float(v))
-        c.tilt_threshold = self.tilt
-        c.flip_cos = math.cos(self.flip)
-        self.const = c
         self._hold = torch.zeros(n, 2, device=dev)
         self._phase = 0
         self._init_nominal(env, torch.ones(n, dtype=torch.bool, device=dev))
@@ -133,28 +111,14 @@ class MPPIPlanner(Planner):
     def optimise(self, env) -> torch.Tensor:
         """One MPPI update of the nominal plans of all envs; returns the first actions ``(N, 2)``."""
         n, K, H = env.num_envs, self.samples, self.horizon
-        dev = env.device
-        for dst, src in self._mscales:
-            dst.copy_(src.repeat_interleave(K))
-        wp.launch(PK.replicate_state_kernel, n * K, inputs=[env.state.arrays, K], outputs=[self.s0.arrays], device=env.wp_device)
-        eps = torch.randn(n, K, H, 2, generator=self.gen, device=dev) * self._sigma
+        r = self.rollouts
+        r.start()
+        eps = torch.randn(n, K, H, 2, generator=self.gen, device=env.device) * self._sigma
         eps[:, 0] = 0.0
         V = (self.U[:, None] + eps).clamp(-1.0, 1.0)
-        pos = wp.to_torch(env.state.pos)
-        self.d0.copy_(torch.linalg.norm(env.goals - pos[:, :2], dim=1))
-        self.cost.zero_()
-        self.status.zero_()
-        goals = wp.from_torch(env.goals.contiguous(), dtype=wp.vec2)
-        cost_wp, status_wp, d0_wp = wp.from_torch(self.cost), wp.from_torch(self.status), wp.from_torch(self.d0)
-        p = env.params
-        a, b = self.s0, self.s1
         for t in range(H):
-            self._steer_t.copy_(V[:, :, t, 0].reshape(-1) * p.max_steer)
-            self._speed_t.copy_(V[:, :, t, 1].reshape(-1) * p.max_speed)
-            self.sim.step(a, b, self.ctrl)
-            a, b = b, a
-            wp.launch(PK.mppi_cost_kernel, n * K, inputs=[self.const, a.pos, a.rot, goals, d0_wp, t], outputs=[cost_wp, status_wp], device=env.wp_device)
-        c = self.cost.view(n, K)
+            r.step(t, V[:, :, t, 0].reshape(-1), V[:, :, t, 1].reshape(-1))
+        c = r.costs()
         self.last_costs = c
         wts = torch.softmax(-(c - c.min(dim=1, keepdim=True).values) / self.lam, dim=1)
         self.U = (wts[:, :, None, None] * V).sum(dim=1)
