@@ -388,6 +388,20 @@ def test_state_dict_roundtrip(device, name):
     other = "uniform" if name != "uniform" else "vs"
     with pytest.raises(ValueError):
         make_sampler(other, L, device).load_state_dict(state)
+    # another rank resuming from rank 0's state keeps its own seed: the same q, other draws
+    ref, c = make_sampler(name, L, device, seed=99), make_sampler(name, L, device, seed=99)
+    ref.load_state_dict(state)
+    c.load_state_dict(state, keep_seed=True)
+    np.testing.assert_array_equal(q_of(ref), q_of(c))
+    assert c.seed == 99 and ref.seed == 4 and not torch.equal(ref.sample(64), c.sample(64))
+
+
+@pytest.mark.parametrize("name, kw", [("vs", dict(alpha=0.5)), ("vs", dict(rank_form="literal")), ("manual", dict(window=7))])
+def test_state_dict_with_other_settings_is_refused(device, name, kw):
+    state = _roundtrip(make_sampler(name, 25, device).state_dict())
+    key = next(iter(kw))
+    with pytest.raises(ValueError, match=f"other sampler settings: {key}"):
+        make_sampler(name, 25, device, **kw).load_state_dict(state)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -83,7 +83,9 @@ def test_reward_terms_against_hand_computation(flat_env):
     env.prev_dist.copy_(torch.as_tensor(prev))
     steps = np.full(N, 5, np.int64)
     steps[4] = env.max_episode_length  # time-out at this step
-    env.episode_length_buf.copy_(torch.as_tensor(steps))
+    buf = env.episode_length_buf
+    env.episode_length_buf = torch.as_tensor(steps)  # assigned, as rsl-rl's init_at_random_ep_len does
+    assert env.episode_length_buf is buf  # copied into the buffer the kernels read
     env._evaluate_step()
     rew = env.reward_buf.numpy()
     d = np.array([10.0] * 5 + [3.0] + [10.0] * 2)

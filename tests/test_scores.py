@@ -127,6 +127,12 @@ def test_bookkeeping_attributes():
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
     acc2.reset(torch.tensor([1]))
     assert acc2.partial_len.tolist() == [3, 0]
+    # rsl-rl computes returns (and vwarp its scores) under inference mode; a reset after it must still work
+    with torch.inference_mode():
+        feed(acc2, s1)
+    acc2.reset(torch.tensor([0]))
+    acc2.reset()
+    assert acc2.partial_len.tolist() == [0, 0] and acc2.partial_sum.tolist() == [0.0, 0.0]
 
 
 def _brute_force(kind, rollouts, gamma):

@@ -145,8 +145,20 @@ def test_checkpoint_round_trip_includes_sampler(vs_run):
     assert "actor_state_dict" in blob and "optimizer_state_dict" in blob
     env, runner = train.build(train.TrainSettings(**json.loads((vs_run / "config.json").read_text())["settings"]), None)
     q_fresh = env.sampler.probabilities().clone()
+    runner.alg.scores.partial_sum += 1.0  # a leftover that must not survive the load
     runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
-    q_loaded = env.sampler.probabilities()
+    from vwarp.curriculum import make_sampler
+
+    restored = make_sampler(blob["sampler_name"], env.sampler.num_levels, device="cpu", **blob["sampler"]["config"])
+    restored.load_state_dict(blob["sampler"])
+    q_loaded = restored.probabilities()
+    # the envs restart after a load: levels drawn from the restored sampler (and counted by it), the
+    # start/goal stream going on where the run left it, no unfinished-episode sums from the old episodes
+    saved = blob["sampler"]
+    assert int(env.sampler.stats()["episodes_sampled"].sum()) == int(saved["episodes_sampled"].sum()) + env.num_envs
+    assert int(env._counter.numpy()[0]) == blob["env_episode_counter"] + 1 and blob["env_episode_counter"] > 1
+    assert float(runner.alg.scores.partial_sum.abs().sum()) == 0.0 and int(runner.alg.scores.partial_len.sum()) == 0
+    assert torch.equal(torch.get_rng_state(), blob["torch_rng"])
     row = _rows(vs_run)[-1]
     q_run = torch.tensor([float(v) for k, v in row.items() if k.startswith("q_")], dtype=torch.float64)
     assert torch.allclose(q_loaded.cpu(), q_run, atol=1e-4)

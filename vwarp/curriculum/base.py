@@ -432,17 +432,28 @@ class LevelSampler(ABC):
             state[key] = wp.to_torch(arr).detach().to("cpu").clone()
         return state
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any], keep_seed: bool = False) -> None:
         """Restore what :meth:`state_dict` returned (on any device).
 
+        Args:
+            state: a :meth:`state_dict`.
+            keep_seed: keep this sampler's own seed instead of the saved one. A data-parallel run saves rank
+                0's sampler only; the other ranks resume with it but must keep their own seeds, or every rank
+                would draw the same levels from then on.
+
         Raises:
-            ValueError: if the state belongs to another kind of sampler or another level count,
-                or lacks an array.
+            ValueError: if the state belongs to another kind of sampler, another level count or other
+                settings (``config``: alpha, beta, ...), or lacks an array.
         """
         if state.get("sampler") != self.name:
             raise ValueError(f"state dict is for sampler {state.get('sampler')!r}, this is {self.name!r}")
         if int(state.get("num_levels", -1)) != self.num_levels:
             raise ValueError(f"state dict has {state.get('num_levels')} levels, this sampler {self.num_levels}")
+        saved_cfg, cfg = state.get("config"), self._config()
+        if saved_cfg is not None:
+            diff = {k: (saved_cfg.get(k), v) for k, v in cfg.items() if k in saved_cfg and saved_cfg[k] != v}
+            if diff:
+                raise ValueError("state dict has other sampler settings: " + ", ".join(f"{k} {a!r} (this sampler: {b!r})" for k, (a, b) in diff.items()))
         arrays = self._state_arrays()
         missing = [k for k in arrays if k not in state]
         if missing:
@@ -453,7 +464,8 @@ class LevelSampler(ABC):
             if tuple(src.shape) != tuple(dst.shape):
                 raise ValueError(f"state {key!r} has shape {tuple(src.shape)}, expected {tuple(dst.shape)}")
             dst.copy_(src.to(device=dst.device, dtype=dst.dtype))
-        self.seed = int(state["seed"]) % _INT32_MAX
+        if not keep_seed:
+            self.seed = int(state["seed"]) % _INT32_MAX
         self._drawn.zero_()
 
     def __repr__(self) -> str:

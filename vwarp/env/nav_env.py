@@ -194,7 +194,7 @@ class TerrainNavEnv(_VecEnvBase):
         self._steer_t = wp.to_torch(self.control.steer)
         self._level_weight_t = wp.to_torch(self.model.level_weight)
         # task buffers (torch-owned, Warp views)
-        self.episode_length_buf = tz(n, dtype=torch.int64)
+        self._episode_length_buf = tz(n, dtype=torch.int64)
         self.levels = tz(n, dtype=torch.int64)
         self.goals = tz(n, 2)
         self._poses = tz(n, 3)
@@ -214,7 +214,7 @@ class TerrainNavEnv(_VecEnvBase):
         self._px, self._py, self._pyaw = tz(n), tz(n), tz(n)
         self._counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self._w = {name: wp.from_torch(getattr(self, name), dtype=dt) for name, dt in (
-            ("episode_length_buf", wp.int64), ("goals", wp.vec2), ("_poses", wp.vec3), ("prev_dist", wp.float32), ("reward_buf", wp.float32),
+            ("_episode_length_buf", wp.int64), ("goals", wp.vec2), ("_poses", wp.vec3), ("prev_dist", wp.float32), ("reward_buf", wp.float32),
             ("done_buf", wp.bool), ("success_buf", wp.bool), ("timeout_buf", wp.bool), ("flipped_buf", wp.bool), ("out_buf", wp.bool),
             ("heading_error", wp.float32), ("speed_obs", wp.float32), ("rpy", wp.vec3), ("dist", wp.float32))}
         # episode accumulators and statistics
@@ -266,6 +266,17 @@ class TerrainNavEnv(_VecEnvBase):
             groups["patch"] = self.patches.out_torch
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """``(N,)`` int64 control steps into each env's episode (rsl-rl's name)."""
+        return self._episode_length_buf
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value) -> None:
+        # copied into the buffer the kernels see: rsl-rl's ``learn(init_at_random_ep_len=True)`` assigns a new tensor
+        if value is not self._episode_length_buf:
+            self._episode_length_buf.copy_(torch.as_tensor(value, device=self.device).to(torch.int64))
+
     def reset(self) -> TensorDict:
         """Reset every env; returns the observations."""
         self._reset_where(self._all)
@@ -309,7 +320,7 @@ class TerrainNavEnv(_VecEnvBase):
         wp.launch(
             T.reward_kernel,
             self.num_envs,
-            inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["episode_length_buf"]],
+            inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["_episode_length_buf"]],
             outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"]],
             device=dev,
         )

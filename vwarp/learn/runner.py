@@ -61,6 +61,11 @@ class VwarpRunner(OnPolicyRunner):
         payload["sampler_name"] = getattr(sampler, "name", None)
         acc = getattr(self.alg, "scores", None)
         payload["score_accumulator"] = acc.state_dict() if acc is not None else None
+        counter = getattr(self.env, "_counter", None)
+        payload["env_episode_counter"] = int(counter.numpy()[0]) if counter is not None else None
+        payload["torch_rng"] = torch.get_rng_state()
+        if str(self.device).startswith("cuda"):
+            payload["torch_cuda_rng"] = torch.cuda.get_rng_state(self.device)
         return payload
 
     def save(self, path: str, infos: dict | None = None) -> None:
@@ -74,7 +79,13 @@ class VwarpRunner(OnPolicyRunner):
         save_checkpoint(p, self.checkpoint_payload(infos))
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
-        """Load a safe checkpoint; restores the sampler and score accumulator too. Returns its ``infos``."""
+        """Load a safe checkpoint to resume training; returns its ``infos``.
+
+        Restores the models, optimiser, iteration, sampler (keeping this rank's own seed), the env's
+        start/goal counter and torch's random state, then resets every env: the checkpoint holds no vehicle
+        states, so training goes on with new episodes on levels drawn from the restored sampler, and the
+        score accumulator starts empty (the saved unfinished-episode sums belong to episodes that are gone).
+        """
         blob = load_checkpoint(path, map_location=map_location or self.device)
         want = self.meta.get("config_id")
         have = (blob.get("meta") or {}).get("config_id")
@@ -91,15 +102,21 @@ class VwarpRunner(OnPolicyRunner):
             if blob.get("sampler_name") not in (None, getattr(sampler, "name", None)):
                 raise CheckpointError(f"{path} holds a {blob['sampler_name']!r} sampler, this run uses {sampler.name!r}")
             try:
-                sampler.load_state_dict(blob["sampler"])
+                sampler.load_state_dict(blob["sampler"], keep_seed=True)
             except ValueError as e:
                 raise CheckpointError(f"{path} does not match this run's sampler: {e}") from e
+        counter = getattr(self.env, "_counter", None)
+        if counter is not None and blob.get("env_episode_counter") is not None:
+            counter.fill_(int(blob["env_episode_counter"]))
+        if isinstance(blob.get("torch_rng"), torch.Tensor):
+            torch.set_rng_state(blob["torch_rng"].cpu())
+        if isinstance(blob.get("torch_cuda_rng"), torch.Tensor) and str(self.device).startswith("cuda"):
+            torch.cuda.set_rng_state(blob["torch_cuda_rng"].cpu(), self.device)
+        if hasattr(self.env, "reset"):
+            self.env.reset()
         acc = getattr(self.alg, "scores", None)
-        if acc is not None and blob.get("score_accumulator") is not None:
-            try:
-                acc.load_state_dict(blob["score_accumulator"])
-            except ValueError as e:
-                raise CheckpointError(f"{path} does not match this run: {e}") from e
+        if acc is not None:
+            acc.reset()
         return blob.get("infos")
 
     # ------------------------------------------------------------------ distributed

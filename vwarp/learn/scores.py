@@ -141,13 +141,18 @@ class EpisodeScoreAccumulator:
         self.last_steps, self.last_lengths, self.last_env_ids = empty, empty.clone(), empty.clone()
 
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
-        """Forget the unfinished episodes of ``env_ids`` (all envs if ``None``), e.g. after a forced reset."""
+        """Forget the unfinished episodes of ``env_ids`` (all envs if ``None``), e.g. after a forced reset.
+
+        Not in place: :meth:`accumulate` runs inside rsl-rl's ``torch.inference_mode()``, whose tensors
+        refuse in-place updates outside it."""
         if env_ids is None:
-            self.partial_sum.zero_()
-            self.partial_len.zero_()
+            self.partial_sum = torch.zeros_like(self.partial_sum)
+            self.partial_len = torch.zeros_like(self.partial_len)
         else:
-            self.partial_sum[env_ids] = 0.0
-            self.partial_len[env_ids] = 0
+            keep = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+            keep[torch.as_tensor(env_ids, device=self.device)] = False
+            self.partial_sum = torch.where(keep, self.partial_sum, torch.zeros_like(self.partial_sum))
+            self.partial_len = torch.where(keep, self.partial_len, torch.zeros_like(self.partial_len))
 
     def accumulate(
         self,
