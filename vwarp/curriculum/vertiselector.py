@@ -102,8 +102,6 @@ def _weights_kernel(
     beta: wp.float64,
     w_u: wp.array(dtype=wp.float64),
     w_v: wp.array(dtype=wp.float64),
-    sums: wp.array(dtype=wp.float64),
-    num_seen: wp.array(dtype=wp.int32),
 ):
     k = wp.tid()  # position in descending-score order = rank - 1 (seen levels come first)
     lvl = sorted_levels[k]
@@ -123,9 +121,32 @@ def _weights_kernel(
     stale = wp.float64(episodes_sampled[0] - last_sampled[lvl])
     w_u[lvl] = w
     w_v[lvl] = stale
-    wp.atomic_add(sums, 0, w)
-    wp.atomic_add(sums, 1, stale)
-    wp.atomic_add(num_seen, 0, 1)
+
+
+@wp.kernel
+def _weight_sums_kernel(
+    sorted_levels: wp.array(dtype=wp.int32),
+    seen: wp.array(dtype=wp.int32),
+    w_u: wp.array(dtype=wp.float64),
+    w_v: wp.array(dtype=wp.float64),
+    num_levels: int,
+    sums: wp.array(dtype=wp.float64),
+    num_seen: wp.array(dtype=wp.int32),
+):
+    # one thread, in rank order (``sorted_levels`` is twice as long: the radix sort's scratch): the same sums on every device and run (float atomics would add in
+    # thread-timing order on a GPU)
+    su = wp.float64(0.0)
+    sv = wp.float64(0.0)
+    n = int(0)
+    for k in range(num_levels):
+        lvl = sorted_levels[k]
+        if seen[lvl] != 0:
+            su += w_u[lvl]
+            sv += w_v[lvl]
+            n += 1
+    sums[0] = su
+    sums[1] = sv
+    num_seen[0] = n
 
 
 @wp.kernel
@@ -199,28 +220,27 @@ def _ipow(s: wp.float64, m: int) -> wp.float64:
 
 @wp.kernel
 def _update_apply_kernel(
-    sorted_keys: wp.array(dtype=wp.int32),
     sorted_vals: wp.array(dtype=wp.int32),
     scores: wp.array(dtype=wp.float32),
     starts: wp.array(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
-    num_levels: int,
     smoothing: wp.float64,
     seen: wp.array(dtype=wp.int32),
     acc: wp.array(dtype=wp.float64),
 ):
-    # k sequential updates x_1..x_k of one level: u_k = s^k u_0 + sum_j (1-s) s^(k-j) x_j,
-    # except that an unseen level's first score initialises u (weight s^(k-1), no u_0 term).
-    j = wp.tid()
-    lvl = sorted_keys[j]
-    if lvl >= num_levels:
-        return
-    p = j - starts[lvl]  # 0-based position among this level's entries (stable sort keeps order)
-    later = counts[lvl] - 1 - p
-    w = (wp.float64(1.0) - smoothing) * _ipow(smoothing, later)
-    if p == 0 and seen[lvl] == 0:
-        w = _ipow(smoothing, later)
-    wp.atomic_add(acc, lvl, w * wp.float64(scores[sorted_vals[j]]))
+    # one thread per level, its entries in finishing order (the stable sort keeps it; a fixed summation
+    # order on every device). k sequential updates x_1..x_k of one level: u_k = s^k u_0 +
+    # sum_j (1-s) s^(k-j) x_j, except that an unseen level's first score initialises u (weight s^(k-1), no u_0 term).
+    lvl = wp.tid()
+    k = counts[lvl]
+    total = wp.float64(0.0)
+    for p in range(k):
+        later = k - 1 - p
+        w = (wp.float64(1.0) - smoothing) * _ipow(smoothing, later)
+        if p == 0 and seen[lvl] == 0:
+            w = _ipow(smoothing, later)
+        total += w * wp.float64(scores[sorted_vals[starts[lvl] + p]])
+    acc[lvl] = total
 
 
 @wp.kernel
@@ -323,8 +343,6 @@ class VertiSelector(LevelSampler):
         L, dev = self.num_levels, self.device
         wp.launch(_rank_keys_kernel, dim=L, inputs=[self.scores, self.seen, self._keys, self._vals], device=dev)
         wp.utils.radix_sort_pairs(self._keys, self._vals, L)
-        self._sums.zero_()
-        self._num_seen.zero_()
         wp.launch(
             _weights_kernel,
             dim=L,
@@ -337,11 +355,10 @@ class VertiSelector(LevelSampler):
                 wp.float64(self.beta),
                 self._w_u,
                 self._w_v,
-                self._sums,
-                self._num_seen,
             ],
             device=dev,
         )
+        wp.launch(_weight_sums_kernel, dim=1, inputs=[self._vals, self.seen, self._w_u, self._w_v, L, self._sums, self._num_seen], device=dev)
         wp.launch(
             _mix_kernel,
             dim=L,
@@ -397,11 +414,10 @@ class VertiSelector(LevelSampler):
         keys = wp.empty(2 * B, dtype=wp.int32, device=dev)
         vals = wp.empty(2 * B, dtype=wp.int32, device=dev)
         self._counts.zero_()
-        self._acc.zero_()
         wp.launch(_update_keys_kernel, dim=B, inputs=[ids, x, L, keys, vals, self._counts], device=dev)
         wp.utils.radix_sort_pairs(keys, vals, B)  # stable: keeps the finishing order per level
         wp.utils.array_scan(self._counts, self._starts, inclusive=False)
-        wp.launch(_update_apply_kernel, dim=B, inputs=[keys, vals, x, self._starts, self._counts, L, s, self.seen, self._acc], device=dev)
+        wp.launch(_update_apply_kernel, dim=L, inputs=[vals, x, self._starts, self._counts, s, self.seen, self._acc], device=dev)
         wp.launch(_update_commit_kernel, dim=L, inputs=[self._counts, self._acc, s, self.seen, self.scores], device=dev)
         self._record_episodes(ids, successes)
         del keep_ids, keep_x
