@@ -32,7 +32,7 @@ with ``False`` the time-outs are reported and rsl-rl bootstraps the value of the
 
 Geometry: ``"hmmwv"`` follows the original — start on a circle of radius 10.5 m around the map centre at
 a random angle, facing the centre; goal on the circle on the far side at least 20 m away (angular
-offset pi +- 36.6 deg), success within 4 m. ``"v4w"`` scales this to the 3.1 x 1.3 m course: start at
+offset pi +- 35.5 deg), success within 4 m. ``"v4w"`` scales this to the 3.1 x 1.3 m course: start at
 one end (x = -1.2 m, y uniform in +-0.3 m, heading +x +- 15 deg), goal at the other end (x = +1.2 m,
 y uniform in +-0.3 m), success within 0.25 m (about the car's width plus a wheel: the 4 m of the original
 are 19 % of its 21 m course; 0.25 m is 10 % of 2.4 m, tighter, since the course is narrow). Because the
