@@ -302,6 +302,41 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert (other / "notes.txt").read_text() == "mine"
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
+    # a resumed run keeps its settings: a flag that would change them is refused, not silently dropped
+    assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--num-envs", "8", "--learning-rate", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--num-envs 8 (the run's: 16)" in err and "--learning-rate 0.1 (the run's: 0.0005)" in err
+    assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--sampler", "uniform"]) == 2
+    assert "--sampler uniform (the run's: vs)" in capsys.readouterr().err
+    assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
+    assert "not both" in capsys.readouterr().err
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    for rd in (afile, afile / "sub"):
+        assert train.main(TINY + ["--iterations", "1", "--run-dir", str(rd), "--overwrite"]) == 2
+        assert "is a file, not a directory" in capsys.readouterr().err
+    assert afile.read_text() == "mine"
+
+
+def test_interrupted_run_saves_a_checkpoint_to_resume_from(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during training: the last completed iteration is checkpointed and --resume goes on from it."""
+    def one_iteration_then_ctrl_c(settings, env, runner, run_dir, start_iter, quiet=False):
+        runner.learn(num_learning_iterations=1)
+        raise KeyboardInterrupt
+
+    run = tmp_path / "interrupted"
+    monkeypatch.setattr(train, "train_loop", one_iteration_then_ctrl_c)
+    assert train.main(TINY + ["--iterations", "5", "--run-dir", str(run)]) == 130
+    assert "interrupted after iteration 0" in capsys.readouterr().err
+    assert load_checkpoint(run / "checkpoints" / "model_0.pt")["iter"] == 0
+    assert train.latest_checkpoint(run).name == "model_0.pt"
+    # interrupted before any iteration: nothing saved, and the advice given works
+    monkeypatch.setattr(train, "train_loop", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    run2 = tmp_path / "interrupted_early"
+    assert train.main(TINY + ["--iterations", "5", "--run-dir", str(run2)]) == 130
+    assert "--overwrite" in capsys.readouterr().err and train.latest_checkpoint(run2) is None
+    assert train.main(TINY + ["--iterations", "5", "--run-dir", str(run2)]) == 2
+    assert "saved no checkpoint" in capsys.readouterr().err
 
 
 def test_wall_time_budget_shortens_training(tmp_path, capsys):

@@ -14,3 +14,34 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
             return text
         return super()._get_help_string(action)
+
+
+def output_file_error(path, option: str) -> str | None:
+    """Why ``path`` cannot be written as a file (checked before long work, so that no result is lost at the
+    end): an existing directory, or a file where a parent directory would have to be. None if it can."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        return f"{option} {path} is a directory; give a file name (e.g. {p / 'out'}{p.suffix or ''})"
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"{option} {path}: {parent} is a file, not a directory"
+            break
+    return None
+
+
+def output_dir_error(path, option: str) -> str | None:
+    """Why ``path`` cannot be (or become) a directory: an existing file, or a file among its parents. None if it can."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        return f"{option} {path} is a file, not a directory"
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"{option} {path}: {parent} is a file, not a directory"
+            break
+    return None

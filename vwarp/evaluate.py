@@ -94,6 +94,8 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None):
     spec = str(spec)
     name, _, lv = spec.partition(":")
     if name in NAMED_TERRAINS:
+        if extent is not None or z_range is not None:
+            raise EvaluateError(f"--extent and --z-range describe an elevation-map file; the named terrain {name!r} has its own")
         terrain = named_terrain(name, preset, device=device)
         if lv == "":
             level = NAMED_TERRAINS[name].eval_level
@@ -363,7 +365,7 @@ def parse_args(argv=None):
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
     g.add_argument("--planner", help="op, np, wmvct, mppi or lookahead")
     ap.add_argument("--terrain", default="test", help="test | test:<level> | train | train:<level> | an elevation-map file")
-    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--trials", type=int, default=50, help="episodes (start/goal pairs), all run at once")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
     ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")
     ap.add_argument("--preset", default=None, help="hmmwv or v4w (default: the policy's, or hmmwv for planners)")
@@ -371,7 +373,7 @@ def parse_args(argv=None):
     ap.add_argument("--z-range", default=None, metavar="ZMIN,ZMAX", help="heights in metres of pixel values 0 and max (image files)")
     ap.add_argument("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="planner option (repeatable), e.g. samples=64")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
-    ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories (.npz)")
+    ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories for python -m vwarp.view (.npz, appended if missing)")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (1 is fastest for small batches on a busy CPU)")
     ap.add_argument("--method", default=None, help="name of the row (default: the planner's name, or 'policy (<sampler>)')")
     ap.add_argument("--backend", default="vwarp", choices=BACKENDS, help="vehicle physics: vwarp's simulator or the Newton multibody reference (needs newton, mujoco-warp)")
@@ -391,6 +393,20 @@ def main(argv=None) -> int:
         import torch
 
         torch.set_num_threads(args.torch_threads)
+    from .cli import output_file_error
+
+    if args.policy is not None and args.planner_opt:
+        print("error: --planner-opt sets a planner's options; it does not apply to --policy", file=sys.stderr)
+        return 2
+
+    rollouts = args.save_rollouts
+    if rollouts is not None and not str(rollouts).endswith(".npz") and not Path(rollouts).is_dir():
+        rollouts = str(rollouts) + ".npz"  # what the recorder writes
+    for option, path in (("--json", args.json), ("--save-rollouts", rollouts)):
+        err = path is not None and output_file_error(path, option)
+        if err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     try:
         if args.compare is not None:
             try:
@@ -401,7 +417,7 @@ def main(argv=None) -> int:
         z_range = _pair(args.z_range, "--z-range") if args.z_range else None
         info = run_evaluation(
             planner=args.planner, policy=args.policy, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device,
-            preset=args.preset, extent=extent, z_range=z_range, save_rollouts=args.save_rollouts,
+            preset=args.preset, extent=extent, z_range=z_range, save_rollouts=rollouts,
             planner_options=parse_planner_options(args.planner_opt), method=args.method, backend=args.backend,
         )
         base = None

@@ -200,14 +200,14 @@ def parse_args(argv=None):
     from .cli import HelpFormatter
 
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=HelpFormatter)
-    ap.add_argument("--sampler", default="vs", help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum)")
-    ap.add_argument("--preset", default="hmmwv", help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)}")
+    ap.add_argument("--sampler", default=None, help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum; default vs)")
+    ap.add_argument("--preset", default=None, help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)} (default hmmwv)")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
     ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~12 min in fp32 on a 2-core 2.0 GHz Xeon)")
-    ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations")
+    ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations (with --resume: this many more, as --iterations)")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=None, help="seed of the network, the sampler and the episodes (default 0)")
     ap.add_argument("--device", default=None, help="Warp/torch device: cpu, cuda, cuda:0 (default: CUDA if available)")
     ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
@@ -232,7 +232,34 @@ def parse_args(argv=None):
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    # what the command line named (a resumed run keeps its settings: see RESUME_FIXED)
+    args.given = {k for k, v in vars(args).items() if v is not None and v is not False}
+    for k, v in (("sampler", "vs"), ("preset", "hmmwv"), ("seed", 0)):
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    return args
+
+
+#: Settings a resumed run keeps from its config.json (the flag's value must then equal the run's; flag -> setting).
+RESUME_FIXED = {
+    "sampler": "sampler", "preset": "preset", "num_envs": "num_envs", "steps_per_env": "steps_per_env", "seed": "seed",
+    "warm_start_steps": "warm_start_steps", "warm_start_teacher": "warm_start_teacher", "goal_bonus": "goal_bonus",
+    "privileged_critic": "privileged_critic", "relief_obs": "relief_obs", "vs_alpha": "vs_alpha", "vs_beta": "vs_beta",
+    "vs_rank_form": "vs_rank_form", "action_prior": "action_prior", "learning_rate": "learning_rate", "lr_schedule": "lr_schedule",
+    "desired_kl": "desired_kl", "init_std": "init_std",
+}
+#: Settings a resumed run may change (they do not change what is learnt): flag -> setting.
+RESUME_FREE = {"eval_every": "eval_every", "eval_trials": "eval_trials", "easy_trials": "easy_trials", "encoder_precision": "encoder_precision"}
+
+
+def resume_conflicts(args, settings) -> list[str]:
+    """The flags given with ``--resume`` whose value differs from the resumed run's setting (as messages)."""
+    out = []
+    for flag, name in RESUME_FIXED.items():
+        if flag in args.given and getattr(args, flag) != getattr(settings, name):
+            out.append(f"--{flag.replace('_', '-')} {getattr(args, flag)} (the run's: {getattr(settings, name)})")
+    return out
 
 
 def budget_minutes(args, on_gpu: bool) -> float | None:
@@ -253,8 +280,13 @@ def _fail(msg: str) -> int:
 
 def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None:
     """Check the run directory; returns an error message or None."""
+    from .cli import output_dir_error
+
     if resume and overwrite:
         return "--resume and --overwrite exclude each other"
+    err = output_dir_error(run_dir, "--run-dir")
+    if err:
+        return err
     cfg = run_dir / "config.json"
     if resume:
         if not cfg.is_file():
@@ -262,6 +294,8 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
         return None
     if run_dir.exists() and any(run_dir.iterdir()):
         if not overwrite:
+            if cfg.is_file() and latest_checkpoint(run_dir) is None:
+                return f"{run_dir} already holds a run that saved no checkpoint (stopped before its first iteration?); pass --overwrite to start it again"
             what = "a run" if cfg.is_file() else "other files"
             return f"{run_dir} already holds {what}; pass --resume to continue it or --overwrite to replace it"
         if not cfg.is_file():
@@ -365,6 +399,8 @@ def main(argv=None) -> int:
         return _fail("--max-minutes cannot be combined with --distributed (every rank must run the same iterations)")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
+    if args.iterations is not None and args.env_steps is not None:
+        return _fail("give --iterations or --env-steps, not both")
     if args.warm_start_teacher is not None and not args.warm_start_steps:
         return _fail("--warm-start-teacher needs --warm-start-steps N (the control steps the teacher drives)")
     for flag in ("init_std", "learning_rate", "desired_kl"):
@@ -423,19 +459,25 @@ def main(argv=None) -> int:
                 return _fail(f"rank {rank}: rank 0 did not set up {run_dir} within 300 s")
             time.sleep(0.2)
 
+    from .encoders.swae import resolve_precision
+
     if args.resume:
         saved = json.loads((run_dir / "config.json").read_text())
         # runs from before the goal-bonus / privileged-critic / relief settings trained without them: keep it so
         settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
-        for name, flag in (("sampler", args.sampler), ("preset", args.preset)):
-            if flag != getattr(settings, name) and flag != {"sampler": "vs", "preset": "hmmwv"}[name]:
-                return _fail(f"--{name} {flag} differs from the run's {getattr(settings, name)}")
+        conflicts = resume_conflicts(args, settings)
+        if conflicts:
+            return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
         settings.device = device
+        for flag, name in RESUME_FREE.items():
+            if flag in args.given:
+                v = getattr(args, flag)
+                setattr(settings, name, resolve_precision(v, device) if flag == "encoder_precision" else v)
+        if args.no_nan_check:
+            settings.check_for_nan = False
         if args.iterations:
             settings.iterations = args.iterations
     else:
-        from .encoders.swae import resolve_precision
-
         settings = TrainSettings(
             sampler=args.sampler,
             preset=args.preset,
@@ -455,7 +497,10 @@ def main(argv=None) -> int:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
     settings.max_minutes = budget_minutes(args, on_gpu)
 
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return _fail(f"cannot create --run-dir {run_dir}: {e.strerror or e}")
     if rank == 0 and not args.resume:
         from .vehicle import vehicle_preset
 
@@ -469,7 +514,7 @@ def main(argv=None) -> int:
     if args.resume:
         ck = latest_checkpoint(run_dir)
         if ck is None:
-            return _fail(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+            return _fail(f"--resume: no checkpoint in {run_dir / 'checkpoints'} (the run stopped before its first iteration?); pass --overwrite instead to start it again")
         from .learn.checkpoint import CheckpointError
 
         try:
@@ -492,7 +537,22 @@ def main(argv=None) -> int:
             print(f"warm start: cloned {WARM_START_TEACHERS[settings.warm_start_teacher]} from {ws['samples']} samples (MSE {ws['loss_first']:.3f} -> {ws['loss_last']:.4f})", file=sys.stderr)
     if rank != 0:
         return worker_loop(settings, env, runner, run_dir, start_iter, rank)
-    return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
+    try:
+        return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
+    except KeyboardInterrupt:
+        return save_on_interrupt(runner, run_dir)
+
+
+def save_on_interrupt(runner, run_dir: Path) -> int:
+    """Ctrl-C during training: checkpoint the last completed iteration so that ``--resume`` can go on; exit code 130."""
+    it = runner.current_learning_iteration
+    if it is None:
+        print(f"\ninterrupted before the first iteration finished: nothing to resume; start again with --run-dir {run_dir} --overwrite", file=sys.stderr)
+        return 130
+    path = run_dir / "checkpoints" / f"model_{it}.pt"
+    runner.save(str(path))
+    print(f"\ninterrupted after iteration {it}: saved {path}\ncontinue with: python -m vwarp.train --run-dir {run_dir} --resume", file=sys.stderr)
+    return 130
 
 
 def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:

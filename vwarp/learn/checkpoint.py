@@ -48,6 +48,12 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         raise CheckpointError(f"no checkpoint file at {path}")
     if not zipfile.is_zipfile(path):
         raise CheckpointError(f"cannot read checkpoint {path}: the file is corrupt or truncated, or not a PyTorch checkpoint (not a zip archive)")
+    with zipfile.ZipFile(path) as z:
+        if any(n.endswith("/constants.pkl") or "/code/" in n for n in z.namelist()):
+            raise CheckpointError(
+                f"{path} is a TorchScript export (the deployment policy of python -m vwarp.train's export/), not a "
+                "training checkpoint: pass the run directory or one of its checkpoints/model_N.pt"
+            )
     try:
         blob = torch.load(path, weights_only=True, map_location=map_location)
     except pickle.UnpicklingError as e:
@@ -56,7 +62,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
             f"which could run arbitrary code when unpickled (torch.load weights_only=True said: {str(e).splitlines()[0]})"
         ) from e
     except Exception as e:
-        raise CheckpointError(f"cannot read checkpoint {path}: the file is corrupt or not a PyTorch checkpoint ({type(e).__name__}: {e})") from e
+        said = str(e).split("Re-running `torch.load`")[0].strip().splitlines()[0] if str(e).strip() else ""
+        raise CheckpointError(f"cannot read checkpoint {path}: the file is corrupt or not a PyTorch checkpoint ({type(e).__name__}: {said})") from e
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a vwarp checkpoint (format tag {blob.get('format') if isinstance(blob, dict) else type(blob).__name__!r})")
     return blob

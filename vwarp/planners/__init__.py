@@ -55,7 +55,27 @@ def make_planner(name: str, **options) -> Planner:
     bad = sorted(set(options) - set(valid))
     if bad:
         raise ValueError(f"unknown option(s) {', '.join(bad)} for planner {key!r}; valid: {', '.join(valid) or '(none)'}")
+    for k, v in options.items():
+        err = _option_type_error(valid[k], v)
+        if err:
+            raise ValueError(f"option {k} of planner {key!r} must be {err}, got {v!r}")
     return PLANNERS[key](**options)
+
+
+def _option_type_error(default, value) -> str | None:
+    """What kind of value an option with ``default`` takes, if ``value`` is not one (None: it is, or anything goes)."""
+    number = (int, float)
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, number):
+        if isinstance(value, bool) or not isinstance(value, number):
+            return "a number"
+        if isinstance(default, int) and not isinstance(value, int) and not float(value).is_integer():
+            return "an integer"
+        return None
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "text"
+    return None
 
 
 __all__ = ["LookaheadPlanner", "MPPIPlanner", "NaivePlanner", "OptimisticPlanner", "PLANNERS", "Planner", "WMVCTPlanner", "make_planner", "planner_key", "planner_options"]
