@@ -230,3 +230,19 @@ def test_resolve_precision(monkeypatch):
     assert swae.resolve_precision("auto", "cpu") == "bf16"
     with pytest.raises(ValueError, match="fp16"):
         swae.resolve_precision("fp16", "cpu")
+
+
+def test_command_line_refuses_bad_input_before_training(tmp_path, capsys):
+    from vwarp.encoders import swae
+
+    out = tmp_path / "enc.pt"
+    for flags, says in ((["--epochs", "0"], "--epochs must be a positive integer"), (["--batch", "64", "--patches", "32"], "exceeds --patches"),
+                        (["--lr", "nan"], "--lr must be a positive number"), (["--device", "nonsense"], "is not a torch device")):
+        assert swae.main(["--out", str(out)] + flags) == 2
+        assert says in capsys.readouterr().err
+    assert swae.main(["--out", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    out.write_bytes(b"mine")
+    assert swae.main(["--out", str(out)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert out.read_bytes() == b"mine"

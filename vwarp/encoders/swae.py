@@ -16,7 +16,10 @@ samples of the prior ``N(0, I)``, over ``num_projections`` random unit direction
 Training data are patches cut by the Warp kernel of :mod:`vwarp.env.patch` from the training levels
 (``vwarp.terrain.named_terrain("train", preset)``) at random positions, headings and levels::
 
-    python -m vwarp.encoders.swae --preset v4w --out vwarp/encoders/weights/swae_v4w.pt
+    python -m vwarp.encoders.swae --preset v4w --out my_swae_v4w.pt
+
+(the shipped weights were made so, with ``--out vwarp/encoders/weights/swae_v4w.pt --overwrite``: every
+training run loads them, and checkpoints name the encoder they were trained with).
 
 The shipped weights (``weights/swae_{preset}.pt``) hold the *encoder only*, in fp16, with metadata; load a
 frozen encoder with :func:`load_pretrained` and run it with :func:`encode`.
@@ -547,25 +550,60 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m vwarp.encoders.swae", description=__doc__.split("\n")[0], formatter_class=HelpFormatter)
     d = TrainConfig()
-    ap.add_argument("--preset", choices=["v4w", "hmmwv"], default=d.preset)
-    ap.add_argument("--out", required=True, help="output weight file (.pt); the PNG goes next to it")
-    ap.add_argument("--patches", type=int, default=d.patches)
-    ap.add_argument("--heldout", type=int, default=d.heldout)
-    ap.add_argument("--epochs", type=int, default=d.epochs)
-    ap.add_argument("--batch", type=int, default=d.batch)
-    ap.add_argument("--lr", type=float, default=d.lr)
+    ap.add_argument("--preset", choices=["v4w", "hmmwv"], default=d.preset, help="terrain and patch preset")
+    ap.add_argument("--out", required=True, help="output weight file (.pt); the PNG goes next to it. An existing file (such as the shipped "
+                    "vwarp/encoders/weights/swae_<preset>.pt, which every training run loads: replacing it makes the checkpoints trained "
+                    "with it unusable) is kept unless --overwrite")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    ap.add_argument("--patches", type=int, default=d.patches, help="training patches (the original: 50,000)")
+    ap.add_argument("--heldout", type=int, default=d.heldout, help="held-out patches for the reported metrics")
+    ap.add_argument("--epochs", type=int, default=d.epochs, help="passes over the training patches")
+    ap.add_argument("--batch", type=int, default=d.batch, help="patches per Adam step")
+    ap.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate (cosine decay to 2 %% of it)")
     ap.add_argument("--lam", type=float, default=d.lam, help="weight of the sliced Wasserstein term")
-    ap.add_argument("--projections", type=int, default=d.num_projections)
-    ap.add_argument("--normalisation", choices=["minmax", "relative", "none"], default=d.normalisation)
+    ap.add_argument("--projections", type=int, default=d.num_projections, help="random directions of the sliced Wasserstein term")
+    ap.add_argument("--normalisation", choices=["minmax", "relative", "none"], default=d.normalisation, help="patch normalisation (the env's must match; minmax is the original's)")
     ap.add_argument("--patch-size", type=float, default=None, help="patch side in m (default: PATCH_SIZE[preset])")
-    ap.add_argument("--device", default=d.device, help="torch device")
-    ap.add_argument("--warp-device", default=None)
-    ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--device", default=d.device, help="torch device of the model (cpu, cuda, cuda:0)")
+    ap.add_argument("--warp-device", default=None, help="Warp device of the patch cutter (default: cpu for a CPU model, else cuda:0)")
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    ap.add_argument("--seed", type=int, default=d.seed, help="seed of the patch poses, the initial weights and the batches")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
     from vwarp.env.patch import PATCH_SIZE
 
+    from ..cli import output_file_error
+
+    def fail(msg):
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+    for name in ("patches", "heldout", "epochs", "batch", "projections") + (("threads",) if a.threads is not None else ()):
+        if getattr(a, name) < 1:
+            return fail(f"--{name} must be a positive integer, got {getattr(a, name)}")
+    if a.batch > a.patches:
+        return fail(f"--batch {a.batch} exceeds --patches {a.patches}")
+    for name in ("lr", "lam") + (("patch_size",) if a.patch_size is not None else ()):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and (v > 0 or (name == "lam" and v == 0))):
+            return fail(f"--{name.replace('_', '-')} must be a {'non-negative' if name == 'lam' else 'positive'} number, got {v}")
+    try:
+        dev = torch.device(a.device)
+        if dev.type not in ("cpu", "cuda"):
+            raise RuntimeError
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            return fail(f"--device {a.device}: torch sees no CUDA device here (use cpu)")
+    except RuntimeError:
+        return fail(f"--device {a.device!r} is not a torch device (cpu, cuda, cuda:0)")
+    err = output_file_error(a.out, "--out")
+    if err:
+        return fail(err)
+    if Path(a.out).exists() and not a.overwrite:
+        return fail(f"--out {a.out} exists; pass --overwrite to replace it (or choose another file)")
+
+    import warp as wp
+
+    wp.config.quiet = True
     cfg = TrainConfig(
         preset=a.preset, patches=a.patches, heldout=a.heldout, epochs=a.epochs, batch=a.batch, lr=a.lr, lam=a.lam,
         num_projections=a.projections, normalisation=a.normalisation, patch_size=a.patch_size, seed=a.seed,
