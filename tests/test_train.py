@@ -310,6 +310,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "--sampler uniform (the run's: vs)" in capsys.readouterr().err
     assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
     assert "not both" in capsys.readouterr().err
+    assert train.main(TINY + ["--sampler", "uniform", "--vs-alpha", "0.5"]) == 2
+    assert "--sampler uniform has none" in capsys.readouterr().err
     afile = tmp_path / "afile"
     afile.write_text("mine")
     for rd in (afile, afile / "sub"):

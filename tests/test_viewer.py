@@ -298,6 +298,19 @@ def test_cli_requires_a_source(capsys):
     assert main(["--rollout", "/nonexistent/ro.npz"]) == 2
 
 
+def test_cli_refuses_bad_input_before_building(tmp_path, capsys):
+    from vwarp.view import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    for args, says in ((["--demo", "--preset", "tank"], "unknown preset 'tank'"), (["--demo", "--terrain", "test"], "--demo generates its own"),
+                       (["--demo", "--save-rollout", str(afile / "x.npz")], "is a file, not a directory"),
+                       (["--demo", "--save-rollout", str(tmp_path)], "is a directory"), (["--demo", "--out-dir", str(afile)], "is a file")):
+        assert main(args) == 2
+        assert says in capsys.readouterr().err
+    assert afile.read_text() == "mine"
+
+
 def test_cli_demo_builds_a_viewer_on_localhost(monkeypatch):
     from vwarp import view
     from vwarp.viewer import sources

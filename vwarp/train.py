@@ -399,6 +399,9 @@ def main(argv=None) -> int:
         return _fail("--max-minutes cannot be combined with --distributed (every rank must run the same iterations)")
     if args.warm_start_steps is not None and args.warm_start_steps < 0:
         return _fail(f"--warm-start-steps must be 0 (off) or a positive integer, got {args.warm_start_steps}")
+    vs_flags = [f"--{k.replace('_', '-')}" for k in ("vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None]
+    if vs_flags and args.sampler != "vs" and not args.resume:
+        return _fail(f"{', '.join(vs_flags)} set VertiSelector's parameters; --sampler {args.sampler} has none")
     if args.iterations is not None and args.env_steps is not None:
         return _fail("give --iterations or --env-steps, not both")
     if args.warm_start_teacher is not None and not args.warm_start_steps:

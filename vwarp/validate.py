@@ -14,7 +14,7 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
@@ -259,20 +259,27 @@ def _step_map(p: VehicleParams, height: float):
 
 
 def check_step_climb(p: VehicleParams, device) -> CheckResult:
-    """A step of 0.5 x wheel radius is climbed at low speed; a step of 2 x wheel radius is not."""
+    """A step of 0.5 x wheel radius is climbed at low speed; a step of 2 x wheel radius is not: the front
+    wheels reach its face and stay before it. The high step is driven at with the body's overhang trimmed to
+    the wheels (body length wheelbase + 0.8 r), so that the wheels, not the bumper, meet the face."""
     r = p.wheel_radius
-    step = _step_map(p, 2.0 * r)
-    rig = Rig(p, flat(step.size_x, step.size_y, *step.shape), step, 2, device, weights=[0.25, 1.0])
-    start = -1.5 * p.wheelbase
-    rig.reset([[start, 0, 0]] * 2)
-    rig.command(0.3 * p.max_speed)
-    rig.step(_steps(p, 12.0))
-    x = rig.get("pos")[:, 0]
-    rear_axle = x - 0.5 * p.wheelbase - p.cg_x
-    low_ok, high_ok = bool(rear_axle[0] > 0.05 * p.wheelbase), bool(x[1] + 0.5 * p.wheelbase < 0.2 * p.wheel_radius + 0.5 * p.wheelbase)
+    results = []
+    for height, car in ((0.5 * r, p), (2.0 * r, replace(p, body_length=min(p.body_length, p.wheelbase + 0.8 * r)))):
+        step = _step_map(car, height)
+        rig = Rig(car, flat(step.size_x, step.size_y, *step.shape), step, 1, device, weights=[1.0])
+        rig.reset([[-1.5 * p.wheelbase, 0, 0]])
+        rig.command(0.3 * p.max_speed)
+        rig.step(_steps(p, 12.0))
+        x = float(rig.get("pos")[0, 0])
+        results.append((x - 0.5 * p.wheelbase - p.cg_x, x + 0.5 * p.wheelbase - p.cg_x))  # rear, front axle x (face at 0)
+    rear_low = results[0][0]
+    front_high = results[1][1]
+    low_ok = bool(rear_low > 0.05 * p.wheelbase)
+    high_ok = bool(-1.2 * r < front_high < 0.0)
     return CheckResult(
         "step_climb", 1.0, float(low_ok and high_ok), 0.0, low_ok and high_ok,
-        f"rear axle x after 12 s: {rear_axle[0]:.3f} m on the 0.5 r step (must be past 0), CG x {x[1]:.3f} m at the 2 r step (front axle must stay before it)",
+        f"rear axle x after 12 s: {rear_low:.3f} m on the 0.5 r step (must be past 0); front axle x {front_high:.3f} m at the 2 r step "
+        f"(must lie in [-1.2 r, 0] = [{-1.2 * r:.3f}, 0]: at the face, not over it)",
     )
 
 
@@ -516,13 +523,18 @@ def format_table(preset: str, results: list[CheckResult]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m vwarp.validate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="all", choices=["v4w", "hmmwv", "all"], help="vehicle preset (default: both)")
-    ap.add_argument("--device", default="cpu", help="Warp device (default cpu)")
+    ap.add_argument("--device", default="cpu", help="Warp device (default cpu, where the determinism check is specified; cuda:0 checks the GPU path)")
     ap.add_argument("--json", action="store_true", help="print a JSON list instead of the table")
     ap.add_argument("--checks", default=None, help="comma-separated subset of: " + ",".join(CHECKS))
     args = ap.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     wp.config.quiet = True
     wp.init()
+    try:
+        wp.get_device(args.device)
+    except Exception:
+        print(f"error: unknown or unavailable device {args.device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})", file=sys.stderr)
+        return 2
     names = args.checks.split(",") if args.checks else None
     presets = ["v4w", "hmmwv"] if args.preset == "all" else [args.preset]
     out, ok = [], True

@@ -176,6 +176,16 @@ def main(argv=None) -> int:
         p = getattr(args, flag)
         if p and not Path(p).exists():
             return _fail(f"--{flag} {p}: no such file or directory")
+    from .cli import output_dir_error, output_file_error
+    from .train import PRESET_CHOICES
+
+    if args.preset is not None and args.preset not in PRESET_CHOICES:
+        return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
+    if args.demo and args.terrain != "train":
+        return _fail("--terrain chooses the named terrain of --run/--checkpoint; --demo generates its own")
+    err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir")
+    if err:
+        return _fail(err)
     try:
         app = build_app(args)
     except (ValueError, FileNotFoundError, RuntimeError) as e:

@@ -345,7 +345,10 @@ def make_substep(ray_cast):
                 f_wheel = n * fn_total + f_t
                 # tyre torque on the drivetrain about the axle
                 drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
-                # forces off the suspension axis go straight into the chassis, at the contact point
+                # forces off the suspension axis go straight into the chassis (the part along it through the
+                # strut, below). The wheel turns freely about its axle: the moment of a contact force about the
+                # axle turns the wheel (the tyre's part reaches the drivetrain above), not the chassis; the rest
+                # of its moment about the hub does act on the chassis.
                 f_perp = f_wheel - ez * wp.dot(f_wheel, ez)
                 force = force + f_perp
                 torque = torque + wp.cross(cp - s.pos, f_perp) - axle * wp.dot(wp.cross(arm, f_t), axle)
@@ -359,11 +362,12 @@ def make_substep(ray_cast):
             # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
             # anti-roll bar: couples the compressions of the two wheels of an axle
             f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
+            # (a stop only pushes: its damper cannot make it hold on while it opens)
             f_stop = float(0.0)
             if comp < 0.0:
-                f_stop = -vc.stop_k * comp - vc.stop_c * comp_rate
+                f_stop = wp.max(-vc.stop_k * comp - vc.stop_c * comp_rate, 0.0)
             if comp > vc.susp_travel:
-                f_stop = -vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate
+                f_stop = wp.min(-vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate, 0.0)
             f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
             f_axial = wp.dot(f_wheel, ez)
             acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
@@ -411,13 +415,16 @@ def make_substep(ray_cast):
         motor = motor * (1.0 - drag)
         brake = wp.max(brake, drag * vc.brake_torque)
         spin_acc = (motor + drive_torque_tyres - vc.drive_damping * spin) / vc.drive_inertia
-        spin_new = spin + dt * spin_acc
+        spin_free = spin + dt * spin_acc
         # the brake is a friction torque: it reduces |spin| but never reverses it
         dspin = dt * brake / vc.drive_inertia
-        spin_new = wp.where(spin_new > 0.0, wp.max(spin_new - dspin, 0.0), wp.min(spin_new + dspin, 0.0))
-        # reaction of the motor on the chassis (about the mean axle, the chassis' y axis)
+        spin_new = wp.where(spin_free > 0.0, wp.max(spin_free - dspin, 0.0), wp.min(spin_free + dspin, 0.0))
+        # reactions on the chassis (about the mean axle, the chassis' y axis) of the torques between it and the
+        # drivetrain: the motor, the drivetrain's damping and the brake as applied (what the clamp let through).
+        # Braking so loads the front axle with the lever arm of the CG height, not of its height above the hubs.
         ey = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
-        torque = torque - ey * motor
+        brake_applied = vc.drive_inertia * (spin_free - spin_new) / dt
+        torque = torque - ey * (motor - vc.drive_damping * spin - brake_applied)
 
         # ---- rigid body: semi-implicit Euler, angular part in the body frame
         vel = s.vel + force * (dt / m)
