@@ -16,6 +16,15 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+
+def _parent_file_error(p, option: str) -> str | None:
+    """The error if the nearest existing parent of ``p`` is a file (so ``p`` cannot be created), else None."""
+    for parent in p.parents:
+        if parent.exists():
+            return None if parent.is_dir() else f"{option} {p}: {parent} is a file, not a directory"
+    return None
+
+
 def output_file_error(path, option: str) -> str | None:
     """Why ``path`` cannot be written as a file (checked before long work, so that no result is lost at the
     end): an existing directory, or a file where a parent directory would have to be. None if it can."""
@@ -24,12 +33,7 @@ def output_file_error(path, option: str) -> str | None:
     p = Path(path)
     if p.is_dir():
         return f"{option} {path} is a directory; give a file name (e.g. {p / 'out'}{p.suffix or ''})"
-    for parent in p.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                return f"{option} {path}: {parent} is a file, not a directory"
-            break
-    return None
+    return _parent_file_error(p, option)
 
 
 def output_dir_error(path, option: str) -> str | None:
@@ -39,9 +43,4 @@ def output_dir_error(path, option: str) -> str | None:
     p = Path(path)
     if p.exists() and not p.is_dir():
         return f"{option} {path} is a file, not a directory"
-    for parent in p.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                return f"{option} {path}: {parent} is a file, not a directory"
-            break
-    return None
+    return _parent_file_error(p, option)
