@@ -73,6 +73,12 @@ def test_map_file_terrain(tmp_path, capsys):
         (["--planner", "mppi", "--planner-opt", "samples"], "KEY=VALUE"),
         (["--planner", "op", "--device", "cuda:7"], "unknown or unavailable device"),
         (["--policy", "no/such/run"], "no such run directory or checkpoint file"),
+        (["--planner", "op", "--planner-opt", "kp=abc"], "option kp of planner 'op' must be a number, got 'abc'"),
+        (["--policy", "no/such/run", "--planner-opt", "kp=2"], "does not apply to --policy"),
+        (["--planner", "op", "--extent", "40,40"], "the named terrain 'test' has its own"),
+        (["--planner", "op", "--json", "/"], "--json / is a directory"),
+        (["--planner", "op", "--save-rollouts", "/"], "--save-rollouts / is a directory"),
+        (["--planner", "op", "--json", f"{__file__}/x.json"], f"{__file__} is a file, not a directory"),
     ],
 )
 def test_bad_input_is_reported_without_traceback(argv, message, capsys):

@@ -210,3 +210,14 @@ def test_lookahead_refuses_bad_options(opts, message):
     with pytest.raises(ValueError, match=message):
         make_planner("lookahead", **opts)
     assert make_planner("lookahead", offsets="-0.5,0,0.5").offsets == (-0.5, 0.0, 0.5)
+
+
+def test_planner_option_types_are_named():
+    """A command-line value of the wrong kind is refused with the option's name, not a TypeError from deep inside."""
+    import numpy as np
+
+    for name, opts, says in (("op", {"kp": "abc"}, "option kp of planner 'op' must be a number"), ("mppi", {"samples": 2.5}, "must be an integer"),
+                             ("lookahead", {"horizon": True}, "must be a number")):
+        with pytest.raises(ValueError, match=says):
+            make_planner(name, **opts)
+    assert make_planner("mppi", samples=np.int64(8), lam=np.float32(0.5)).options()["samples"] == 8

@@ -17,6 +17,7 @@ into :func:`vwarp.eval.trials.run_trials` directly. Build one by name with :func
 from __future__ import annotations
 
 import inspect
+import numbers
 
 from .base import Planner
 from .lookahead import LookaheadPlanner
@@ -64,13 +65,12 @@ def make_planner(name: str, **options) -> Planner:
 
 def _option_type_error(default, value) -> str | None:
     """What kind of value an option with ``default`` takes, if ``value`` is not one (None: it is, or anything goes)."""
-    number = (int, float)
     if isinstance(default, bool):
         return None if isinstance(value, bool) else "true or false"
-    if isinstance(default, number):
-        if isinstance(value, bool) or not isinstance(value, number):
+    if isinstance(default, numbers.Real):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
             return "a number"
-        if isinstance(default, int) and not isinstance(value, int) and not float(value).is_integer():
+        if isinstance(default, numbers.Integral) and not isinstance(value, numbers.Integral) and not float(value).is_integer():
             return "an integer"
         return None
     if isinstance(default, str):
