@@ -447,3 +447,34 @@ def test_budget_pieces_follow_a_machine_that_slows_down():
     done, per = train.learn_within_budget(learn, 80, 1.0, lambda: 100.0 - clock["t"], now)
     assert per == 2.0 and 100.0 <= clock["t"] <= 101.0 and done == clock["n"] - 20 == 45, (done, clock)
     assert clock["calls"] > 3 and train.BUDGET_PIECE == 10
+
+
+def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
+    """--encoder PATH: the run records the file, its checkpoints the file's SWAE id, and evaluate loads the same
+    file (a policy's latent must come from the encoder it was trained with)."""
+    from vwarp import evaluate
+    from vwarp.encoders.swae import load_pretrained, save_encoder
+
+    enc = load_pretrained("v4w")
+    with torch.no_grad():
+        next(enc.parameters()).mul_(1.01)  # another encoder: another id
+    path = tmp_path / "my_swae.pt"
+    meta = save_encoder(enc, path, {k: v for k, v in enc.meta.items() if k not in ("id", "format", "latent_dim", "channels", "pixels")})
+    assert meta["id"] != load_pretrained("v4w").meta["id"]
+    run = tmp_path / "own_encoder"
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(run), "--encoder", str(path)]) == 0
+    assert json.loads((run / "config.json").read_text())["settings"]["encoder"] == str(path.resolve())
+    assert load_checkpoint(train.latest_checkpoint(run))["meta"]["swae_id"] == meta["id"]
+    capsys.readouterr()
+    assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu", "--terrain", "test"]) == 0
+    assert "policy (vs)" in capsys.readouterr().out
+    path.unlink()
+    assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu"]) == 2
+    assert "no SWAE encoder file at" in capsys.readouterr().err
+    # refused up front: a missing file, an encoder of the other preset
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(tmp_path / "x"), "--encoder", str(path)]) == 2
+    assert "--encoder: no SWAE encoder file" in capsys.readouterr().err
+    from vwarp.encoders.swae import weights_path
+
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(tmp_path / "y"), "--encoder", str(weights_path("hmmwv"))]) == 2
+    assert "is an encoder of preset 'hmmwv', not 'v4w'" in capsys.readouterr().err

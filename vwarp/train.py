@@ -87,6 +87,9 @@ class TrainSettings:
     # beyond the paper: "goal" makes the actor residual over straight-to-goal (vwarp.learn.policy.GoalPriorNet):
     # its action mean is the network's output plus steering 3 x heading error at full speed. None: the paper's.
     action_prior: str | None = None
+    # the SWAE encoder file the policy sees the terrain through (python -m vwarp.encoders.swae --out PATH);
+    # None: the preset's shipped one. Stored as an absolute path; evaluate and view load the same file.
+    encoder: str | None = None
     # reward for reaching the goal (unscaled). The paper's Table II has none; the authors' code, which
     # produced the paper's numbers, pays 3000. Without it success is worth no more than the progress
     # it took, and a CPU default run reached 5/20 on the easy level against 11/20 with it (RESULTS.md,
@@ -107,6 +110,14 @@ class TrainSettings:
         if err:
             raise ValueError(err)
         return t.replace(reward=replace(t.reward, goal_bonus=float(self.goal_bonus)))
+
+    def policy_encoder(self):
+        """The frozen SWAE encoder of these settings (:func:`vwarp.encoders.swae.policy_encoder`) on their device."""
+        import warp as wp
+
+        from .encoders.swae import policy_encoder
+
+        return policy_encoder(self.preset, self.encoder, device=wp.device_to_torch(wp.get_device(self.device)))
 
     def config_id(self) -> str:
         """Hash of the settings that fix the model and sampler shapes (resume must match them)."""
@@ -230,6 +241,7 @@ def parse_args(argv=None):
     ap.add_argument("--lr-schedule", default=None, choices=("adaptive", "fixed"), help="adaptive (default): rsl-rl scales the rate towards --desired-kl; fixed: keep --learning-rate")
     ap.add_argument("--desired-kl", type=float, default=None, help="KL divergence the adaptive schedule aims at (default 0.01)")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
+    ap.add_argument("--encoder", default=None, metavar="PATH", help="a SWAE encoder file of python -m vwarp.encoders.swae --out PATH for the policy's terrain latent (default: the preset's shipped one)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     args = ap.parse_args(argv)
@@ -247,7 +259,7 @@ RESUME_FIXED = {
     "warm_start_steps": "warm_start_steps", "warm_start_teacher": "warm_start_teacher", "goal_bonus": "goal_bonus",
     "privileged_critic": "privileged_critic", "relief_obs": "relief_obs", "vs_alpha": "vs_alpha", "vs_beta": "vs_beta",
     "vs_rank_form": "vs_rank_form", "action_prior": "action_prior", "learning_rate": "learning_rate", "lr_schedule": "lr_schedule",
-    "desired_kl": "desired_kl", "init_std": "init_std",
+    "desired_kl": "desired_kl", "init_std": "init_std", "encoder": "encoder",
 }
 #: Settings a resumed run may change (they do not change what is learnt): flag -> setting.
 RESUME_FREE = {"eval_every": "eval_every", "eval_trials": "eval_trials", "easy_trials": "easy_trials", "encoder_precision": "encoder_precision"}
@@ -341,6 +353,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     sampler = make_sampler(settings.sampler, terrain.num_levels, device=dev, seed=settings.seed + 7919 * rank, **kw)
     env = TerrainNavEnv(
         settings.num_envs, preset=settings.preset, terrain=terrain, sampler=sampler, seed=settings.seed + 104729 * rank, task=settings.task(),
+        encoder=settings.policy_encoder(),
         reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
     )
@@ -364,7 +377,7 @@ class Evaluator:
         self.terrain = named_terrain(terrain_name, settings.preset, device=dev)
         self.level = NAMED_TERRAINS[terrain_name].eval_level if level is None else level
         n = trials or settings.eval_trials
-        self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level)
+        self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level, encoder=settings.policy_encoder())
         self.seed = seed
 
     def __call__(self, act, method: str = "policy"):
@@ -402,6 +415,14 @@ def main(argv=None) -> int:
     vs_flags = [f"--{k.replace('_', '-')}" for k in ("vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None]
     if vs_flags and args.sampler != "vs" and not args.resume:
         return _fail(f"{', '.join(vs_flags)} set VertiSelector's parameters; --sampler {args.sampler} has none")
+    if args.encoder is not None:
+        from .encoders.swae import policy_encoder
+
+        args.encoder = str(Path(args.encoder).resolve())
+        try:
+            policy_encoder(args.preset, args.encoder)
+        except (FileNotFoundError, ValueError) as e:
+            return _fail(f"--encoder: {e}")
     if args.iterations is not None and args.env_steps is not None:
         return _fail("give --iterations or --env-steps, not both")
     if args.warm_start_teacher is not None and not args.warm_start_steps:
@@ -494,7 +515,7 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))

@@ -118,9 +118,16 @@ def build_app(args):
 
     controllers = {"straight-to-goal": Controller(straight_to_goal, False)}
     envs = {}
+    # the encoder a policy sees the terrain through: the run's own file (train --encoder) or the shipped one
+    encoder_file = ((cfg or {}).get("settings") or {}).get("encoder")
+    policy_enc = True
+    if ckpt and encoder_file:
+        from .encoders.swae import policy_encoder
+
+        policy_enc = policy_encoder(preset, encoder_file, device=wp.device_to_torch(wp.get_device(args.device)))
     if ckpt:
         try:
-            env = S.make_env(preset, terrain, args.episodes, level or 0, encoder=True, seed=args.seed, device=args.device)
+            env = S.make_env(preset, terrain, args.episodes, level or 0, encoder=policy_enc, seed=args.seed, device=args.device)
             policy = S.load_policy(ckpt, env, cfg)
         except (ValueError, FileNotFoundError) as e:
             if args.checkpoint:  # asked for explicitly: an error
@@ -133,7 +140,7 @@ def build_app(args):
     if terrain is not None and (args.demo or (record_policy and not args.no_record and rollout is None)):
         name = "policy" if record_policy and not args.demo else "straight-to-goal"
         key = (args.episodes, controllers[name].needs_encoder)
-        env = envs.get(key) or S.make_env(preset, terrain, args.episodes, level, encoder=key[1], seed=args.seed, device=args.device)
+        env = envs.get(key) or S.make_env(preset, terrain, args.episodes, level, encoder=policy_enc if key[1] else False, seed=args.seed, device=args.device)
         envs[key] = env
         env.fixed_level = int(level)
         t0 = time.time()
@@ -156,6 +163,8 @@ def build_app(args):
         out_dir=args.out_dir,
         terrain_name=terrain_name,
         lighting=args.lighting,
+        env_factory=None if policy_enc is True or terrain is None else (
+            lambda n, lvl, needs: S.make_env(preset, terrain, n, lvl, encoder=policy_enc if needs else False, seed=args.seed, device=args.device)),
     )
     for (n, enc), env in envs.items():
         app._live_envs[(n, enc)] = env

@@ -18,8 +18,9 @@ Training data are patches cut by the Warp kernel of :mod:`vwarp.env.patch` from 
 
     python -m vwarp.encoders.swae --preset v4w --out my_swae_v4w.pt
 
-(the shipped weights were made so, with ``--out vwarp/encoders/weights/swae_v4w.pt --overwrite``: every
-training run loads them, and checkpoints name the encoder they were trained with).
+and ``python -m vwarp.train --encoder my_swae_v4w.pt`` trains a policy on it (evaluate and view load the file the
+run names). The shipped weights were made so, with ``--out vwarp/encoders/weights/swae_v4w.pt --overwrite``; every
+run without ``--encoder`` loads them, and checkpoints name the encoder they were trained with.
 
 The shipped weights (``weights/swae_{preset}.pt``) hold the *encoder only*, in fp16, with metadata; load a
 frozen encoder with :func:`load_pretrained` and run it with :func:`encode`.
@@ -32,6 +33,7 @@ import copy
 import hashlib
 import io
 import math
+import pickle
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -333,6 +335,27 @@ def load_pretrained(preset: str = "v4w", device="cpu") -> SWAEEncoder:
     if not path.exists():
         raise FileNotFoundError(f"no shipped SWAE weights for preset {preset!r} at {path}; train them with `python -m vwarp.encoders.swae --preset {preset} --out {path}`")
     return load_encoder(path, device)
+
+
+def policy_encoder(preset: str, path=None, device="cpu") -> SWAEEncoder:
+    """The frozen encoder a policy sees the terrain through: the file ``path`` of :func:`save_encoder` (e.g.
+    one trained with ``python -m vwarp.encoders.swae --out PATH``), or the preset's shipped one when None.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not an encoder file, or one trained for another preset.
+    """
+    if path is None:
+        return load_pretrained(preset, device)
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no SWAE encoder file at {path}")
+    try:
+        enc = load_encoder(path, device)
+    except (KeyError, RuntimeError, pickle.UnpicklingError) as e:
+        raise ValueError(f"{path} is not a vwarp SWAE encoder file ({type(e).__name__})") from None
+    if enc.meta.get("preset") not in (None, preset):
+        raise ValueError(f"{path} is an encoder of preset {enc.meta['preset']!r}, not {preset!r}")
+    return enc
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -238,6 +238,8 @@ class TerrainNavEnv(_VecEnvBase):
             meta = getattr(self.encoder, "meta", {}) or {}
             if meta.get("normalisation") not in (None, normalisation):
                 raise ValueError(f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches")
+            if "patch_size" in meta and abs(float(meta["patch_size"]) - self.patch_size) > 1e-6:
+                raise ValueError(f"the encoder was trained on {float(meta['patch_size']):g} m patches, the env cuts {self.patch_size:g} m patches")
         self.latent_dim = self.encoder.latent_dim if self.encoder is not None else 64
         self.encoder_channels_last = False  # set below with the encoder (see encoder_channels_last)
         if self.encoder is not None:
