@@ -468,6 +468,13 @@ def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
     capsys.readouterr()
     assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu", "--terrain", "test"]) == 0
     assert "policy (vs)" in capsys.readouterr().out
+    from vwarp import view  # the viewer's policy envs, of any size, see the run's encoder too
+
+    app = view.build_app(view.parse_args(["--run", str(run), "--port", "0", "--no-record", "--episodes", "2"]))
+    try:
+        assert [e.encoder.meta["id"] for e in (next(iter(app._live_envs.values())), app._live_env(3, 0, True))] == [meta["id"]] * 2
+    finally:
+        app.stop()
     path.unlink()
     assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu"]) == 2
     assert "no SWAE encoder file at" in capsys.readouterr().err

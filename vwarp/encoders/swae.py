@@ -575,7 +575,7 @@ def main(argv=None) -> int:
     d = TrainConfig()
     ap.add_argument("--preset", choices=["v4w", "hmmwv"], default=d.preset, help="terrain and patch preset")
     ap.add_argument("--out", required=True, help="output weight file (.pt); the PNG goes next to it. An existing file (such as the shipped "
-                    "vwarp/encoders/weights/swae_<preset>.pt, which every training run loads: replacing it makes the checkpoints trained "
+                    "vwarp/encoders/weights/swae_<preset>.pt, which every training run without --encoder loads: replacing it makes the checkpoints trained "
                     "with it unusable) is kept unless --overwrite")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     ap.add_argument("--patches", type=int, default=d.patches, help="training patches (the original: 50,000)")

@@ -345,10 +345,10 @@ def make_substep(ray_cast):
                 f_wheel = n * fn_total + f_t
                 # tyre torque on the drivetrain about the axle
                 drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
-                # forces off the suspension axis go straight into the chassis (the part along it through the
-                # strut, below). The wheel turns freely about its axle: the moment of a contact force about the
-                # axle turns the wheel (the tyre's part reaches the drivetrain above), not the chassis; the rest
-                # of its moment about the hub does act on the chassis.
+                # forces off the suspension axis go straight into the chassis, at the contact point (the part
+                # along it through the strut, below); the tyre force's moment about the axle turns the wheel (the
+                # drivetrain, above), not the chassis. (The normal force's axle moment, non-zero where the terrain
+                # normal is not radial, e.g. at a step face, stays on the chassis: RESULTS.md, session 14.)
                 f_perp = f_wheel - ez * wp.dot(f_wheel, ez)
                 force = force + f_perp
                 torque = torque + wp.cross(cp - s.pos, f_perp) - axle * wp.dot(wp.cross(arm, f_t), axle)
