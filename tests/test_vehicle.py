@@ -266,3 +266,20 @@ def test_reset_starts_a_heavier_car_in_equilibrium(preset, device):
     static = p.derived()["static_compression"]
     assert np.all(np.abs(end - start) < 0.15 * np.asarray(static)), (start, end, static)
     assert start[1].mean() > start[0].mean() * 1.3  # and it does start lower
+
+
+@pytest.mark.parametrize("preset", ["v4w", "hmmwv"])
+def test_parked_uphill_axle_loads_follow_rigid_statics(preset):
+    """Parked facing uphill on 20 deg with the drag brake: the front axle carries m g (cos a * b - sin a * h_cg) / L
+    within 3 %. The brake's reaction on the chassis puts the road's holding force at the CG's lever arm; without it
+    (the force at hub height, arm h_cg - r) the front axle carried 9.5 % (hmmwv) / 10.7 % (v4w) more."""
+    p = vehicle_preset(preset)
+    a = math.radians(20.0)
+    rig = validate._slope_rig(p, [20.0], "x", "cpu", 0.9)
+    rig.reset([[0, 0, 0]])
+    rig.command(0.0)
+    rig.step(validate._steps(p, 4.0))
+    load = rig.get("load")[0]
+    expected = p.mass * GRAVITY * (math.cos(a) * (0.5 * p.wheelbase + p.cg_x) - math.sin(a) * p.cg_height) / p.wheelbase
+    assert np.linalg.norm(rig.get("vel")[0]) < 1e-3  # parked
+    assert abs((load[0] + load[1]) - expected) / expected < 0.03, (load[0] + load[1], expected)
