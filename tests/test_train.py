@@ -308,6 +308,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "--num-envs 8 (the run's: 16)" in err and "--learning-rate 0.1 (the run's: 0.0005)" in err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--sampler", "uniform"]) == 2
     assert "--sampler uniform (the run's: vs)" in capsys.readouterr().err
+    assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--relief-obs"]) == 2
+    assert "--relief-obs True (the run's: False)" in capsys.readouterr().err
     assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
     assert "not both" in capsys.readouterr().err
     assert train.main(TINY + ["--sampler", "uniform", "--vs-alpha", "0.5"]) == 2
@@ -329,9 +331,13 @@ def test_interrupted_run_saves_a_checkpoint_to_resume_from(tmp_path, monkeypatch
     run = tmp_path / "interrupted"
     monkeypatch.setattr(train, "train_loop", one_iteration_then_ctrl_c)
     assert train.main(TINY + ["--iterations", "5", "--run-dir", str(run)]) == 130
-    assert "interrupted after iteration 0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "interrupted after iteration 0" in err and "--resume --iterations 4" in err  # the 4 of 5 left
     assert load_checkpoint(run / "checkpoints" / "model_0.pt")["iter"] == 0
     assert train.latest_checkpoint(run).name == "model_0.pt"
+    # interrupted once training is over (in the final evaluation): nothing left to train, evaluate instead
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(tmp_path / "interrupted_late")]) == 130
+    assert "before the final evaluation" in capsys.readouterr().err
     # interrupted before any iteration: nothing saved, and the advice given works
     monkeypatch.setattr(train, "train_loop", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     run2 = tmp_path / "interrupted_early"
@@ -475,6 +481,14 @@ def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
         assert [e.encoder.meta["id"] for e in (next(iter(app._live_envs.values())), app._live_env(3, 0, True))] == [meta["id"]] * 2
     finally:
         app.stop()
+    # resumed without repeating --preset: the file is checked against the run's preset (v4w), not the flag's default
+    no_preset = [a for a in TINY if a not in ("--preset", "v4w")]
+    assert train.main(no_preset + ["--run-dir", str(run), "--resume", "--iterations", "1", "--encoder", str(path)]) == 0
+    # an encoder of other patches is refused before the run directory is made
+    odd = tmp_path / "relative_swae.pt"
+    save_encoder(enc, odd, {**{k: v for k, v in meta.items() if k not in ("id", "format", "latent_dim", "channels", "pixels")}, "normalisation": "relative"})
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(tmp_path / "odd"), "--encoder", str(odd)]) == 2
+    assert "'relative' patches" in capsys.readouterr().err and not (tmp_path / "odd").exists()
     path.unlink()
     assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu"]) == 2
     assert "no SWAE encoder file at" in capsys.readouterr().err

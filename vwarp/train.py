@@ -246,7 +246,8 @@ def parse_args(argv=None):
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     args = ap.parse_args(argv)
     # what the command line named (a resumed run keeps its settings: see RESUME_FIXED)
-    args.given = {k for k, v in vars(args).items() if v is not None and v is not False}
+    on_off = {"privileged_critic", "relief_obs"}  # --x / --no-x: False is a choice too
+    args.given = {k for k, v in vars(args).items() if v is not None and (v is not False or k in on_off)}
     for k, v in (("sampler", "vs"), ("preset", "hmmwv"), ("seed", 0)):
         if getattr(args, k) is None:
             setattr(args, k, v)
@@ -416,13 +417,7 @@ def main(argv=None) -> int:
     if vs_flags and args.sampler != "vs" and not args.resume:
         return _fail(f"{', '.join(vs_flags)} set VertiSelector's parameters; --sampler {args.sampler} has none")
     if args.encoder is not None:
-        from .encoders.swae import policy_encoder
-
-        args.encoder = str(Path(args.encoder).resolve())
-        try:
-            policy_encoder(args.preset, args.encoder)
-        except (FileNotFoundError, ValueError) as e:
-            return _fail(f"--encoder: {e}")
+        args.encoder = str(Path(args.encoder).resolve())  # checked against the run's preset below
     if args.iterations is not None and args.env_steps is not None:
         return _fail("give --iterations or --env-steps, not both")
     if args.warm_start_teacher is not None and not args.warm_start_steps:
@@ -520,6 +515,13 @@ def main(argv=None) -> int:
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
     settings.max_minutes = budget_minutes(args, on_gpu)
+    if settings.encoder is not None:  # before anything is written: a wrong file is a message, not a half-made run
+        from .encoders.swae import policy_encoder
+
+        try:
+            policy_encoder(settings.preset, settings.encoder)
+        except (FileNotFoundError, ValueError) as e:
+            return _fail(f"--encoder: {e}" if "encoder" in args.given else f"the run's encoder: {e}")
 
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -564,18 +566,24 @@ def main(argv=None) -> int:
     try:
         return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
     except KeyboardInterrupt:
-        return save_on_interrupt(runner, run_dir)
+        return save_on_interrupt(runner, run_dir, start_iter + settings.iterations)
 
 
-def save_on_interrupt(runner, run_dir: Path) -> int:
-    """Ctrl-C during training: checkpoint the last completed iteration so that ``--resume`` can go on; exit code 130."""
+def save_on_interrupt(runner, run_dir: Path, end_iter: int) -> int:
+    """Ctrl-C during training: checkpoint the last completed iteration and say how ``--resume`` trains the
+    rest (``end_iter``: the iteration the run was to stop before); exit code 130."""
     it = runner.current_learning_iteration
     if it is None:
         print(f"\ninterrupted before the first iteration finished: nothing to resume; start again with --run-dir {run_dir} --overwrite", file=sys.stderr)
         return 130
     path = run_dir / "checkpoints" / f"model_{it}.pt"
     runner.save(str(path))
-    print(f"\ninterrupted after iteration {it}: saved {path}\ncontinue with: python -m vwarp.train --run-dir {run_dir} --resume", file=sys.stderr)
+    left = end_iter - (it + 1)
+    if left > 0:
+        print(f"\ninterrupted after iteration {it}: saved {path}\ntrain the {left} iterations left with: python -m vwarp.train --run-dir {run_dir} --resume --iterations {left}", file=sys.stderr)
+    else:
+        print(f"\ninterrupted after training (iteration {it}, saved {path}) but before the final evaluation and summary: "
+              f"evaluate it with python -m vwarp.evaluate --policy {run_dir}", file=sys.stderr)
     return 130
 
 

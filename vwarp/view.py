@@ -119,14 +119,18 @@ def build_app(args):
     controllers = {"straight-to-goal": Controller(straight_to_goal, False)}
     envs = {}
     # the encoder a policy sees the terrain through: the run's own file (train --encoder) or the shipped one
-    encoder_file = ((cfg or {}).get("settings") or {}).get("encoder")
     policy_enc = True
-    if ckpt and encoder_file:
-        from .encoders.swae import policy_encoder
-
-        policy_enc = policy_encoder(preset, encoder_file, device=wp.device_to_torch(wp.get_device(args.device)))
     if ckpt:
         try:
+            if cfg is None:  # a checkpoint alone: its run's config.json, as evaluate finds it
+                from .evaluate import resolve_policy
+
+                cfg = resolve_policy(ckpt)[1]
+            encoder_file = ((cfg or {}).get("settings") or {}).get("encoder")
+            if encoder_file:
+                from .encoders.swae import policy_encoder
+
+                policy_enc = policy_encoder(preset, encoder_file, device=wp.device_to_torch(wp.get_device(args.device)))
             env = S.make_env(preset, terrain, args.episodes, level or 0, encoder=policy_enc, seed=args.seed, device=args.device)
             policy = S.load_policy(ckpt, env, cfg)
         except (ValueError, FileNotFoundError) as e:

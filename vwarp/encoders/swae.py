@@ -337,13 +337,14 @@ def load_pretrained(preset: str = "v4w", device="cpu") -> SWAEEncoder:
     return load_encoder(path, device)
 
 
-def policy_encoder(preset: str, path=None, device="cpu") -> SWAEEncoder:
+def policy_encoder(preset: str, path=None, device="cpu", normalisation: str = "minmax") -> SWAEEncoder:
     """The frozen encoder a policy sees the terrain through: the file ``path`` of :func:`save_encoder` (e.g.
     one trained with ``python -m vwarp.encoders.swae --out PATH``), or the preset's shipped one when None.
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ValueError: not an encoder file, or one trained for another preset.
+        ValueError: not an encoder file, or one trained for another preset, patch size or ``normalisation``
+            (the env's, default the original's ``"minmax"``).
     """
     if path is None:
         return load_pretrained(preset, device)
@@ -351,10 +352,17 @@ def policy_encoder(preset: str, path=None, device="cpu") -> SWAEEncoder:
         raise FileNotFoundError(f"no SWAE encoder file at {path}")
     try:
         enc = load_encoder(path, device)
-    except (KeyError, RuntimeError, pickle.UnpicklingError) as e:
+    except (KeyError, RuntimeError, TypeError, IndexError, AttributeError, pickle.UnpicklingError) as e:
         raise ValueError(f"{path} is not a vwarp SWAE encoder file ({type(e).__name__})") from None
-    if enc.meta.get("preset") not in (None, preset):
-        raise ValueError(f"{path} is an encoder of preset {enc.meta['preset']!r}, not {preset!r}")
+    from ..env.patch import PATCH_SIZE
+
+    meta = enc.meta
+    if meta.get("preset") not in (None, preset):
+        raise ValueError(f"{path} is an encoder of preset {meta['preset']!r}, not {preset!r}")
+    if meta.get("normalisation") not in (None, normalisation):
+        raise ValueError(f"{path} was trained on {meta['normalisation']!r} patches; the policy's env cuts {normalisation!r} patches")
+    if "patch_size" in meta and abs(float(meta["patch_size"]) - PATCH_SIZE[preset]) > 1e-6:
+        raise ValueError(f"{path} was trained on {float(meta['patch_size']):g} m patches; the {preset} env cuts {PATCH_SIZE[preset]:g} m patches")
     return enc
 
 

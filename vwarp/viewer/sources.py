@@ -51,6 +51,10 @@ def load_policy(path, env, run_config: dict | None = None) -> Callable:
         raise CheckpointError(f"{path} holds no actor_state_dict")
     if getattr(env, "encoder", None) is None:
         raise ValueError("the policy needs the SWAE latent: build the env with its encoder (encoder=None, not False)")
+    want = (blob.get("meta") or {}).get("swae_id")
+    have = (getattr(env.encoder, "meta", {}) or {}).get("id")
+    if want and have and want != have:
+        raise ValueError(f"{path} was trained with SWAE encoder {want}, the env's encoder is {have}: its observations would differ")
     act = load_policy_actor(env, Path(path), policy_settings(blob, run_config), blob)
     act.__name__ = f"policy:{Path(path).name}"
     return act
