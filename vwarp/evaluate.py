@@ -301,18 +301,17 @@ def run_evaluation(
         if preset is not None and preset != settings.preset:
             raise EvaluateError(f"--preset {preset} differs from the policy's preset {settings.preset}")
         preset = settings.preset
-        from .encoders.swae import policy_encoder
+        from .encoders.swae import other_encoder, policy_encoder
 
         dev_t = wp.device_to_torch(resolve_device(device))
         try:
             encoder = policy_encoder(preset, getattr(settings, "encoder", None), device=dev_t)
         except (FileNotFoundError, ValueError) as e:
             raise EvaluateError(f"the policy needs its SWAE encoder ({getattr(settings, 'encoder', None) or 'the shipped one of preset ' + repr(preset)}): {e}") from None
-        want = (blob.get("meta") or {}).get("swae_id")
-        have = (getattr(encoder, "meta", {}) or {}).get("id")
-        if want and have and want != have:
+        ids = other_encoder(blob, encoder)
+        if ids:
             which = f"the encoder file {settings.encoder}" if getattr(settings, "encoder", None) else f"the shipped {preset} encoder"
-            raise EvaluateError(f"{ckpt} was trained with SWAE encoder {want}, but {which} is {have}; its observations would differ")
+            raise EvaluateError(f"{ckpt} was trained with SWAE encoder {ids[0]}, but {which} is {ids[1]}; its observations would differ")
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)

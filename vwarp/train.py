@@ -254,24 +254,22 @@ def parse_args(argv=None):
     return args
 
 
-#: Settings a resumed run keeps from its config.json (the flag's value must then equal the run's; flag -> setting).
-RESUME_FIXED = {
-    "sampler": "sampler", "preset": "preset", "num_envs": "num_envs", "steps_per_env": "steps_per_env", "seed": "seed",
-    "warm_start_steps": "warm_start_steps", "warm_start_teacher": "warm_start_teacher", "goal_bonus": "goal_bonus",
-    "privileged_critic": "privileged_critic", "relief_obs": "relief_obs", "vs_alpha": "vs_alpha", "vs_beta": "vs_beta",
-    "vs_rank_form": "vs_rank_form", "action_prior": "action_prior", "learning_rate": "learning_rate", "lr_schedule": "lr_schedule",
-    "desired_kl": "desired_kl", "init_std": "init_std", "encoder": "encoder",
-}
-#: Settings a resumed run may change (they do not change what is learnt): flag -> setting.
-RESUME_FREE = {"eval_every": "eval_every", "eval_trials": "eval_trials", "easy_trials": "easy_trials", "encoder_precision": "encoder_precision"}
+#: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
+RESUME_FIXED = (
+    "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
+    "privileged_critic", "relief_obs", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "desired_kl", "init_std", "encoder",
+)
+#: Settings a resumed run may change (they do not change what is learnt).
+RESUME_FREE = ("eval_every", "eval_trials", "easy_trials", "encoder_precision")
 
 
 def resume_conflicts(args, settings) -> list[str]:
     """The flags given with ``--resume`` whose value differs from the resumed run's setting (as messages)."""
     out = []
-    for flag, name in RESUME_FIXED.items():
-        if flag in args.given and getattr(args, flag) != getattr(settings, name):
-            out.append(f"--{flag.replace('_', '-')} {getattr(args, flag)} (the run's: {getattr(settings, name)})")
+    for name in RESUME_FIXED:
+        if name in args.given and getattr(args, name) != getattr(settings, name):
+            out.append(f"--{name.replace('_', '-')} {getattr(args, name)} (the run's: {getattr(settings, name)})")
     return out
 
 
@@ -488,10 +486,10 @@ def main(argv=None) -> int:
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
         settings.device = device
-        for flag, name in RESUME_FREE.items():
-            if flag in args.given:
-                v = getattr(args, flag)
-                setattr(settings, name, resolve_precision(v, device) if flag == "encoder_precision" else v)
+        for name in RESUME_FREE:
+            if name in args.given:
+                v = getattr(args, name)
+                setattr(settings, name, resolve_precision(v, device) if name == "encoder_precision" else v)
         if args.no_nan_check:
             settings.check_for_nan = False
         if args.iterations:

@@ -120,6 +120,11 @@ def build_app(args):
     envs = {}
     # the encoder a policy sees the terrain through: the run's own file (train --encoder) or the shipped one
     policy_enc = True
+
+    def policy_env(num_envs, lvl, needs_encoder):
+        """An env of ``num_envs`` on level ``lvl``, with the policy's encoder if ``needs_encoder`` (else none)."""
+        return S.make_env(preset, terrain, num_envs, lvl, encoder=policy_enc if needs_encoder else False, seed=args.seed, device=args.device)
+
     if ckpt:
         try:
             if cfg is None:  # a checkpoint alone: its run's config.json, as evaluate finds it
@@ -131,7 +136,7 @@ def build_app(args):
                 from .encoders.swae import policy_encoder
 
                 policy_enc = policy_encoder(preset, encoder_file, device=wp.device_to_torch(wp.get_device(args.device)))
-            env = S.make_env(preset, terrain, args.episodes, level or 0, encoder=policy_enc, seed=args.seed, device=args.device)
+            env = policy_env(args.episodes, level or 0, True)
             policy = S.load_policy(ckpt, env, cfg)
         except (ValueError, FileNotFoundError) as e:
             if args.checkpoint:  # asked for explicitly: an error
@@ -144,7 +149,7 @@ def build_app(args):
     if terrain is not None and (args.demo or (record_policy and not args.no_record and rollout is None)):
         name = "policy" if record_policy and not args.demo else "straight-to-goal"
         key = (args.episodes, controllers[name].needs_encoder)
-        env = envs.get(key) or S.make_env(preset, terrain, args.episodes, level, encoder=policy_enc if key[1] else False, seed=args.seed, device=args.device)
+        env = envs.get(key) or policy_env(args.episodes, level, key[1])
         envs[key] = env
         env.fixed_level = int(level)
         t0 = time.time()
@@ -167,8 +172,7 @@ def build_app(args):
         out_dir=args.out_dir,
         terrain_name=terrain_name,
         lighting=args.lighting,
-        env_factory=None if policy_enc is True or terrain is None else (
-            lambda n, lvl, needs: S.make_env(preset, terrain, n, lvl, encoder=policy_enc if needs else False, seed=args.seed, device=args.device)),
+        env_factory=None if policy_enc is True or terrain is None else policy_env,
     )
     for (n, enc), env in envs.items():
         app._live_envs[(n, enc)] = env

@@ -356,14 +356,31 @@ def policy_encoder(preset: str, path=None, device="cpu", normalisation: str = "m
         raise ValueError(f"{path} is not a vwarp SWAE encoder file ({type(e).__name__})") from None
     from ..env.patch import PATCH_SIZE
 
-    meta = enc.meta
-    if meta.get("preset") not in (None, preset):
-        raise ValueError(f"{path} is an encoder of preset {meta['preset']!r}, not {preset!r}")
-    if meta.get("normalisation") not in (None, normalisation):
-        raise ValueError(f"{path} was trained on {meta['normalisation']!r} patches; the policy's env cuts {normalisation!r} patches")
-    if "patch_size" in meta and abs(float(meta["patch_size"]) - PATCH_SIZE[preset]) > 1e-6:
-        raise ValueError(f"{path} was trained on {float(meta['patch_size']):g} m patches; the {preset} env cuts {PATCH_SIZE[preset]:g} m patches")
+    if enc.meta.get("preset") not in (None, preset):
+        raise ValueError(f"{path} is an encoder of preset {enc.meta['preset']!r}, not {preset!r}")
+    err = patch_mismatch(enc, PATCH_SIZE[preset], normalisation)
+    if err:
+        raise ValueError(f"{path}: {err}")
     return enc
+
+
+def patch_mismatch(encoder, patch_size: float, normalisation: str) -> str | None:
+    """Why ``encoder`` cannot read an env's patches of side ``patch_size`` (m) cut with ``normalisation``
+    (from its ``meta``), or None if it can (or its meta does not say)."""
+    meta = getattr(encoder, "meta", {}) or {}
+    if meta.get("normalisation") not in (None, normalisation):
+        return f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches"
+    if "patch_size" in meta and abs(float(meta["patch_size"]) - float(patch_size)) > 1e-6:
+        return f"the encoder was trained on {float(meta['patch_size']):g} m patches, the env cuts {float(patch_size):g} m patches"
+    return None
+
+
+def other_encoder(checkpoint: dict, encoder) -> tuple[str, str] | None:
+    """``(trained with, given)`` SWAE ids when ``checkpoint`` (a vwarp training checkpoint) names another encoder
+    than ``encoder``, else None (also when either id is unknown)."""
+    want = (checkpoint.get("meta") or {}).get("swae_id")
+    have = (getattr(encoder, "meta", {}) or {}).get("id")
+    return (want, have) if want and have and want != have else None
 
 
 # ----------------------------------------------------------------------------------------------------------

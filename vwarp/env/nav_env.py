@@ -235,11 +235,11 @@ class TerrainNavEnv(_VecEnvBase):
             encoder = load_pretrained(preset, device=self.device)
         self.encoder = encoder if encoder is not False else None
         if self.encoder is not None:
-            meta = getattr(self.encoder, "meta", {}) or {}
-            if meta.get("normalisation") not in (None, normalisation):
-                raise ValueError(f"the encoder was trained on {meta['normalisation']!r} patches, the env cuts {normalisation!r} patches")
-            if "patch_size" in meta and abs(float(meta["patch_size"]) - self.patch_size) > 1e-6:
-                raise ValueError(f"the encoder was trained on {float(meta['patch_size']):g} m patches, the env cuts {self.patch_size:g} m patches")
+            from ..encoders.swae import patch_mismatch
+
+            err = patch_mismatch(self.encoder, self.patch_size, normalisation)
+            if err:
+                raise ValueError(err)
         self.latent_dim = self.encoder.latent_dim if self.encoder is not None else 64
         self.encoder_channels_last = False  # set below with the encoder (see encoder_channels_last)
         if self.encoder is not None:

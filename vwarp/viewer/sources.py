@@ -43,6 +43,7 @@ def load_policy(path, env, run_config: dict | None = None) -> Callable:
     say which observation groups and action prior the actor has); without it the paper's actor is
     assumed. The actor is rebuilt as :func:`vwarp.evaluate.load_policy_actor` does (weights_only load).
     """
+    from ..encoders.swae import other_encoder
     from ..evaluate import load_policy_actor, policy_settings
     from ..learn.checkpoint import CheckpointError, load_checkpoint
 
@@ -51,10 +52,9 @@ def load_policy(path, env, run_config: dict | None = None) -> Callable:
         raise CheckpointError(f"{path} holds no actor_state_dict")
     if getattr(env, "encoder", None) is None:
         raise ValueError("the policy needs the SWAE latent: build the env with its encoder (encoder=None, not False)")
-    want = (blob.get("meta") or {}).get("swae_id")
-    have = (getattr(env.encoder, "meta", {}) or {}).get("id")
-    if want and have and want != have:
-        raise ValueError(f"{path} was trained with SWAE encoder {want}, the env's encoder is {have}: its observations would differ")
+    ids = other_encoder(blob, env.encoder)
+    if ids:
+        raise ValueError(f"{path} was trained with SWAE encoder {ids[0]}, the env's encoder is {ids[1]}: its observations would differ")
     act = load_policy_actor(env, Path(path), policy_settings(blob, run_config), blob)
     act.__name__ = f"policy:{Path(path).name}"
     return act
