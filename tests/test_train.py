@@ -347,6 +347,52 @@ def test_interrupted_run_saves_a_checkpoint_to_resume_from(tmp_path, monkeypatch
     assert "saved no checkpoint" in capsys.readouterr().err
 
 
+def test_interrupt_inside_an_update_saves_the_last_completed_iteration(tmp_path, monkeypatch, capsys):
+    """Ctrl-C after a PPO update changed the weights but before rsl-rl counted the iteration: the checkpoint
+    holds the weights (and optimiser) as iteration 0 left them, not the half-finished iteration 1's."""
+    seen = {}
+
+    def interrupted_in_second_update(settings, env, runner, run_dir, start_iter, quiet=False):
+        update, calls = runner.alg.update, []
+
+        def update_then_ctrl_c():
+            out = update()
+            calls.append(1)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            seen["after_0"] = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+            seen["opt_steps_0"] = [int(st["step"]) for st in runner.alg.optimizer.state_dict()["state"].values()]
+            return out
+
+        runner.alg.update = update_then_ctrl_c
+        try:
+            runner.learn(num_learning_iterations=2)
+        finally:
+            seen["live"] = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+
+    run = tmp_path / "mid_update"
+    monkeypatch.setattr(train, "train_loop", interrupted_in_second_update)
+    assert train.main(TINY + ["--iterations", "5", "--run-dir", str(run)]) == 130
+    assert "interrupted after iteration 0" in capsys.readouterr().err
+    blob = load_checkpoint(run / "checkpoints" / "model_0.pt")
+    assert blob["iter"] == 0
+    assert any(not torch.equal(seen["live"][k], seen["after_0"][k]) for k in seen["after_0"])  # the second update did change them
+    for k, v in seen["after_0"].items():
+        assert torch.equal(blob["actor_state_dict"][k], v), k
+    assert [int(st["step"]) for st in blob["optimizer_state_dict"]["state"].values()] == seen["opt_steps_0"]
+
+
+def test_distributed_resume_records_the_restart_levels(vs_run):
+    """In a multi-process run the envs record no draws themselves; the levels they restart on after a
+    checkpoint load are recorded by the runner (as at the start of a run), so staleness counts them."""
+    env, runner = train.build(train.TrainSettings(**json.loads((vs_run / "config.json").read_text())["settings"]), None)
+    env.record_draws = False
+    runner.is_distributed = True  # one process: the all-gathers are the identity
+    saved = load_checkpoint(vs_run / "checkpoints" / "model_2.pt")["sampler"]
+    runner.load(str(vs_run / "checkpoints" / "model_2.pt"))
+    assert int(env.sampler.stats()["episodes_sampled"].sum()) == int(saved["episodes_sampled"].sum()) + env.num_envs
+
+
 def test_wall_time_budget_shortens_training(tmp_path, capsys):
     """--max-minutes: after the first chunk the remaining iterations are cut to what fits the budget (here
     none), and the run still ends with its checkpoint, summary and final evaluation; a CPU run that names

@@ -568,19 +568,26 @@ def main(argv=None) -> int:
 
 
 def save_on_interrupt(runner, run_dir: Path, end_iter: int) -> int:
-    """Ctrl-C during training: checkpoint the last completed iteration and say how ``--resume`` trains the
-    rest (``end_iter``: the iteration the run was to stop before); exit code 130."""
-    it = runner.current_learning_iteration
+    """Ctrl-C during training: checkpoint the state at the end of the last completed iteration (not the
+    half-updated one the interrupt left) and say how ``--resume`` trains the rest (``end_iter``: the
+    iteration the run was to stop before); exit code 130."""
+    it, verb = runner.current_learning_iteration, "saved"
+    if it is not None:
+        path = run_dir / "checkpoints" / f"model_{it}.pt"
+        saved = runner.save_last_completed(str(path))
+        if saved is None:  # resumed, and interrupted before this process completed an iteration
+            path, verb = latest_checkpoint(run_dir), "its checkpoint is still"
+            it = int(path.stem.split("_")[1]) if path is not None else None
+        else:
+            it = saved
     if it is None:
         print(f"\ninterrupted before the first iteration finished: nothing to resume; start again with --run-dir {run_dir} --overwrite", file=sys.stderr)
         return 130
-    path = run_dir / "checkpoints" / f"model_{it}.pt"
-    runner.save(str(path))
     left = end_iter - (it + 1)
     if left > 0:
-        print(f"\ninterrupted after iteration {it}: saved {path}\ntrain the {left} iterations left with: python -m vwarp.train --run-dir {run_dir} --resume --iterations {left}", file=sys.stderr)
+        print(f"\ninterrupted after iteration {it}: {verb} {path}\ntrain the {left} iterations left with: python -m vwarp.train --run-dir {run_dir} --resume --iterations {left}", file=sys.stderr)
     else:
-        print(f"\ninterrupted after training (iteration {it}, saved {path}) but before the final evaluation and summary: "
+        print(f"\ninterrupted after training (iteration {it}, {verb} {path}) but before the final evaluation and summary: "
               f"evaluate it with python -m vwarp.evaluate --policy {run_dir}", file=sys.stderr)
     return 130
 

@@ -7,6 +7,10 @@
 * the algorithm is :class:`~vwarp.learn.ppo.CurriculumPPO`, attached to the env's sampler;
 * ``_configure_multi_gpu`` also accepts the CPU with the gloo backend (rsl-rl insists on
   ``cuda:{local_rank}`` and NCCL), keeping the rest of rsl-rl's distributed code path.
+
+It also keeps an in-memory copy of the training state at the end of each completed iteration (an rsl-rl
+iteration callback), so that an interrupted run saves that state (:meth:`VwarpRunner.save_last_completed`),
+not a policy half-way through its PPO update or a sampler half-way through a rollout.
 """
 
 from __future__ import annotations
@@ -29,12 +33,18 @@ class VwarpRunner(OnPolicyRunner):
         self.meta = dict(meta or {})
         if hasattr(self.alg, "attach_sampler"):
             self.alg.attach_sampler(getattr(env, "sampler", None))
-        sampler = getattr(env, "sampler", None)
+        self._note_first_levels()
+        self._last_completed: dict | None = None
+        self.iteration_callbacks.append(_keep_completed_state)
+
+    def _note_first_levels(self) -> None:
+        """Distributed runs: the levels of the episodes a (re)set of all envs started, drawn unrecorded on every
+        rank, are recorded identically everywhere (single-process envs record their own draws)."""
+        sampler = getattr(self.env, "sampler", None)
         if self.is_distributed and sampler is not None:
             from .distributed import gather_cat
 
-            # the first episodes' levels, drawn unrecorded on every rank, recorded identically everywhere
-            sampler.note_sampled(gather_cat(env.levels.to(torch.int64)))
+            sampler.note_sampled(gather_cat(self.env.levels.to(torch.int64)))
 
     # ------------------------------------------------------------------ iteration count
     @property
@@ -78,6 +88,20 @@ class VwarpRunner(OnPolicyRunner):
             p = p.parent / "checkpoints" / p.name  # rsl-rl's periodic saves go to <run>/checkpoints/
         save_checkpoint(p, self.checkpoint_payload(infos))
 
+    def save_last_completed(self, path: str) -> int | None:
+        """Write the training state as it was at the end of the last iteration that completed in this process
+        (what ``save`` would have written then); returns that iteration, or None when none completed yet.
+
+        For an interrupted run: the live state may be half-way through an iteration (a PPO update that changed
+        some minibatches' worth of the weights, a rollout whose draws the sampler has counted)."""
+        snap = self._last_completed
+        if snap is None:
+            return None
+        if getattr(self, "is_distributed", False) and getattr(self, "gpu_global_rank", 0) != 0:
+            return int(snap["iter"])
+        save_checkpoint(Path(path), snap)
+        return int(snap["iter"])
+
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
         """Load a safe checkpoint to resume training; returns its ``infos``.
 
@@ -114,6 +138,7 @@ class VwarpRunner(OnPolicyRunner):
             torch.cuda.set_rng_state(blob["torch_cuda_rng"].cpu(), self.device)
         if hasattr(self.env, "reset"):
             self.env.reset()
+            self._note_first_levels()
         acc = getattr(self.alg, "scores", None)
         if acc is not None:
             acc.reset()
@@ -132,3 +157,21 @@ class VwarpRunner(OnPolicyRunner):
         self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank, "world_size": world}
         if not torch.distributed.is_initialized():
             torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)
+
+
+def _detached_copy(x):
+    """A copy of nested dicts/lists of tensors and plain data whose tensors no longer share memory with ``x``'s."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().clone()
+    if isinstance(x, dict):
+        return {k: _detached_copy(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(_detached_copy(v) for v in x)
+    if hasattr(x, "copy") and hasattr(x, "dtype"):  # numpy arrays and scalars
+        return x.copy()
+    return x
+
+
+def _keep_completed_state(runner: VwarpRunner, it: int, loss_dict: dict, stats_dict: dict) -> None:
+    """rsl-rl iteration callback: remember the state at the end of iteration ``it`` (device copies, no file)."""
+    runner._last_completed = _detached_copy(runner.checkpoint_payload())
