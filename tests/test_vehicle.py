@@ -283,3 +283,49 @@ def test_parked_uphill_axle_loads_follow_rigid_statics(preset):
     expected = p.mass * GRAVITY * (math.cos(a) * (0.5 * p.wheelbase + p.cg_x) - math.sin(a) * p.cg_height) / p.wheelbase
     assert np.linalg.norm(rig.get("vel")[0]) < 1e-3  # parked
     assert abs((load[0] + load[1]) - expected) / expected < 0.03, (load[0] + load[1], expected)
+
+
+@wp.kernel
+def _z_plus_x(pos: wp.array(dtype=wp.vec3), loss: wp.array(dtype=float)):
+    e = wp.tid()
+    wp.atomic_add(loss, 0, pos[e][2] + pos[e][0])
+
+
+def _reset_and_drive(mass_scale: float, weight: float, requires_grad: bool, device):
+    """v4w reset at x = 1 m on a 20 deg plane at level weight ``weight``, then 0.3 s at half speed; z + x of the CG."""
+    from vwarp.terrain import plane
+
+    p = vehicle_preset("v4w")
+    ts = TerrainSet.from_maps(flat(6.0, 6.0, 61, 61), plane(6.0, 6.0, 61, 61, slope_x=math.tan(math.radians(20.0))), 2, device=device)
+    model = Model(p, ts, 1, device=device, requires_grad=requires_grad)
+    model.level_weight.assign(np.array([weight], np.float32))
+    model.mass_scale.assign(np.array([mass_scale], np.float32))
+    sim = Simulator(model, differentiable=True)
+    c = model.control()
+    c.speed.assign(np.array([0.5 * p.max_speed], np.float32))
+    loss = wp.zeros(1, dtype=float, device=device, requires_grad=requires_grad)
+    tape = wp.Tape()
+    with tape:
+        s = model.state()
+        sim.reset(s, [0], [[1.0, 0.0, 0.0]])
+        for _ in range(3):
+            nxt = model.state()
+            sim.step(s, nxt, c)
+            s = nxt
+        wp.launch(_z_plus_x, 1, inputs=[s.pos, loss], device=device)
+    if not requires_grad:
+        return float(loss.numpy()[0])
+    tape.backward(loss)
+    return float(model.mass_scale.grad.numpy()[0]), float(model.level_weight.grad.numpy()[0])
+
+
+def test_tape_differentiates_through_the_reset(device):
+    """A reset recorded on the tape passes on how the start pose depends on the mass scale (static sag) and
+    the level weight (the height and tilt of the ground under the car): both agree with central differences
+    of the whole reset-and-drive (before, the reset had no adjoint and d/d weight was 1 % of this)."""
+    g_mass, g_weight = _reset_and_drive(1.0, 0.5, True, device)
+    h = 1e-2
+    fd_mass = (_reset_and_drive(1.0 + h, 0.5, False, device) - _reset_and_drive(1.0 - h, 0.5, False, device)) / (2 * h)
+    fd_weight = (_reset_and_drive(1.0, 0.5 + h, False, device) - _reset_and_drive(1.0, 0.5 - h, False, device)) / (2 * h)
+    assert g_mass == pytest.approx(fd_mass, rel=0.02) and fd_mass < -0.01
+    assert g_weight == pytest.approx(fd_weight, rel=0.02) and fd_weight > 0.3

@@ -16,7 +16,7 @@ import warp as wp
 from ..cpu_shards import ShardLauncher, check_cpu_threads, shard_ranges, sharding_applies, slice_struct
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
-from .differentiable import substep_kernel
+from .differentiable import place_kernel, place_masked_kernel, substep_kernel
 from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, RAY_CASTS, REGISTER_CAPS
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
@@ -190,7 +190,10 @@ class Simulator:
         model: the batched model.
         differentiable: run the substeps one kernel launch each into intermediate buffers so that a
             surrounding ``wp.Tape`` can differentiate the step (slower); otherwise all substeps of a
-            control step run fused in one kernel (the fast path).
+            control step run fused in one kernel (the fast path). Its resets have adjoints too, so a tape
+            that records a reset also differentiates the starting pose (static sag, height and tilt on the
+            terrain) with respect to the mass scale, level weight and terrain heights; reset a fresh
+            :class:`State` on a tape (one a recorded step has read must not be overwritten).
         register_cap: CUDA only: registers per thread of the fused kernel, one of
             :data:`vwarp.vehicle.fused.REGISTER_CAPS` (0 = the compiler's choice). Fewer registers mean
             more resident threads but some spilling; the results are identical. ``None`` (default):
@@ -240,7 +243,8 @@ class Simulator:
         ps = poses if isinstance(poses, wp.array) else wp.array(np.asarray(poses, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=m.device)
         if ids.shape[0] != ps.shape[0]:
             raise ValueError(f"{ids.shape[0]} env ids but {ps.shape[0]} poses")
-        wp.launch(K.reset_kernel, ids.shape[0], inputs=[m.const, m.terrain.data, m.arrays, ids, ps, float(drop), state.arrays], device=m.device)
+        kernel = place_kernel if self.differentiable else K.reset_kernel
+        wp.launch(kernel, ids.shape[0], inputs=[m.const, m.terrain.data, m.arrays, ids, ps, float(drop), state.arrays], device=m.device)
 
     def reset_masked(self, state: State, mask: wp.array, poses: wp.array, drop: float = 0.0) -> None:
         """Place every env ``e`` with ``mask[e]`` (bool array, num_envs) at ``poses[e]`` (vec3 array ``(x, y, yaw)``).
@@ -248,7 +252,8 @@ class Simulator:
         No host round trip: the number of envs being reset need not be known on the host.
         """
         m = self.model
-        wp.launch(K.reset_masked_kernel, m.num_envs, inputs=[m.const, m.terrain.data, m.arrays, mask, poses, float(drop), state.arrays], device=m.device)
+        kernel = place_masked_kernel if self.differentiable else K.reset_masked_kernel
+        wp.launch(kernel, m.num_envs, inputs=[m.const, m.terrain.data, m.arrays, mask, poses, float(drop), state.arrays], device=m.device)
 
     def step(self, state_in: State, state_out: State, control: Control) -> None:
         """Advance every env by one control step from ``state_in`` into ``state_out`` (must differ)."""
