@@ -329,3 +329,34 @@ def test_tape_differentiates_through_the_reset(device):
     fd_weight = (_reset_and_drive(1.0, 0.5 + h, False, device) - _reset_and_drive(1.0, 0.5 - h, False, device)) / (2 * h)
     assert g_mass == pytest.approx(fd_mass, rel=0.02) and fd_mass < -0.01
     assert g_weight == pytest.approx(fd_weight, rel=0.02) and fd_weight > 0.3
+
+
+@pytest.mark.parametrize("share", [0.05, 0.5, 1.5])
+def test_tyre_contact_force_is_continuous_at_first_touch(share, device):
+    """One substep from a car lowered onto flat ground at 0.5 m/s with its tyres penetrating ``share`` x the
+    damping depth: each wheel's normal load is k d + c v min(d / d_c, 1) (closed form), so it starts from zero
+    at first touch instead of jumping to c v (the damper at full strength on contact: 14 N on the v4w, nearly
+    twice its static wheel load)."""
+    from vwarp.vehicle.differentiable import substep_kernel
+
+    p = vehicle_preset("v4w")
+    d = p.derived()
+    ts = TerrainSet.from_maps(flat(4.0, 4.0, 41, 41), flat(4.0, 4.0, 41, 41), 2, device=device)
+    model = Model(p, ts, 1, device=device)
+    sim = Simulator(model)
+    s_in, s_out = model.state(), model.state()
+    sim.reset(s_in, [0], [[0.0, 0.0, 0.0]])
+    pos = s_in.pos.numpy()
+    centre_z = pos[0, 2] + d["mounts"][:, 2] + s_in.susp.numpy()[0]  # the car is level on flat ground
+    depth_c = d["contact_c_depth"]
+    pos[0, 2] += (p.wheel_radius - centre_z).max() - share * depth_c  # the deepest tyre penetrates share * depth_c
+    s_in.pos.assign(pos)
+    v = 0.5
+    s_in.vel.assign(np.array([[0.0, 0.0, -v]], np.float32))
+    wp.launch(substep_kernel, 1, inputs=[model.const, ts.data, model.arrays, model.control().arrays, s_in.arrays, s_out.arrays], device=device)
+    depth = p.wheel_radius - (pos[0, 2] + d["mounts"][:, 2] + s_in.susp.numpy()[0])
+    assert depth.max() == pytest.approx(share * depth_c, rel=1e-3)
+    expected = d["contact_k"] * depth + d["contact_c"] * v * np.minimum(depth / depth_c, 1.0)
+    np.testing.assert_allclose(s_out.load.numpy()[0], expected, rtol=2e-3)
+    if share < 0.1:
+        assert expected.max() < 0.1 * d["contact_c"] * v

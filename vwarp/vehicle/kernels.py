@@ -15,7 +15,8 @@ chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
 wheel plane), the chassis through 20 rays to its underside, bumpers, roof and sides; compliant, critically damped
-normal contact; tyre forces from a tangential deflection state with a relaxation length (brush-like
+normal contact whose damping engages over the first quarter of the static deflection (the force is
+continuous at first touch); tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
 differentials (one drivetrain spin), motor torque from a PI speed controller, brakes as a clamping
 friction torque, a rate-limited steering servo with Ackermann geometry.
@@ -56,6 +57,7 @@ class VehicleConst:
     wheel_radius: float
     contact_k: float
     contact_c: float
+    contact_c_depth: float  # depth over which the tyre's contact damping engages, m
     tyre_k: float
     tyre_c: float
     tyre_k_lat: float
@@ -63,6 +65,7 @@ class VehicleConst:
     tyre_relaxation: float
     body_k: float
     body_c: float
+    body_c_depth: float  # depth over which the chassis contact's damping engages, m
     body_slip_eps: float
     drive_inertia: float
     drive_damping: float
@@ -225,6 +228,17 @@ def surface_normal(t: TerrainData, w: float, x: float, y: float):
 
 
 @wp.func
+def damping_ramp(depth: float, full_depth: float):
+    """Share (0..1) of a contact's damping at penetration ``depth`` (m): rising linearly to 1 at ``full_depth``.
+
+    A damper at full strength from the first touch makes the normal force jump from 0 to c * rate as a
+    ray starts to penetrate; ramping it in keeps the force continuous in the state (Hunt-Crossley-like),
+    which finite differences and the tape's gradients both need.
+    """
+    return wp.min(depth / full_depth, 1.0)
+
+
+@wp.func
 def tyre_update(z: float, slip: float, roll_speed: float, relax: float, dt: float):
     """Tangential tyre deflection after ``dt``: dz/dt = slip - |roll_speed| z / relax (exact for constant inputs)."""
     a = roll_speed / relax
@@ -308,7 +322,7 @@ def make_substep(ray_cast):
                     n = surface_normal(t, level_weight, hp[0], hp[1])
                     d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
                     rate = -wp.dot(v_centre, n)
-                    fn = wp.max(vc.contact_k * d_n + vc.contact_c * rate, 0.0)
+                    fn = wp.max(vc.contact_k * d_n + vc.contact_c * rate * damping_ramp(d_n, vc.contact_c_depth), 0.0)
                     n_sum = n_sum + n * fn
                     p_sum = p_sum + hp * fn
                     fn_total = fn_total + fn
@@ -392,7 +406,7 @@ def make_substep(ray_cast):
                 n = surface_normal(t, level_weight, hp[0], hp[1])
                 d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
                 v_p = s.vel + wp.cross(s.omega, hp - s.pos)
-                fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n), 0.0)
+                fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n) * damping_ramp(d_n, vc.body_c_depth), 0.0)
                 v_t = v_p - n * wp.dot(v_p, n)
                 mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
                 f_t = -v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))

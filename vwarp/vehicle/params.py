@@ -146,8 +146,9 @@ class VehicleParams:
         Returns a dict with (SI units): ``inertia`` (3,) principal inertia about the CG (kg m^2),
         ``mounts`` (4, 3) wheel-centre positions at full droop in the chassis frame, ``susp_k`` and
         ``susp_c`` per wheel (4,), ``susp_preload`` per wheel (4,) spring compression at full droop (m),
-        ``contact_k``/``contact_c`` tyre radial stiffness/damping, ``stop_k``/``stop_c`` bump and rebound
-        stops, ``tyre_k``/``tyre_c`` tangential tyre stiffness/damping, ``body_k``/``body_c`` chassis
+        ``contact_k``/``contact_c`` tyre radial stiffness/damping (``contact_c_depth``: the penetration, m, over which
+        the damping ramps in), ``stop_k``/``stop_c`` bump and rebound
+        stops, ``tyre_k``/``tyre_c`` tangential tyre stiffness/damping, ``body_k``/``body_c``/``body_c_depth`` chassis
         contact, ``body_probes`` (20, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
         ``static_compression`` (4,) suspension compression at rest, ``wheel_loads`` (4,) N.
         """
@@ -175,6 +176,7 @@ class VehicleParams:
                 f"omega*dt = {omega_c * dt:.2f} > 0.6; use a shorter substep or a larger tyre_deflection"
             )
         contact_c = 2.0 * 1.0 * math.sqrt(contact_k * mu)  # critically damped: restitution ~ 0
+        contact_c_depth = 0.25 * self.tyre_deflection  # the damping ramps in over a quarter of the static deflection
         stop_k = mu * (0.35 / dt) ** 2
         stop_c = 2.0 * math.sqrt(stop_k * mu)
         # Tangential tyre: slip stiffness C = k * sigma per wheel at the nominal load.
@@ -185,6 +187,7 @@ class VehicleParams:
         # Chassis contact: a stiff spring for a quarter of the mass, critically damped.
         body_k = 0.25 * m * (0.25 / dt) ** 2
         body_c = 2.0 * math.sqrt(body_k * 0.25 * m)
+        body_c_depth = 0.25 * (0.25 * m * GRAVITY / body_k)  # a quarter of the depth that holds a quarter of the weight
         # Geometry. z of the wheel centre at rest, relative to the CG:
         z_wheel_rest = -(self.cg_height - (self.wheel_radius - self.tyre_deflection))
         z_mount = z_wheel_rest - sag  # full droop lies `sag` below the rest position
@@ -232,6 +235,7 @@ class VehicleParams:
             antiroll_k=antiroll_k,
             contact_k=contact_k,
             contact_c=contact_c,
+            contact_c_depth=contact_c_depth,
             stop_k=stop_k,
             stop_c=stop_c,
             tyre_k=tyre_k,
@@ -240,6 +244,7 @@ class VehicleParams:
             tyre_c_lat=tyre_c_lat,
             body_k=body_k,
             body_c=body_c,
+            body_c_depth=body_c_depth,
             body_probes=np.array(probes),
             static_compression=np.full(4, sag),
             wheel_loads=loads,

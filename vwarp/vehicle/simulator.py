@@ -50,6 +50,7 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.wheel_radius = p.wheel_radius
     vc.contact_k = d["contact_k"]
     vc.contact_c = d["contact_c"]
+    vc.contact_c_depth = d["contact_c_depth"]
     vc.tyre_k = d["tyre_k"]
     vc.tyre_c = d["tyre_c"]
     vc.tyre_k_lat = d["tyre_k_lat"]
@@ -57,6 +58,7 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.tyre_relaxation = p.tyre_relaxation
     vc.body_k = d["body_k"]
     vc.body_c = d["body_c"]
+    vc.body_c_depth = d["body_c_depth"]
     vc.body_slip_eps = 0.02 * p.max_speed
     vc.drive_inertia = p.drive_inertia
     vc.drive_damping = p.drive_damping
