@@ -360,3 +360,25 @@ def test_tyre_contact_force_is_continuous_at_first_touch(share, device):
     np.testing.assert_allclose(s_out.load.numpy()[0], expected, rtol=2e-3)
     if share < 0.1:
         assert expected.max() < 0.1 * d["contact_c"] * v
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_inertia_is_about_the_centroid_of_the_mass_model(preset):
+    """The principal inertia is that of the body box (a 24^3 grid of point masses) and the four wheels (points at
+    their rest positions) about the centroid of those masses, the point the dynamics treat as the CG (about the
+    stated CG instead, the v4w's roll inertia came out 13 % high)."""
+    p = vehicle_preset(preset)
+    d = p.derived()
+    n = 24
+    u = (np.arange(n) + 0.5) / n - 0.5
+    gx, gy, gz = np.meshgrid(u * p.body_length, u * p.body_width, u * p.body_height, indexing="ij")
+    box = np.stack([gx.ravel(), gy.ravel(), gz.ravel() + p.ground_clearance + 0.5 * p.body_height - p.cg_height], 1)
+    wheels = np.array([[x, y, d["z_wheel_rest"]] for x, y, _ in d["mounts"]])
+    pts = np.vstack([box, wheels])
+    w = np.concatenate([np.full(len(box), (p.mass - 4 * p.wheel_mass) / len(box)), np.full(4, p.wheel_mass)])
+    r = pts - (w[:, None] * pts).sum(0) / w.sum()
+    tensor = (w[:, None, None] * ((r * r).sum(1)[:, None, None] * np.eye(3) - r[:, :, None] * r[:, None, :])).sum(0)
+    # the chassis axes are nearly principal (the kernels take a diagonal tensor): the hmmwv's CG ahead of the
+    # wheelbase centre leaves a product of inertia I_xz of 1.8 % of I_xx
+    assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 0.02 * np.diag(tensor).min()
+    np.testing.assert_allclose(d["inertia"], np.diag(tensor), rtol=0.01)

@@ -195,17 +195,19 @@ class VehicleParams:
         xr = -0.5 * self.wheelbase - self.cg_x
         yl = 0.5 * self.track
         mounts = np.array([[xf, yl, z_mount], [xf, -yl, z_mount], [xr, yl, z_mount], [xr, -yl, z_mount]])
-        # Inertia: sprung box (body) plus four wheels as point masses at their rest positions.
+        # Inertia: sprung box (body) plus four wheels as point masses at their rest positions, taken about
+        # the centroid of these masses (the stated CG need not be where a uniform box and the wheels put
+        # it: summed about the stated CG, the parallel-axis terms of that offset made the v4w's roll
+        # inertia 13 % too high). The mass distribution is so placed that its centroid is the CG.
         m_body = m - 4 * self.wheel_mass
         L, W, H = self.body_length, self.body_width, self.body_height
         z_body = self.ground_clearance + 0.5 * H - self.cg_height  # body box centre relative to CG
-        ib = m_body / 12.0 * np.array([W**2 + H**2, L**2 + H**2, L**2 + W**2])
-        ib += m_body * np.array([z_body**2, z_body**2, 0.0])
-        iw = np.zeros(3)
-        for x, y, _ in mounts:
-            z = z_wheel_rest
-            iw += self.wheel_mass * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
-        inertia = ib + iw
+        points = [(m_body, np.array([0.0, 0.0, z_body]))] + [(self.wheel_mass, np.array([x, y, z_wheel_rest])) for x, y, _ in mounts]
+        centroid = sum(mi * r for mi, r in points) / m
+        inertia = m_body / 12.0 * np.array([W**2 + H**2, L**2 + H**2, L**2 + W**2])
+        for mi, r in points:
+            x, y, z = r - centroid
+            inertia += mi * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
         # Chassis contact rays: from inside the body down to its underside (a 4 x 2 grid) and
         # forward/backward to the bumpers' lower edges, so that the body can rest on a rock.
         zb = self.ground_clearance - self.cg_height  # underside, relative to CG
