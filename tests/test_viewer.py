@@ -451,3 +451,18 @@ def test_headless_chromium_renders_the_terrain(rollout, tmp_path):
     finally:
         a.stop()
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_cli_level_with_a_rollout_file_alone_must_be_its_level(rollout, tmp_path):
+    """--rollout FILE only shows the file: a --level it was not recorded on is refused, not silently ignored."""
+    from vwarp import view
+
+    path = rollout.save(tmp_path / "ro.npz")
+    with pytest.raises(ValueError, match=r"--level 999: .* recorded on level 3 \(of 10\)"):
+        view.build_app(view.parse_args(["--rollout", str(path), "--level", "999", "--port", "0"]))
+    args = view.parse_args(["--rollout", str(path), "--level", "3", "--port", "0"])
+    a = view.build_app(args)
+    try:
+        assert a.rollout is not None and np.all(a.rollout.level == 3)
+    finally:
+        a.stop()

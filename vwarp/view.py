@@ -113,6 +113,14 @@ def build_app(args):
             level = NAMED_TERRAINS[args.terrain].eval_level
     elif rollout is not None and level is None:
         level = int(rollout.level[0])
+    elif rollout is not None:
+        # only the file is shown: --level cannot choose another level for it
+        recorded = sorted({int(v) for v in list(rollout.level)})
+        if level not in recorded:
+            raise ValueError(
+                f"--level {level}: {args.rollout} was recorded on level {', '.join(map(str, recorded))} (of {rollout.num_levels}); "
+                "--level chooses the level to record with --run, --checkpoint or --demo"
+            )
     if terrain is not None and level is not None and not 0 <= level < terrain.num_levels:
         raise ValueError(f"--level {level} outside [0, {terrain.num_levels - 1}]")
 
