@@ -292,7 +292,9 @@ def _z_plus_x(pos: wp.array(dtype=wp.vec3), loss: wp.array(dtype=float)):
 
 
 def _reset_and_drive(mass_scale: float, weight: float, requires_grad: bool, device):
-    """v4w reset at x = 1 m on a 20 deg plane at level weight ``weight``, then 0.3 s at half speed; z + x of the CG."""
+    """v4w reset at x = 1 m on a 20 deg plane at level weight ``weight``, then 0.3 s parked (the drag brake holds
+    it); z + x of the CG. (Driving at half speed instead, the loss has a kink near mass scale 1 that a finite
+    difference of step 0.01 straddles.)"""
     from vwarp.terrain import plane
 
     p = vehicle_preset("v4w")
@@ -302,7 +304,6 @@ def _reset_and_drive(mass_scale: float, weight: float, requires_grad: bool, devi
     model.mass_scale.assign(np.array([mass_scale], np.float32))
     sim = Simulator(model, differentiable=True)
     c = model.control()
-    c.speed.assign(np.array([0.5 * p.max_speed], np.float32))
     loss = wp.zeros(1, dtype=float, device=device, requires_grad=requires_grad)
     tape = wp.Tape()
     with tape:
@@ -322,7 +323,7 @@ def _reset_and_drive(mass_scale: float, weight: float, requires_grad: bool, devi
 def test_tape_differentiates_through_the_reset(device):
     """A reset recorded on the tape passes on how the start pose depends on the mass scale (static sag) and
     the level weight (the height and tilt of the ground under the car): both agree with central differences
-    of the whole reset-and-drive (before, the reset had no adjoint and d/d weight was 1 % of this)."""
+    of the whole reset-and-park (without the reset's adjoint the tape's d/d mass is 16 % off)."""
     g_mass, g_weight = _reset_and_drive(1.0, 0.5, True, device)
     h = 1e-2
     fd_mass = (_reset_and_drive(1.0 + h, 0.5, False, device) - _reset_and_drive(1.0 - h, 0.5, False, device)) / (2 * h)
