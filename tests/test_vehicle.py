@@ -383,3 +383,37 @@ def test_inertia_is_about_the_centroid_of_the_mass_model(preset):
     # wheelbase centre leaves a product of inertia I_xz of 1.8 % of I_xx
     assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 0.02 * np.diag(tensor).min()
     np.testing.assert_allclose(d["inertia"], np.diag(tensor), rtol=0.01)
+
+
+def test_a_rock_wall_beside_the_wheels_stops_them(device):
+    """A car sliding sideways at 0.6 m/s towards a wall 2 mm beside its left tyres' faces (a narrow-bodied v4w,
+    so that only the wheels can touch it): the sidewall rays stop the tyres within a few mm of the wall's face
+    (closest approach of the wheel centres, sampled every 10 ms: 19 mm, half-width 22.5 mm). Without them the
+    centres reached the face (0.15 mm; at 1 m/s 25 mm through it): the rim rays lie in the wheel plane."""
+    import dataclasses
+
+    p = dataclasses.replace(vehicle_preset("v4w"), body_width=0.12, control_dt=0.01)  # 10 ms control steps: samples
+    n = 401  # 1 cm cells over 4 m: grid y = -2 + 0.01 j
+    y = np.linspace(-2.0, 2.0, n)
+    wall = np.where(y >= 0.13 - 1e-6, 0.15, 0.0).astype(np.float32)[None, :].repeat(n, 0)
+    from vwarp.terrain import ElevationMap
+
+    ts = TerrainSet.from_maps(flat(4.0, 4.0, n, n), ElevationMap(wall, 4.0, 4.0), 2, device=device)
+    model = Model(p, ts, 1, device=device)
+    model.set_levels([1])
+    sim = Simulator(model)
+    s0, s1, c = model.state(), model.state(), model.control()
+    sim.reset(s0, [0], [[0.0, 0.0, 0.0]])
+    s0.vel.assign(np.array([[0.0, 0.6, 0.0]], np.float32))
+    d = p.derived()
+    centre_z = float(s0.pos.numpy()[0, 2] + d["mounts"][0, 2] + s0.susp.numpy()[0, 0])
+    face = 0.12 + 0.01 * centre_z / 0.15  # where the wall's one-cell ramp reaches the wheel centres' height
+    gap0 = face - (0.5 * p.track + 0.5 * p.wheel_width)
+    assert 0.0 < gap0 < 0.003
+    closest = np.inf
+    for _ in range(100):
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+        closest = min(closest, face - (s0.pos.numpy()[0, 1] + 0.5 * p.track))  # the car stays level: left wheel centres
+    assert closest > 0.6 * 0.5 * p.wheel_width, (closest, 0.5 * p.wheel_width)
+    assert np.abs(s0.vel.numpy()[0]).max() < 0.05

@@ -14,7 +14,7 @@ Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
-wheel plane), the chassis through 20 rays to its underside, bumpers, roof and sides; compliant, critically damped
+wheel plane) and to its two sidewalls (along the axle), the chassis through 20 rays to its underside, bumpers, roof and sides; compliant, critically damped
 normal contact whose damping engages over the first quarter of the static deflection (the force is
 continuous at first touch); tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
@@ -55,6 +55,7 @@ class VehicleConst:
     stop_c: float
     unsprung_mass: float
     wheel_radius: float
+    wheel_half_width: float  # half the tyre's width: the sidewall rays' length, m
     contact_k: float
     contact_c: float
     contact_c_depth: float  # depth over which the tyre's contact damping engages, m
@@ -253,6 +254,27 @@ def make_substep(ray_cast):
     :func:`ray_cast_terrain_batched`: the same results, another order of memory reads)."""
 
     @wp.func
+    def rubbing_contact(
+        vc: VehicleConst, t: TerrainData, level_weight: float, friction_scale: float, s: VehicleVars, origin: wp.vec3, direction: wp.vec3, length: float, v_extra: wp.vec3
+    ):
+        """The chassis contact's law along one ray from ``origin`` (chassis probes, tyre sidewalls): a stiff,
+        critically damped normal force and Coulomb friction against the sliding of the point, which moves with
+        the chassis (plus ``v_extra``, m/s). Returns ``(force, point)`` (N, world; zero force without a hit)."""
+        hit = ray_cast(t, level_weight, origin, direction, length)
+        depth = hit[0]
+        hp = wp.vec3(hit[1], hit[2], hit[3])
+        f = wp.vec3(0.0, 0.0, 0.0)
+        if depth > 0.0:
+            n = surface_normal(t, level_weight, hp[0], hp[1])
+            d_n = depth * wp.max(-wp.dot(direction, n), 0.0)
+            v_p = s.vel + wp.cross(s.omega, hp - s.pos) + v_extra
+            fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n) * damping_ramp(d_n, vc.body_c_depth), 0.0)
+            v_t = v_p - n * wp.dot(v_p, n)
+            mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
+            f = n * fn - v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
+        return f, hp
+
+    @wp.func
     def substep(
         vc: VehicleConst,
         t: TerrainData,
@@ -327,6 +349,17 @@ def make_substep(ray_cast):
                     p_sum = p_sum + hp * fn
                     fn_total = fn_total + fn
 
+            # the tyre's sidewalls: rays from the centre along the axle to both faces, so that a rock wall beside
+            # the wheel pushes it away (the rim rays lie in the wheel plane and cannot). The chassis contact's
+            # law (the force goes into the chassis; its part along the suspension axis through the strut);
+            # no drivetrain torque (the contact lies on the axle's line)
+            f_side = wp.vec3(0.0, 0.0, 0.0)
+            m_side = wp.vec3(0.0, 0.0, 0.0)  # moment about the CG of f_side's part off the suspension axis
+            for k in range(2):
+                f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, centre, axle * wp.where(k == 0, 1.0, -1.0), vc.wheel_half_width, ez * comp_rate)
+                f_side = f_side + f
+                m_side = m_side + wp.cross(hp - s.pos, f - ez * wp.dot(f, ez))
+
             f_wheel = wp.vec3(0.0, 0.0, 0.0)
             tx = s.tyre_x[i]
             ty = s.tyre_y[i]
@@ -373,6 +406,12 @@ def make_substep(ray_cast):
             new_ty = vec4_set(new_ty, i, ty)
             loads = vec4_set(loads, i, fn_total)
 
+            # the sidewall force: its part along the suspension axis drives the unsprung mass (below), the rest
+            # goes into the chassis at the contact
+            f_side_axial = wp.dot(f_side, ez)
+            force = force + f_side - ez * f_side_axial
+            torque = torque + m_side
+
             # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
             # anti-roll bar: couples the compressions of the two wheels of an axle
             f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
@@ -383,7 +422,7 @@ def make_substep(ray_cast):
             if comp > vc.susp_travel:
                 f_stop = wp.min(-vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate, 0.0)
             f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
-            f_axial = wp.dot(f_wheel, ez)
+            f_axial = wp.dot(f_wheel, ez) + f_side_axial
             acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
             rate_new = comp_rate + dt * acc
             new_rate = vec4_set(new_rate, i, rate_new)
@@ -398,21 +437,9 @@ def make_substep(ray_cast):
             b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
             seg = b - a
             length = wp.length(seg)
-            dirv = seg / length
-            hit = ray_cast(t, level_weight, a, dirv, length)
-            depth = hit[0]
-            if depth > 0.0:
-                hp = wp.vec3(hit[1], hit[2], hit[3])
-                n = surface_normal(t, level_weight, hp[0], hp[1])
-                d_n = depth * wp.max(-wp.dot(dirv, n), 0.0)
-                v_p = s.vel + wp.cross(s.omega, hp - s.pos)
-                fn = wp.max(vc.body_k * d_n - vc.body_c * wp.dot(v_p, n) * damping_ramp(d_n, vc.body_c_depth), 0.0)
-                v_t = v_p - n * wp.dot(v_p, n)
-                mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
-                f_t = -v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
-                f = n * fn + f_t
-                force = force + f
-                torque = torque + wp.cross(hp - s.pos, f)
+            f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
+            force = force + f
+            torque = torque + wp.cross(hp - s.pos, f)
 
         # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
         # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);

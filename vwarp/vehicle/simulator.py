@@ -48,6 +48,7 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.stop_c = d["stop_c"]
     vc.unsprung_mass = p.unsprung_mass
     vc.wheel_radius = p.wheel_radius
+    vc.wheel_half_width = 0.5 * p.wheel_width
     vc.contact_k = d["contact_k"]
     vc.contact_c = d["contact_c"]
     vc.contact_c_depth = d["contact_c_depth"]
