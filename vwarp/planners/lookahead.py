@@ -18,8 +18,9 @@ Every ``every`` seconds, for all ``N`` envs at once:
 With the default three offsets and 3 s of lookahead a decision costs ``3 * 30`` control steps of the
 simulator per env, ten times less than :class:`~vwarp.planners.mppi.MPPIPlanner`'s defaults at the same
 replanning rate. Measured (hmmwv, 50 trials each, start/goal seed 12345, ``benchmarks/RESULTS.md``, session 15,
-with the contact damping ramp and the inertia about the centroid): 45/50 on train level 30 (OP 24 on the same
-trials), 39/50 on the test terrain (OP 8; the paper's VS 32; session 14: 44 / 39, session 13: 44 / 37, MPPI 42).
+with the contact damping ramp, the inertia about the centroid and the tyres' sidewall rays): 44/50 on train level
+30 (OP 27 on the same trials), 39/50 on the test terrain (OP 10; the paper's VS 32; session 14: 44 / 39, session 13:
+44 / 37, MPPI 42).
 """
 
 from __future__ import annotations

@@ -349,17 +349,6 @@ def make_substep(ray_cast):
                     p_sum = p_sum + hp * fn
                     fn_total = fn_total + fn
 
-            # the tyre's sidewalls: rays from the centre along the axle to both faces, so that a rock wall beside
-            # the wheel pushes it away (the rim rays lie in the wheel plane and cannot). The chassis contact's
-            # law (the force goes into the chassis; its part along the suspension axis through the strut);
-            # no drivetrain torque (the contact lies on the axle's line)
-            f_side = wp.vec3(0.0, 0.0, 0.0)
-            m_side = wp.vec3(0.0, 0.0, 0.0)  # moment about the CG of f_side's part off the suspension axis
-            for k in range(2):
-                f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, centre, axle * wp.where(k == 0, 1.0, -1.0), vc.wheel_half_width, ez * comp_rate)
-                f_side = f_side + f
-                m_side = m_side + wp.cross(hp - s.pos, f - ez * wp.dot(f, ez))
-
             f_wheel = wp.vec3(0.0, 0.0, 0.0)
             tx = s.tyre_x[i]
             ty = s.tyre_y[i]
@@ -406,11 +395,17 @@ def make_substep(ray_cast):
             new_ty = vec4_set(new_ty, i, ty)
             loads = vec4_set(loads, i, fn_total)
 
-            # the sidewall force: its part along the suspension axis drives the unsprung mass (below), the rest
-            # goes into the chassis at the contact
-            f_side_axial = wp.dot(f_side, ez)
-            force = force + f_side - ez * f_side_axial
-            torque = torque + m_side
+            # the tyre's sidewalls: rays from the centre along the axle to both faces, so that a rock wall beside
+            # the wheel pushes it away (the rim rays lie in the wheel plane and cannot). The chassis contact's
+            # law; the force's part along the suspension axis drives the unsprung mass (below), the rest goes
+            # into the chassis at the contact; no drivetrain torque (the contact lies on the axle's line)
+            f_side_axial = float(0.0)
+            for k in range(2):
+                f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, centre, axle * wp.where(k == 0, 1.0, -1.0), vc.wheel_half_width, ez * comp_rate)
+                f_ax = wp.dot(f, ez)
+                f_side_axial = f_side_axial + f_ax
+                force = force + (f - ez * f_ax)
+                torque = torque + wp.cross(hp - s.pos, f - ez * f_ax)
 
             # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
             # anti-roll bar: couples the compressions of the two wheels of an axle
