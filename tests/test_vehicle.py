@@ -336,8 +336,8 @@ def test_tape_differentiates_through_the_reset(device):
 def test_tyre_contact_force_is_continuous_at_first_touch(share, device):
     """One substep from a car lowered onto flat ground at 0.5 m/s with its tyres penetrating ``share`` x the
     damping depth: each wheel's normal load is k d + c v min(d / d_c, 1) (closed form), so it starts from zero
-    at first touch instead of jumping to c v (the damper at full strength on contact: 14 N on the v4w, nearly
-    twice its static wheel load)."""
+    at first touch instead of jumping to c v (the damper at full strength on contact: 19 N on the v4w, 2.4 times
+    its static wheel load)."""
     from vwarp.vehicle.differentiable import substep_kernel
 
     p = vehicle_preset("v4w")

@@ -571,15 +571,13 @@ def save_on_interrupt(runner, run_dir: Path, end_iter: int) -> int:
     """Ctrl-C during training: checkpoint the state at the end of the last completed iteration (not the
     half-updated one the interrupt left) and say how ``--resume`` trains the rest (``end_iter``: the
     iteration the run was to stop before); exit code 130."""
-    it, verb = runner.current_learning_iteration, "saved"
-    if it is not None:
+    it, verb = runner.last_completed_iteration, "saved"
+    if it is not None:  # named after the state it holds (rsl-rl counts an iteration before its callbacks ran)
         path = run_dir / "checkpoints" / f"model_{it}.pt"
-        saved = runner.save_last_completed(str(path))
-        if saved is None:  # resumed, and interrupted before this process completed an iteration
-            path, verb = latest_checkpoint(run_dir), "its checkpoint is still"
-            it = int(path.stem.split("_")[1]) if path is not None else None
-        else:
-            it = saved
+        runner.save_last_completed(str(path))
+    elif runner.current_learning_iteration is not None:  # resumed, and interrupted before an iteration completed
+        path, verb = latest_checkpoint(run_dir), "its checkpoint is still"
+        it = int(path.stem.split("_")[1]) if path is not None else None
     if it is None:
         print(f"\ninterrupted before the first iteration finished: nothing to resume; start again with --run-dir {run_dir} --overwrite", file=sys.stderr)
         return 130

@@ -88,6 +88,11 @@ class VwarpRunner(OnPolicyRunner):
             p = p.parent / "checkpoints" / p.name  # rsl-rl's periodic saves go to <run>/checkpoints/
         save_checkpoint(p, self.checkpoint_payload(infos))
 
+    @property
+    def last_completed_iteration(self) -> int | None:
+        """The iteration whose end state :meth:`save_last_completed` writes (None before one completed here)."""
+        return None if self._last_completed is None else int(self._last_completed["iter"])
+
     def save_last_completed(self, path: str) -> int | None:
         """Write the training state as it was at the end of the last iteration that completed in this process
         (what ``save`` would have written then); returns that iteration, or None when none completed yet.

@@ -397,15 +397,13 @@ def make_substep(ray_cast):
 
             # the tyre's sidewalls: rays from the centre along the axle to both faces, so that a rock wall beside
             # the wheel pushes it away (the rim rays lie in the wheel plane and cannot). The chassis contact's
-            # law; the force's part along the suspension axis drives the unsprung mass (below), the rest goes
-            # into the chassis at the contact; no drivetrain torque (the contact lies on the axle's line)
-            f_side_axial = float(0.0)
+            # law, and the whole force goes into the chassis at the contact: its stiffness and damping suit the
+            # chassis' mass, not the unsprung mass (through the strut, their part along the suspension axis made
+            # the wheel's update unstable); no drivetrain torque (the contact lies on the axle's line)
             for k in range(2):
                 f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, centre, axle * wp.where(k == 0, 1.0, -1.0), vc.wheel_half_width, ez * comp_rate)
-                f_ax = wp.dot(f, ez)
-                f_side_axial = f_side_axial + f_ax
-                force = force + (f - ez * f_ax)
-                torque = torque + wp.cross(hp - s.pos, f - ez * f_ax)
+                force = force + f
+                torque = torque + wp.cross(hp - s.pos, f)
 
             # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
             # anti-roll bar: couples the compressions of the two wheels of an axle
@@ -417,7 +415,7 @@ def make_substep(ray_cast):
             if comp > vc.susp_travel:
                 f_stop = wp.min(-vc.stop_k * (comp - vc.susp_travel) - vc.stop_c * comp_rate, 0.0)
             f_strut = f_spring - f_stop  # force pushing the chassis up and the wheel down
-            f_axial = wp.dot(f_wheel, ez) + f_side_axial
+            f_axial = wp.dot(f_wheel, ez)
             acc = (f_axial - f_strut) / (vc.unsprung_mass * mass_scale)
             rate_new = comp_rate + dt * acc
             new_rate = vec4_set(new_rate, i, rate_new)

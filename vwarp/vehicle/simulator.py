@@ -196,7 +196,8 @@ class Simulator:
             control step run fused in one kernel (the fast path). Its resets have adjoints too, so a tape
             that records a reset also differentiates the starting pose (static sag, height and tilt on the
             terrain) with respect to the mass scale, level weight and terrain heights; reset a fresh
-            :class:`State` on a tape (one a recorded step has read must not be overwritten).
+            :class:`State` on a tape (a reset overwrites in place: a state that a recorded launch has read or
+            written must not be reset).
         register_cap: CUDA only: registers per thread of the fused kernel, one of
             :data:`vwarp.vehicle.fused.REGISTER_CAPS` (0 = the compiler's choice). Fewer registers mean
             more resident threads but some spilling; the results are identical. ``None`` (default):
