@@ -388,7 +388,7 @@ def test_inertia_is_about_the_centroid_of_the_mass_model(preset):
 def test_a_rock_wall_beside_the_wheels_stops_them(device):
     """A car sliding sideways at 0.6 m/s towards a wall 2 mm beside its left tyres' faces (a narrow-bodied v4w,
     so that only the wheels can touch it): the sidewall rays stop the tyres within a few mm of the wall's face
-    (closest approach of the wheel centres, sampled every 10 ms: 19 mm, half-width 22.5 mm). Without them the
+    (closest approach of the wheel centres, sampled every 10 ms: 20 mm, half-width 22.5 mm). Without them the
     centres reached the face (0.15 mm; at 1 m/s 25 mm through it): the rim rays lie in the wheel plane."""
     import dataclasses
 
