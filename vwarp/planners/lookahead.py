@@ -19,7 +19,7 @@ With the default three offsets and 3 s of lookahead a decision costs ``3 * 30`` 
 simulator per env, ten times less than :class:`~vwarp.planners.mppi.MPPIPlanner`'s defaults at the same
 replanning rate. Measured (hmmwv, 50 trials each, start/goal seed 12345, ``benchmarks/RESULTS.md``, session 15,
 with the contact damping ramp, the inertia about the centroid and the tyres' sidewall rays): 44/50 on train level
-30 (OP 27 on the same trials), 39/50 on the test terrain (OP 10; the paper's VS 32; session 14: 44 / 39, session 13:
+30 (OP 28 on the same trials), 37/50 on the test terrain (OP 9; the paper's VS 32; session 14: 44 / 39, session 13:
 44 / 37, MPPI 42).
 """
 
