@@ -80,7 +80,7 @@ class VwarpRunner(OnPolicyRunner):
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """Write a safe checkpoint (see :mod:`vwarp.learn.checkpoint`)."""
-        if getattr(self, "is_distributed", False) and getattr(self, "gpu_global_rank", 0) != 0:
+        if not self._writes_checkpoints:
             return
         p = Path(path)
         log_dir = getattr(self.logger, "log_dir", None)
@@ -89,23 +89,23 @@ class VwarpRunner(OnPolicyRunner):
         save_checkpoint(p, self.checkpoint_payload(infos))
 
     @property
+    def _writes_checkpoints(self) -> bool:
+        """Only rank 0 of a distributed run writes checkpoints."""
+        return not (getattr(self, "is_distributed", False) and getattr(self, "gpu_global_rank", 0) != 0)
+
+    @property
     def last_completed_iteration(self) -> int | None:
         """The iteration whose end state :meth:`save_last_completed` writes (None before one completed here)."""
         return None if self._last_completed is None else int(self._last_completed["iter"])
 
-    def save_last_completed(self, path: str) -> int | None:
+    def save_last_completed(self, path: str) -> None:
         """Write the training state as it was at the end of the last iteration that completed in this process
-        (what ``save`` would have written then); returns that iteration, or None when none completed yet.
+        (what ``save`` would have written then; :attr:`last_completed_iteration`); nothing when none completed yet.
 
         For an interrupted run: the live state may be half-way through an iteration (a PPO update that changed
         some minibatches' worth of the weights, a rollout whose draws the sampler has counted)."""
-        snap = self._last_completed
-        if snap is None:
-            return None
-        if getattr(self, "is_distributed", False) and getattr(self, "gpu_global_rank", 0) != 0:
-            return int(snap["iter"])
-        save_checkpoint(Path(path), snap)
-        return int(snap["iter"])
+        if self._last_completed is not None and self._writes_checkpoints:
+            save_checkpoint(Path(path), self._last_completed)
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
         """Load a safe checkpoint to resume training; returns its ``infos``.
