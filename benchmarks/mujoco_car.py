@@ -28,6 +28,7 @@ import numpy as np
 
 from vwarp.terrain import ElevationMap
 from vwarp.vehicle import GRAVITY, VehicleParams
+from vwarp.vehicle.params import point_inertia
 
 FRICTION = 0.9
 
@@ -56,8 +57,10 @@ def car_mjcf(p: VehicleParams, hmap: ElevationMap, base_depth: float | None = No
     # chassis inertia about the CG: the total less the unsprung masses as point masses at rest
     inertia = np.array(d["inertia"], dtype=np.float64)
     for x, y, _ in mounts:
-        inertia -= mu * np.array([y * y + z_rest * z_rest, x * x + z_rest * z_rest, x * x + y * y])
-    inertia = np.maximum(inertia, 1e-3 * inertia.max())
+        inertia -= point_inertia(mu, [x, y, z_rest])
+    if np.linalg.eigvalsh(inertia).min() <= 0:
+        raise ValueError(f"chassis inertia not positive definite after removing the unsprung masses: {inertia}")
+    full_inertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
     r, w = p.wheel_radius, p.wheel_width
     i_axle = 0.5 * mu * r * r
     i_other = mu * (3.0 * r * r + w * w) / 12.0
@@ -103,7 +106,7 @@ def car_mjcf(p: VehicleParams, hmap: ElevationMap, base_depth: float | None = No
           friction="{FRICTION} 0.005 0.0001"/>
     <body name="chassis" pos="0 0 {p.cg_height + h_max:.6g}">
       <freejoint name="root"/>
-      <inertial pos="0 0 0" mass="{m_chassis:.6g}" diaginertia="{_f(inertia)}"/>
+      <inertial pos="0 0 0" mass="{m_chassis:.6g}" fullinertia="{_f(full_inertia)}"/>
       <geom name="body" type="box" pos="0 0 {box_z:.6g}" size="{_f([0.5 * p.body_length, 0.5 * p.body_width, 0.5 * p.body_height])}"
             contype="1" conaffinity="2" friction="{FRICTION} 0.005 0.0001"/>{''.join(wheels)}
     </body>

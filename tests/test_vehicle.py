@@ -379,10 +379,50 @@ def test_inertia_is_about_the_centroid_of_the_mass_model(preset):
     w = np.concatenate([np.full(len(box), (p.mass - 4 * p.wheel_mass) / len(box)), np.full(4, p.wheel_mass)])
     r = pts - (w[:, None] * pts).sum(0) / w.sum()
     tensor = (w[:, None, None] * ((r * r).sum(1)[:, None, None] * np.eye(3) - r[:, :, None] * r[:, None, :])).sum(0)
-    # the chassis axes are nearly principal (the kernels take a diagonal tensor): the hmmwv's CG ahead of the
-    # wheelbase centre leaves a product of inertia I_xz of 1.8 % of I_xx
-    assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 0.02 * np.diag(tensor).min()
-    np.testing.assert_allclose(d["inertia"], np.diag(tensor), rtol=0.01)
+    # the full tensor, products of inertia too: the hmmwv's CG ahead of the wheelbase centre leaves I_xz at 1.8 % of I_xx
+    scale = np.diag(tensor)
+    np.testing.assert_allclose(d["inertia"] / np.sqrt(np.outer(scale, scale)), tensor / np.sqrt(np.outer(scale, scale)), atol=0.01)
+    if preset == "hmmwv":
+        assert abs(d["inertia"][0, 2]) > 0.01 * scale[0]
+
+
+@pytest.mark.parametrize("mass_scale", [1.0, 2.0])
+def test_a_spinning_car_in_the_air_keeps_its_angular_momentum(mass_scale, device):
+    """The hmmwv, high above the ground, its suspension settled, spun about its roll axis at 3 rad/s: no torque acts
+    about the CG, so its angular momentum R I w (the full tensor times ``mass_scale``) stays put (2 s: within 0.03 %
+    here, the explicit gyroscopic term's error). With the products of inertia dropped from the kernels (a diagonal
+    tensor, as before) it wandered by 3.6 %: the car's axes are not quite principal."""
+    from vwarp.vehicle.hostmath import quat_rotate
+
+    p = vehicle_preset("hmmwv")
+    ts = TerrainSet.from_maps(flat(40.0, 40.0, 9, 9), flat(40.0, 40.0, 9, 9), 2, device=device)
+    model = Model(p, ts, 1, device=device)
+    model.set_levels([0])
+    model.mass_scale.assign(np.array([mass_scale], np.float32))
+    sim = Simulator(model)
+    s0, s1, c = model.state(), model.state(), model.control()
+    sim.reset(s0, [0], [[0.0, 0.0, 0.0]])
+    pos = s0.pos.numpy()
+    pos[0, 2] += 50.0
+    s0.pos.assign(pos)
+    for _ in range(10):  # the wheels drop to their rebound stops and settle
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+    inertia = mass_scale * p.derived()["inertia"]
+
+    def momentum(s):
+        q = s.rot.numpy()[0].astype(np.float64)
+        w_body = quat_rotate(q * np.array([-1.0, -1.0, -1.0, 1.0]), s.omega.numpy()[0].astype(np.float64))
+        return quat_rotate(q, inertia @ w_body)
+
+    s0.omega.assign(np.array([quat_rotate(s0.rot.numpy()[0], np.array([3.0, 0.0, 0.0]))], np.float32))
+    start = momentum(s0)
+    drift = 0.0
+    for _ in range(20):
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+        drift = max(drift, np.linalg.norm(momentum(s0) - start) / np.linalg.norm(start))
+    assert drift < 2e-3, drift
 
 
 def test_a_rock_wall_beside_the_wheels_stops_them(device):

@@ -19,7 +19,7 @@ from ..vehicle.kernels import ackermann_angle
 from ..terrain import reference as terrain_ref
 from ..terrain.elevation_map import ElevationMap
 from ..terrain.terrain_set import TerrainSet
-from ..vehicle.params import GRAVITY, VehicleParams, vehicle_preset
+from ..vehicle.params import GRAVITY, VehicleParams, point_inertia, vehicle_preset
 
 FRICTION = 0.9
 # Contact detection gap [m]. Newton's default (builder.rigid_gap = 0.1 m) becomes the MuJoCo geoms' gap:
@@ -87,7 +87,7 @@ class NewtonVehicleGeometry:
             vwarp's compliant tyre sits that much lower at rest, so ride height and rolling radius agree.
         chassis_mass, chassis_com, chassis_inertia: the chassis link: total mass less four unsprung
             masses; its centre of mass placed so that the articulation's CG is the chassis origin; vwarp's
-            inertia about the CG less the unsprung masses (and the chassis' offset) as points.
+            inertia tensor (3, 3) about the CG less the unsprung masses (and the chassis' offset) as points.
         susp_preload: (4,) spring compression at full droop, m: vwarp's less the unsprung weight / k
             (vwarp's springs carry the whole weight, here the unsprung masses weigh on the ground).
         upright_mass: per corner, the part of the unsprung mass that is not the wheel (split between the
@@ -129,13 +129,9 @@ def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
     rest = np.array([[x, y, z] for x, y, _ in d["mounts"]])
     com = -mu * rest.sum(axis=0) / m_c
 
-    def point(mass, r):
-        x, y, zz = r
-        return mass * np.array([y * y + zz * zz, x * x + zz * zz, x * x + y * y])
-
-    inertia = np.array(d["inertia"], dtype=np.float64) - sum(point(mu, r) for r in rest) - point(m_c, com)
-    if np.any(inertia <= 0):
-        raise ValueError(f"chassis inertia not positive after removing the unsprung masses: {inertia}")
+    inertia = np.array(d["inertia"], dtype=np.float64) - sum(point_inertia(mu, r) for r in rest) - point_inertia(m_c, com)
+    if np.linalg.eigvalsh(inertia).min() <= 0:
+        raise ValueError(f"chassis inertia not positive definite after removing the unsprung masses: {inertia}")
     # vwarp's springs carry the whole weight (its unsprung masses are weightless): here they carry the
     # sprung weight, so the preload drops by the unsprung weight to keep the static sag.
     sag = p.susp_sag_fraction * p.susp_travel
@@ -228,7 +224,7 @@ def build_vehicle(
         xform=wp.transform(wp.vec3(0.0, 0.0, p.cg_height), wp.quat_identity()),
         mass=g.chassis_mass,
         com=wp.vec3(*g.chassis_com),
-        inertia=wp.mat33(ci[0], 0.0, 0.0, 0.0, ci[1], 0.0, 0.0, 0.0, ci[2]),
+        inertia=wp.mat33(*ci.ravel()),
         label="chassis",
         lock_inertia=True,
     )

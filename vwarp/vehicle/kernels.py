@@ -40,7 +40,8 @@ class VehicleConst:
     num_substeps: int
     gravity: float
     mass: float
-    inertia: wp.vec3
+    inertia: wp.mat33  # inertia tensor about the CG, chassis frame (kg m^2)
+    inertia_inv: wp.mat33  # its inverse
     mounts: wp.array(dtype=wp.vec3)  # (4,) wheel centre at full droop, chassis frame
     wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
     body_ray_from: wp.array(dtype=wp.vec3)  # (20,) ray anchors, chassis frame
@@ -292,7 +293,6 @@ def make_substep(ray_cast):
         """
         dt = vc.dt
         m = vc.mass * mass_scale
-        inertia = vc.inertia * mass_scale
         rot = s.rot
         ez = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))
         ex = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
@@ -464,8 +464,8 @@ def make_substep(ray_cast):
         vel = s.vel + force * (dt / m)
         w_b = wp.quat_rotate_inv(rot, s.omega)
         tau_b = wp.quat_rotate_inv(rot, torque)
-        i_w = wp.cw_mul(inertia, w_b)
-        w_dot = wp.cw_div(tau_b - wp.cross(w_b, i_w), inertia)
+        i_w = (vc.inertia * w_b) * mass_scale
+        w_dot = (vc.inertia_inv * (tau_b - wp.cross(w_b, i_w))) / mass_scale
         omega = wp.quat_rotate(rot, w_b + w_dot * dt)
         pos = s.pos + vel * dt
         dq = wp.quat(omega[0], omega[1], omega[2], 0.0) * rot

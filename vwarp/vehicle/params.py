@@ -17,6 +17,12 @@ import numpy as np
 GRAVITY = 9.81  # m/s^2
 
 
+def point_inertia(mass: float, offset) -> np.ndarray:
+    """Inertia tensor (3, 3), kg m^2, of a point mass ``mass`` (kg) at ``offset`` (3,) m from the reference point."""
+    r = np.asarray(offset, dtype=np.float64)
+    return mass * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Physical parameters of a four-wheeled, all-wheel-drive vehicle with locked differentials.
@@ -143,7 +149,7 @@ class VehicleParams:
     def derived(self) -> dict:
         """All quantities the simulator needs, computed from the physical parameters.
 
-        Returns a dict with (SI units): ``inertia`` (3,) principal inertia about the CG (kg m^2),
+        Returns a dict with (SI units): ``inertia`` (3, 3) inertia tensor about the CG in the chassis frame (kg m^2),
         ``mounts`` (4, 3) wheel-centre positions at full droop in the chassis frame, ``susp_k`` and
         ``susp_c`` per wheel (4,), ``susp_preload`` per wheel (4,) spring compression at full droop (m),
         ``contact_k``/``contact_c`` tyre radial stiffness/damping (``contact_c_depth``: the penetration, m, over which
@@ -203,11 +209,12 @@ class VehicleParams:
         L, W, H = self.body_length, self.body_width, self.body_height
         z_body = self.ground_clearance + 0.5 * H - self.cg_height  # body box centre relative to CG
         points = [(m_body, np.array([0.0, 0.0, z_body]))] + [(self.wheel_mass, np.array([x, y, z_wheel_rest])) for x, y, _ in mounts]
+        # The full tensor: the wheels' heights and the CG's place along the wheelbase leave a product of inertia
+        # I_xz (1.8 % of I_xx for the hmmwv), so the chassis axes are not quite principal.
         centroid = sum(mi * r for mi, r in points) / m
-        inertia = m_body / 12.0 * np.array([W**2 + H**2, L**2 + H**2, L**2 + W**2])
+        inertia = np.diag(m_body / 12.0 * np.array([W**2 + H**2, L**2 + H**2, L**2 + W**2]))
         for mi, r in points:
-            x, y, z = r - centroid
-            inertia += mi * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
+            inertia += point_inertia(mi, r - centroid)
         # Chassis contact rays: from inside the body down to its underside (a 4 x 2 grid) and
         # forward/backward to the bumpers' lower edges, so that the body can rest on a rock.
         zb = self.ground_clearance - self.cg_height  # underside, relative to CG

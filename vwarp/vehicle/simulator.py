@@ -32,7 +32,8 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.num_substeps = p.num_substeps
     vc.gravity = GRAVITY
     vc.mass = p.mass
-    vc.inertia = wp.vec3(*d["inertia"])
+    vc.inertia = wp.mat33(*d["inertia"].ravel())
+    vc.inertia_inv = wp.mat33(*np.linalg.inv(d["inertia"]).ravel())
     vc.mounts = wp.array(d["mounts"].astype(np.float32), dtype=wp.vec3, device=device)
     vc.wheel_rays = wp.array(np.stack([np.cos(_WHEEL_RAY_ANGLES), np.sin(_WHEEL_RAY_ANGLES)], 1).astype(np.float32), dtype=wp.vec2, device=device)
     probes = d["body_probes"].astype(np.float32)
