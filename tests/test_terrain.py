@@ -668,3 +668,38 @@ def test_block_upper_bound_holds_near_every_point(device):
     assert worst <= 1e-5
     # and it is a useful bound: not just the global maximum
     assert np.mean(bound < 0.9 * ts.rugged_map.heights.max()) > 0.2
+
+
+def test_block_upper_bound_holds_on_a_grid_coarser_along_y(device):
+    """Cells of 1 cm x 3 cm (blocks of 8 cm): a block can hold a cell's interior but none of its vertices along y.
+    A 1 m ridge along one grid line must still bound every point within one block (before: the bound 0.08 m short
+    of the ridge read 0 m where the surface 7.9 cm away stood at 0.27 m)."""
+
+    @wp.kernel
+    def bound_kernel(t: TerrainData, ys: wp.array(dtype=float), out: wp.array(dtype=float)):
+        k = wp.tid()
+        out[k] = terrain_upper_bound(t, 1.0, 0.0, ys[k])
+
+    h = np.zeros((101, 34), np.float32)
+    h[:, 6] = 1.0
+    m = ElevationMap(h, 1.0, 0.99)
+    ts = TerrainSet.from_maps(flat_like(m), m, 2, device=device)
+    b = ts.data.block
+    assert b == pytest.approx(0.08) and m.cell_y == pytest.approx(0.03)
+    q = np.linspace(-0.495, 0.495, 400).astype(np.float32)
+    out = wp.zeros(q.size, dtype=float, device=device)
+    wp.launch(bound_kernel, q.size, inputs=[ts.data, wp.array(q, device=device), out], device=device)
+    offsets = np.linspace(-b, b, 161)
+    near = reference.height(ts.flat_map, ts.rugged_map, np.ones(1), np.zeros((q.size, offsets.size)), q[:, None] + offsets[None, :])
+    assert np.max(near.max(axis=1) - out.numpy()) <= 1e-6
+
+
+def test_a_nan_point_reads_inside_the_grid(device):
+    """Lookups at a NaN coordinate read the map's first row or column (clamped), not memory outside the arrays (a NaN
+    made the cell index INT_MIN: a segmentation fault on the CPU)."""
+    m = rock_testbed("v4w", seed=0, nx=64, ny=32)
+    ts = TerrainSet.from_maps(flat_like(m), m, 2, device=device)
+    h, n, mu = sample(ts, 1.0, [np.nan, -0.5 * m.size_x, 0.3], [0.1, 0.1, np.nan])
+    h_edge, _, _ = sample(ts, 1.0, [0.3], [-0.5 * m.size_y])
+    assert np.all(np.isfinite(h)) and np.all(np.isfinite(n)) and np.all(np.isfinite(mu))
+    assert h[0] == h[1] and h[2] == h_edge[0]

@@ -49,14 +49,18 @@ class TerrainData:
 
 @wp.func
 def _grid_coord(u: float, half: float, inv_cell: float, n: int):
-    """Clamped continuous index along one axis and its derivative d(index)/du (0 when clamped)."""
+    """Clamped continuous index along one axis and its derivative d(index)/du (0 when clamped).
+
+    A NaN coordinate gives index 0 (never an index outside the grid: the caller's state stays NaN and is reported by
+    the non-finite checks, instead of a read out of bounds).
+    """
     f = (u + half) * inv_cell
     hi = float(n - 1)
-    if f <= 0.0:
-        return 0.0, 0.0
     if f >= hi:
         return hi, 0.0
-    return f, inv_cell
+    if f > 0.0:
+        return f, inv_cell
+    return 0.0, 0.0
 
 
 @wp.func

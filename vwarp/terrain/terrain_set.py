@@ -13,29 +13,40 @@ DEFAULT_FRICTION = 0.9
 DEFAULT_RESTITUTION = 0.01
 
 
+def _vertex_blocks(n: int, cell: float, block: float, nb: int) -> tuple[np.ndarray, np.ndarray]:
+    """First and last block (along one axis) that a cell next to each of the ``n`` vertices overlaps.
+
+    Vertex ``i`` at ``i * cell`` m is a corner of the cells ``[i - 1, i]`` and ``[i, i + 1]``: every block those cells
+    overlap (by more than rounding) needs its height, whether or not the vertex lies inside the block (where cells are
+    coarser along one axis than the block side's grid, a block can hold a cell's interior but none of its vertices).
+    """
+    tol = 1e-6
+    i = np.arange(n)
+    first = np.floor(np.maximum(i - 1, 0) * cell / block + tol).astype(int)
+    last = np.ceil(np.minimum(i + 1, n - 1) * cell / block - tol).astype(int) - 1
+    first = np.clip(first, 0, nb - 1)
+    return first, np.clip(np.maximum(last, first), 0, nb - 1)
+
+
 def _block_bounds(h: np.ndarray, m: ElevationMap, block: float) -> np.ndarray:
     """(min, max) of ``h`` over each ``block``-metre block and its 8 neighbours, shape (nbx, nby, 2).
 
-    Block ``(bx, by)`` covers x in ``[-size_x/2 + bx*block, -size_x/2 + (bx+1)*block]``; the vertices on
-    its borders count for both neighbours, so the bound holds for the bilinear surface everywhere.
+    Block ``(bx, by)`` covers x in ``[-size_x/2 + bx*block, -size_x/2 + (bx+1)*block]``; it takes the heights of every
+    vertex of every grid cell that overlaps it (a vertex on a block border counts for both neighbours), so the bound
+    holds for the bilinear surface everywhere, also on grids with other spacings along x and y.
     """
     nx, ny = h.shape
     nbx = max(1, int(np.ceil(m.size_x / block)))
     nby = max(1, int(np.ceil(m.size_y / block)))
-    xs = np.arange(nx) * m.cell_x
-    ys = np.arange(ny) * m.cell_y
     lo = np.full((nbx, nby), np.inf)
     hi = np.full((nbx, nby), -np.inf)
-    # a vertex on (or within rounding of) a block border belongs to the blocks on both sides
-    tol = 1e-6
-    bxs = np.clip(np.floor(xs / block + tol).astype(int), 0, nbx - 1)
-    bys = np.clip(np.floor(ys / block + tol).astype(int), 0, nby - 1)
-    bxs2 = np.clip(np.floor(xs / block - tol).astype(int), 0, nbx - 1)
-    bys2 = np.clip(np.floor(ys / block - tol).astype(int), 0, nby - 1)
-    for ax, ay in ((bxs, bys), (bxs2, bys), (bxs, bys2), (bxs2, bys2)):
-        gx, gy = np.meshgrid(ax, ay, indexing="ij")
-        np.minimum.at(lo, (gx, gy), h)
-        np.maximum.at(hi, (gx, gy), h)
+    fx, lx = _vertex_blocks(nx, m.cell_x, block, nbx)
+    fy, ly = _vertex_blocks(ny, m.cell_y, block, nby)
+    for dx in range(int((lx - fx).max()) + 1):
+        for dy in range(int((ly - fy).max()) + 1):
+            gx, gy = np.meshgrid(np.minimum(fx + dx, lx), np.minimum(fy + dy, ly), indexing="ij")
+            np.minimum.at(lo, (gx, gy), h)
+            np.maximum.at(hi, (gx, gy), h)
     # dilate by one block in every direction
     plo = np.pad(lo, 1, constant_values=np.inf)
     phi = np.pad(hi, 1, constant_values=-np.inf)
