@@ -214,6 +214,21 @@ def _check_export_agrees(run, relief: bool):
     a = ts(*args)[0]
     assert steer == pytest.approx(float(a[0]) * env.params.max_steer, abs=1e-5)
     assert speed == pytest.approx(float(a[1]) * env.params.max_speed, abs=1e-5)
+    # the env's own raw heights (a 64 x 64 map of cell centres, the helper's default grid) give the env's action: the
+    # helper cuts the same patch (with vertices spanning the square it was stretched by half a pixel)
+    from vwarp.env.patch import PatchSampler
+
+    raw = PatchSampler(env.terrain, env.num_envs, size=env.patch_size, normalisation="none")
+    raw(env._px, env._py, env._pyaw, env._level_weight_t)
+    he, sp = (float(v) for v in obs["policy"][0, 64:66])
+    steer, speed = onboard(raw.out.numpy()[0, 0], heading_error=he * np.pi, speed=sp * env.params.max_speed)
+    np.testing.assert_allclose(patch_from_map(raw.out.numpy()[0, 0]), env.patches.out.numpy()[0, 0], atol=2e-5)
+    assert steer == pytest.approx(float(expected[0, 0]) * env.params.max_steer, abs=2e-4)
+    assert speed == pytest.approx(float(expected[0, 1]) * env.params.max_speed, abs=2e-4)
+    with pytest.raises(ValueError, match="speed must be finite"):
+        onboard(heights, heading_error=0.3, speed=float("nan"))
+    with pytest.raises(ValueError, match="grid must be one of"):
+        OnboardPolicy(run / "export" / "policy.pt", grid="corners")
     return env
 
 

@@ -34,7 +34,8 @@ clamped to the edge (the convention of :mod:`vwarp.terrain.elevation_map`).
 Normalisations (``NORMALISATIONS``)
 ----------------------------------
 * ``"minmax"`` (the original's): ``2 * (P - min P) / (max P - min P) - 1`` per patch, in ``[-1, 1]``; a patch
-  whose height range is at most ``flat_eps`` metres (flat ground, a level of weight 0) becomes all zeros.
+  whose height range is at most ``flat_eps`` metres (flat ground, a level of weight 0) becomes all zeros (plus
+  ``FLAT_REL`` of the heights' magnitude: float32 rounding of flat ground at the altitude of an imported map).
   Note: this is invariant to scaling the heights, so with a flat base map I_0 every level ``w > 0`` of a
   TerrainSet gives the *same* patch at the same pose -- the latent does not see the level's amplitude.
 * ``"relative"``: ``(P - z_ref) / scale``, dimensionless; ``z_ref`` is the vehicle's ``z`` (m) per env
@@ -73,8 +74,18 @@ PATCH_SIZE: dict[str, float] = {"hmmwv": 64 * 0.21, "v4w": 64 * 0.02}
 NORMALISATIONS = ("minmax", "relative", "none")
 _MODE = {"none": 0, "minmax": 1, "relative": 2}
 
-#: Default height range (m) at or below which a ``"minmax"`` patch counts as flat and becomes zeros.
+#: Default height range (m) at or below which a ``"minmax"`` patch counts as flat and becomes zeros (plus the
+#: rounding of float32 heights at the patch's altitude: :func:`flat_threshold`).
 FLAT_EPS = 1e-5
+#: Relative float32 rounding allowed on top of ``flat_eps``: flat ground at 350 m has a bilinear range of ~6e-5 m.
+FLAT_REL = 1e-6
+
+
+@wp.func
+def flat_threshold(lo: float, hi: float, flat_eps: float):
+    """Height range (m) at or below which a patch with extrema ``lo``, ``hi`` (m) counts as flat: ``flat_eps`` plus
+    ``FLAT_REL`` times the larger magnitude (float32 rounding grows with the altitude of imported maps)."""
+    return flat_eps + FLAT_REL * wp.max(wp.abs(lo), wp.abs(hi))
 
 
 def patch_size(size) -> float:
@@ -170,7 +181,7 @@ def _patch_minmax_kernel(
         hi = wp.max(hi, row_max[b, k])
     rng = hi - lo
     m = out.shape[3]
-    if rng <= flat_eps:
+    if rng <= flat_threshold(lo, hi, flat_eps):
         for c in range(m):
             out[b, 0, r, c] = 0.0
     else:

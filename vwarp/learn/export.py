@@ -22,6 +22,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from vwarp.env.patch import FLAT_EPS, flat_threshold
+
 
 class DeployedPolicy(nn.Module):
     """Encoder + actor network (+ observation normaliser) -> deterministic action, export-friendly."""
@@ -114,18 +116,34 @@ def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, 
     return files
 
 
-def resample_map(heights: np.ndarray, pixels: int = 64) -> np.ndarray:
-    """Heights (m) of a robot-frame elevation map (axis 0 forward, axis 1 left, vertices spanning its
-    extent) at ``pixels`` x ``pixels`` pixel centres of the same metric square, bilinear (float64)."""
+#: Conventions of a robot-frame elevation map given to :func:`resample_map` / :class:`OnboardPolicy`: ``"cells"``, each
+#: value is the height at the centre of one of ``nx x ny`` equal cells tiling the square (a grid map's convention, and the
+#: env's own patch: a 64 x 64 map of cells is taken as it is); ``"vertices"``, the values lie on a grid whose first and
+#: last rows and columns lie on the square's edges.
+MAP_GRIDS = ("cells", "vertices")
+
+
+def _continuous_index(n: int, pixels: int, grid: str) -> np.ndarray:
+    """Continuous index into an axis of ``n`` map samples of each of ``pixels`` pixel centres (clamped to the samples)."""
+    c = (np.arange(pixels) + 0.5) / pixels  # pixel centres as a fraction of the side
+    f = c * n - 0.5 if grid == "cells" else c * (n - 1)
+    return np.clip(f, 0.0, n - 1.0)
+
+
+def resample_map(heights: np.ndarray, pixels: int = 64, grid: str = "cells") -> np.ndarray:
+    """Heights (m) of a robot-frame elevation map (axis 0 forward, axis 1 left, covering the patch's square) at
+    ``pixels`` x ``pixels`` pixel centres of the same square, bilinear (float64); ``grid`` says where the map's
+    samples lie (:data:`MAP_GRIDS`; beyond the outermost cell centres the edge values hold)."""
+    if grid not in MAP_GRIDS:
+        raise ValueError(f"grid must be one of {MAP_GRIDS}, got {grid!r}")
     h = np.asarray(heights, dtype=np.float64)
     if h.ndim != 2 or h.shape[0] < 2 or h.shape[1] < 2:
         raise ValueError(f"the elevation map must be 2-D and at least 2 x 2, got shape {h.shape}")
     if not np.all(np.isfinite(h)):
         raise ValueError("the elevation map contains NaN/Inf")
     nx, ny = h.shape
-    c = (np.arange(pixels) + 0.5) / pixels  # pixel centres as a fraction of the side
-    fi = c * (nx - 1)
-    fj = c * (ny - 1)
+    fi = _continuous_index(nx, pixels, grid)
+    fj = _continuous_index(ny, pixels, grid)
     i0 = np.minimum(np.floor(fi).astype(int), nx - 2)
     j0 = np.minimum(np.floor(fj).astype(int), ny - 2)
     a = (fi - i0)[:, None]
@@ -134,19 +152,20 @@ def resample_map(heights: np.ndarray, pixels: int = 64) -> np.ndarray:
     return (1 - a) * (1 - b) * h[I0, J0] + a * (1 - b) * h[I0 + 1, J0] + (1 - a) * b * h[I0, J0 + 1] + a * b * h[I0 + 1, J0 + 1]
 
 
-def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = 1e-5) -> np.ndarray:
+def patch_from_map(heights: np.ndarray, pixels: int = 64, flat_eps: float = FLAT_EPS, grid: str = "cells") -> np.ndarray:
     """The map resampled to pixel centres (:func:`resample_map`) and min-max normalised to [-1, 1].
 
     The patch covers the same metric square as the map; a map whose height range is at most ``flat_eps``
-    becomes zeros (as in training).
+    (plus float32 rounding at the map's altitude, as in training) becomes zeros.
     """
-    return minmax_normalise(resample_map(heights, pixels), flat_eps)
+    return minmax_normalise(resample_map(heights, pixels, grid), flat_eps)
 
 
-def minmax_normalise(p: np.ndarray, flat_eps: float = 1e-5) -> np.ndarray:
-    """``2 (p - min) / (max - min) - 1`` as float32; zeros where the range is at most ``flat_eps`` (m)."""
-    lo, hi = p.min(), p.max()
-    if hi - lo <= flat_eps:
+def minmax_normalise(p: np.ndarray, flat_eps: float = FLAT_EPS) -> np.ndarray:
+    """``2 (p - min) / (max - min) - 1`` as float32; zeros where the range is at most
+    :func:`vwarp.env.patch.flat_threshold` (``flat_eps`` m plus the rounding at the heights' altitude)."""
+    lo, hi = float(p.min()), float(p.max())
+    if hi - lo <= flat_threshold(lo, hi, flat_eps):
         return np.zeros(p.shape, dtype=np.float32)
     return (2.0 * (p - lo) / (hi - lo) - 1.0).astype(np.float32)
 
@@ -154,7 +173,12 @@ def minmax_normalise(p: np.ndarray, flat_eps: float = 1e-5) -> np.ndarray:
 class OnboardPolicy:
     """Run an exported policy on a robot: elevation map + heading error + speed -> steering and speed targets."""
 
-    def __init__(self, model_path, meta_path=None):
+    def __init__(self, model_path, meta_path=None, grid: str = "cells"):
+        """Load ``policy.pt`` and its ``policy.json`` (``meta_path``, default beside it); ``grid``: where the samples of
+        the elevation maps given to the call lie (:data:`MAP_GRIDS`, default ``"cells"``: cell centres)."""
+        if grid not in MAP_GRIDS:
+            raise ValueError(f"grid must be one of {MAP_GRIDS}, got {grid!r}")
+        self.grid = grid
         model_path = Path(model_path)
         meta_path = Path(meta_path) if meta_path else model_path.with_name("policy.json")
         self.meta = json.loads(meta_path.read_text())
@@ -165,11 +189,15 @@ class OnboardPolicy:
 
         Args:
             elevation_map: heights (m) in the robot frame, axis 0 forward, axis 1 left, centred on the
-                robot, covering ``meta["patch_size"]`` metres on each side.
+                robot, covering ``meta["patch_size"]`` metres on each side (its samples at cell centres, or on
+                vertices spanning the square: the ``grid`` given to the constructor).
             heading_error: angle from the robot's heading to the goal direction, rad (+ = goal to the left).
             speed: forward speed, m/s.
         """
-        heights = resample_map(elevation_map, self.meta["pixels"])
+        for name, value in (("heading_error", heading_error), ("speed", speed)):
+            if not math.isfinite(float(value)):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        heights = resample_map(elevation_map, self.meta["pixels"], self.grid)
         patch = torch.from_numpy(minmax_normalise(heights))[None, None]
         he = torch.tensor([[((heading_error + math.pi) % (2 * math.pi) - math.pi) / math.pi]], dtype=torch.float32)
         sp = torch.tensor([[max(-1.0, min(1.0, speed / self.meta["max_speed"]))]], dtype=torch.float32)
