@@ -172,8 +172,9 @@ def test_evaluation_is_reproducible():
 
 
 def test_mppi_beats_op_on_rugged_terrain():
-    """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials (4/8 here),
-    MPPI with 16 rollouts of 2 s in the full simulator arrives in all of them (measured 8/8; seeds 1, 2: 8/8)."""
+    """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials (4/8 here; it
+    arrives in 2), MPPI with 16 rollouts of 2 s in the full simulator arrives in all of them (measured 8/8, no flip;
+    seeds 1, 2: 7/8 and 7/8 against OP's 3 and 3; session 16's kernel)."""
     ts = named_terrain("test", "v4w", device="cpu")
     lvl = NAMED_TERRAINS["test"].eval_level
     res = {}
@@ -189,8 +190,8 @@ def test_mppi_beats_op_on_rugged_terrain():
 
 def test_lookahead_beats_op_and_reduces_to_it():
     """v4w test terrain, evaluation level: trying steering offsets of -0.6 / 0 / +0.6 for 1 s (3 s rollouts in
-    the full simulator) every second gets 7 of 8 trials through where OP gets 4 (measured; seeds 1, 2: 7 and 8
-    against 2 and 2). With the zero offset alone it never deviates, so it drives exactly as OP."""
+    the full simulator) every second gets 7 of 8 trials through where OP gets 2 (measured; seeds 1, 2: 8 and 8
+    against 3 and 3; session 16's kernel). With the zero offset alone it never deviates, so it drives exactly as OP."""
     ts = named_terrain("test", "v4w", device="cpu")
     lvl = NAMED_TERRAINS["test"].eval_level
     res = {}
@@ -221,3 +222,30 @@ def test_planner_option_types_are_named():
         with pytest.raises(ValueError, match=says):
             make_planner(name, **opts)
     assert make_planner("mppi", samples=np.int64(8), lam=np.float32(0.5)).options()["samples"] == 8
+
+
+@pytest.mark.parametrize("name, opts", [("lookahead", {}), ("mppi", {"samples": 6, "horizon": 4})])
+def test_a_trial_does_not_depend_on_the_others_in_its_batch(name, opts):
+    """The first three trials drive the same actions in a batch of three and in a batch of eight (the same start/goal
+    draws): the planners keep one decision clock for all envs, and MPPI restarts its noise stream from (seed, update
+    count) at every update. (Before, a trial ending anywhere in the batch re-timed every env's decisions, and MPPI's
+    noise depended on the number of envs: the actions parted within the first seconds.)"""
+    ts = named_terrain("test", "v4w", device="cpu")
+    lvl = NAMED_TERRAINS["test"].eval_level
+    actions = {}
+    for n in (3, 8):
+        env = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
+        planner, seen = make_planner(name, **opts), []
+
+        def act(obs, env, planner=planner, seen=seen):
+            a = planner(obs, env)
+            seen.append(a[:3].clone())
+            return a
+
+        res = run_trials(env, act, name)
+        actions[n] = (torch.stack(seen), res.outcomes[:3])
+    (a3, out3), (a8, out8) = actions[3], actions[8]
+    assert out3 == out8
+    assert len(set(out8)) > 1 or len(a8) > len(a3)  # some trial ended while others drove on
+    steps = min(len(a3), len(a8))
+    assert torch.equal(a3[:steps], a8[:steps])

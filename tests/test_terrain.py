@@ -638,6 +638,21 @@ def test_elevation_map_errors():
         ElevationMap(np.zeros((1, 4)), 1.0, 1.0)
     with pytest.raises(ValueError, match="size_x"):
         ElevationMap(np.zeros((2, 2)), 0.0, 1.0)
+    with pytest.raises(ValueError, match="real numbers"):
+        ElevationMap(np.zeros((2, 2), dtype=complex), 1.0, 1.0)
+
+
+def test_elevation_map_keeps_its_own_copy():
+    """The map copies the heights: the caller's float32 array stays writable, and writing through it (or an
+    earlier view) after construction cannot change the validated map (before: it froze the caller's array and
+    shared its memory, so a NaN written through a view got past the check)."""
+    a = np.zeros((3, 3), np.float32)
+    view = a[1:, 1:]
+    m = ElevationMap(a, 1.0, 1.0)
+    a[0, 0] = 1.0
+    view[0, 0] = np.nan
+    assert not np.shares_memory(a, m.heights) and not m.heights.flags.writeable
+    assert np.all(m.heights == 0.0)
 
 
 def test_block_upper_bound_holds_near_every_point(device):

@@ -434,12 +434,14 @@ def test_wall_time_budget_shortens_training(tmp_path, capsys):
     assert budget(["--resume", "--run-dir", "x"]) is None
 
 
-def test_warm_start_clones_straight_to_goal():
+@pytest.mark.parametrize("relief_obs", [False, True])
+def test_warm_start_clones_straight_to_goal(relief_obs):
     """After cloning, the actor's deterministic actions on observations it has not seen match the
-    straight-to-goal rule (they did not before), and the action noise is the requested one."""
+    straight-to-goal rule (they did not before), and the action noise is the requested one; also for an actor that
+    reads the relief group besides the paper's observation (it failed with a missing "relief" key)."""
     from vwarp.learn.warmstart import clone_teacher
 
-    settings = train.TrainSettings(preset="v4w", num_envs=16, device="cpu", steps_per_env=8)
+    settings = train.TrainSettings(preset="v4w", num_envs=16, device="cpu", steps_per_env=8, relief_obs=relief_obs)
     env, runner = train.build(settings, None)
     actor = runner.alg.actor
 

@@ -56,7 +56,7 @@ class RewardConfig:
 
     progress_weight: float = 50.0  # w1, per m of progress
     stuck_penalty: float = 10.0  # w2
-    stuck_distance: float = 0.01  # m of progress per 0.1 s below which the stuck penalty applies
+    stuck_distance: float = 0.01  # m of progress per control step (0.1 s by default) below which the stuck penalty applies
     rollover_weight: float = 20.0  # w3
     rollover_threshold: float = math.radians(30.0)  # alpha
     rollover: str = "paper"  # "paper" or "original"
@@ -188,6 +188,17 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
         tc.goal_spread = 0.0
     tc.course_half_length = cfg.course_half_length
     tc.course_half_width = cfg.course_half_width
+    # every start and goal must lie on the map (else each episode ends after one step as "out of map")
+    if cfg.layout == "circle":
+        reach_x = reach_y = cfg.circle_radius
+    else:
+        reach_x, reach_y = cfg.course_half_length, cfg.course_half_width
+    if reach_x >= 0.5 * size_x or reach_y >= 0.5 * size_y:
+        raise ValueError(
+            f"the starts and goals of the {cfg.layout!r} layout reach +-{reach_x:g} m in x and +-{reach_y:g} m in y, beyond "
+            f"the {size_x:g} x {size_y:g} m map: use a larger map or a smaller "
+            + ("circle_radius" if cfg.layout == "circle" else "course_half_length / course_half_width")
+        )
     tc.start_heading_noise = cfg.start_heading_noise
     tc.success_radius = cfg.success_radius
     tc.max_steps = int(round(cfg.episode_time / control_dt))

@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict import TensorDict
 
 
 def clone_teacher(runner, env, teacher, steps: int = 64, updates: int = 400, batch: int = 1024, lr: float = 1e-3, std: float | None = 0.4, seed: int = 0) -> dict:
@@ -41,12 +40,13 @@ def clone_teacher(runner, env, teacher, steps: int = 64, updates: int = 400, bat
     actor.train()
     critic.train()
     obs = env.get_observations().to(runner.device)
+    groups = list(getattr(actor, "obs_groups", None) or ["policy"])  # what the actor reads (e.g. "policy", "relief")
     xs, ys = [], []
     done_total = 0.0
     with torch.no_grad():
         for _ in range(steps):
             a = teacher(obs, env).clamp(-1.0, 1.0)
-            xs.append(obs["policy"].clone())
+            xs.append(obs.select(*groups).clone())
             ys.append(a.clone())
             actor.update_normalization(obs)
             critic.update_normalization(obs)
@@ -60,7 +60,7 @@ def clone_teacher(runner, env, teacher, steps: int = 64, updates: int = 400, bat
     first = last = float("nan")
     for k in range(updates):
         idx = torch.randint(0, x.shape[0], (min(batch, x.shape[0]),), generator=gen).to(x.device)
-        mean = actor(TensorDict({"policy": x[idx]}, batch_size=[idx.shape[0]]))
+        mean = actor(x[idx])
         loss = torch.mean((mean - y[idx]) ** 2)
         opt.zero_grad()
         loss.backward()

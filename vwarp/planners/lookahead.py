@@ -15,6 +15,10 @@ Every ``every`` seconds, for all ``N`` envs at once:
 4. The env drives with the offset of the cheapest rollout until the next decision — but only if that
    rollout ends at least ``margin`` metres better than the zero offset's; otherwise straight on.
 
+The decisions keep one clock for all envs, started at :meth:`reset`; an episode that starts in between drives
+straight on until the next one. So a trial's actions depend on its own env alone, not on when the other trials of
+the batch end (nor on how many there are).
+
 With the default three offsets and 3 s of lookahead a decision costs ``3 * 30`` control steps of the
 simulator per env, ten times less than :class:`~vwarp.planners.mppi.MPPIPlanner`'s defaults at the same
 replanning rate. Measured (hmmwv, 50 trials each, start/goal seed 12345, ``benchmarks/RESULTS.md``, session 15,
@@ -122,7 +126,10 @@ class LookaheadPlanner(Planner):
     def plan(self, obs, env) -> torch.Tensor:
         new = env.episode_length_buf == 0
         if bool(new.any()):
-            self._phase = 0  # decide now (all trials of an evaluation start together)
+            # a new episode drives straight-to-goal until the next decision: the decisions keep one clock for all envs
+            # (all trials of an evaluation start together), so that an episode ending elsewhere in the batch does not
+            # move another env's decisions
+            self.offset = torch.where(new, torch.zeros_like(self.offset), self.offset)
         if self._phase == 0:
             self.offset = self.decide(env)
         elif self._phase == self.hold_steps:

@@ -24,7 +24,9 @@ Per planning step, for all ``N`` envs at once:
    then ``U`` shifts by one step (the last action repeats).
 
 The nominal of an env whose episode starts is reset to the optimistic plan (steer towards the goal at
-full speed). Defaults are modest for the CPU (K = 32, H = 10 x 0.2 s = 2 s look-ahead); the original's
+full speed), whose first action it drives until the next update: the updates keep one clock for all envs, started at
+:meth:`reset`, and each update draws its noise from a stream restarted from ``(seed, update count)``, so that on the
+CPU a trial depends on its own env alone, not on the other trials of the batch nor their number. Defaults are modest for the CPU (K = 32, H = 10 x 0.2 s = 2 s look-ahead); the original's
 MPPI port used horizon 20, 800 samples, lambda 0.1, sigma [0.2, 0.5].
 Planning cost per env step ~ ``K * horizon * dt / substep / (dt / env.dt)`` vehicle substeps per env.
 """
@@ -99,6 +101,7 @@ class MPPIPlanner(Planner):
         self.gen = torch.Generator(device=dev).manual_seed(self.seed)
         self._hold = torch.zeros(n, 2, device=dev)
         self._phase = 0
+        self._updates = 0
         self._init_nominal(env, torch.ones(n, dtype=torch.bool, device=dev))
         self.last_costs = None
 
@@ -113,6 +116,10 @@ class MPPIPlanner(Planner):
         n, K, H = env.num_envs, self.samples, self.horizon
         r = self.rollouts
         r.start()
+        # the stream restarts at every update from (seed, update count): on the CPU env i's noise is the i-th block of
+        # the same stream whatever the number of envs, so a trial does not depend on the others beside it
+        self.gen.manual_seed(self.seed * 1_000_003 + self._updates)
+        self._updates += 1
         eps = torch.randn(n, K, H, 2, generator=self.gen, device=env.device) * self._sigma
         eps[:, 0] = 0.0
         V = (self.U[:, None] + eps).clamp(-1.0, 1.0)
@@ -129,8 +136,11 @@ class MPPIPlanner(Planner):
     def plan(self, obs, env) -> torch.Tensor:
         new = env.episode_length_buf == 0
         if bool(new.any()):
+            # a new episode starts from the optimistic plan and drives its first action until the next update; the
+            # updates keep one clock for all envs (all trials of an evaluation start together), so that an episode
+            # ending elsewhere in the batch does not move another env's updates
             self._init_nominal(env, new)
-            self._phase = 0  # replan now (all trials of an evaluation start together)
+            self._hold = torch.where(new[:, None], self.U[:, 0], self._hold)
         if self._phase == 0:
             self._hold = self.optimise(env)
         self._phase = (self._phase + 1) % self.repeat

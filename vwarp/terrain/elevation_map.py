@@ -43,8 +43,8 @@ class ElevationMap:
             raise ValueError(f"heights must be a 2-D array, got shape {h.shape}")
         if h.shape[0] < 2 or h.shape[1] < 2:
             raise ValueError(f"heights must be at least 2 x 2, got {h.shape[0]} x {h.shape[1]}")
-        if not np.issubdtype(h.dtype, np.number):
-            raise ValueError(f"heights must be numeric, got dtype {h.dtype}")
+        if not np.issubdtype(h.dtype, np.number) or np.issubdtype(h.dtype, np.complexfloating):
+            raise ValueError(f"heights must be real numbers, got dtype {h.dtype}")
         bad = ~np.isfinite(h)
         if bad.any():
             i, j = np.argwhere(bad)[0]
@@ -56,7 +56,8 @@ class ElevationMap:
         for name, v in (("size_x", self.size_x), ("size_y", self.size_y)):
             if not np.isfinite(v) or v <= 0.0:
                 raise ValueError(f"{name} must be a positive finite extent in metres, got {v}")
-        h32 = np.ascontiguousarray(h, dtype=np.float32)
+        # a read-only copy: the caller's array stays theirs (and writable), and no view of it can change the map
+        h32 = np.array(h, dtype=np.float32, order="C", copy=True)
         h32.setflags(write=False)
         object.__setattr__(self, "heights", h32)
         object.__setattr__(self, "size_x", float(self.size_x))
