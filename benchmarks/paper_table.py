@@ -159,8 +159,9 @@ def table_markdown(args, results: dict) -> str:
         f"# Table I re-created ({args.preset}, terrain `{args.terrain}`, {args.trials} trials, start/goal seed {args.eval_seed})",
         "",
         "Ours: successes per training seed (RL methods) and their mean; time = traversal time of the successful trials",
-        "(mean +- std, s); angles = |roll| / |pitch| over every step of every trial (mean +- variance, deg); for the",
-        "RL methods these are means over seeds. Paper: Table I of the VertiSelector paper (hmmwv in Chrono).",
+        "(mean +- std, s; in brackets the variance, s^2, the paper's likely spread: its VR 8.74 +- 10.25 s cannot be a std",
+        "when every success takes 4-20 s); angles = |roll| / |pitch| over every step of every trial (mean +- variance, deg);",
+        "for the RL methods these are means over seeds. Paper: Table I of the VertiSelector paper (hmmwv in Chrono).",
         "",
         "| Method | Paper success | Ours success | Ours success (mean) | Paper time (s) | Ours time (s) | Paper roll / pitch (deg) | Ours roll / pitch (deg) |",
         "|---|---|---|---|---|---|---|---|",
@@ -176,6 +177,9 @@ def table_markdown(args, results: dict) -> str:
         sd = math.sqrt(_mean([(r["successes"] - mean_s) ** 2 for r in rs])) if len(rs) > 1 else 0.0
         mean_txt = f"{mean_s:.1f}/{trials}" + (f" (+-{sd:.1f})" if len(rs) > 1 else "")
         t = _pm(_mean([r["time_mean"] for r in rs]), _mean([r["time_std"] for r in rs]))
+        t_var = _mean([r.get("time_var", float("nan")) for r in rs])
+        if t != "n/a" and math.isfinite(t_var):
+            t += f" [{t_var:.2f}]"
         ang = f"{_pm(_mean([r['roll_mean'] for r in rs]), _mean([r['roll_var'] for r in rs]))} / {_pm(_mean([r['pitch_mean'] for r in rs]), _mean([r['pitch_var'] for r in rs]))}"
         ps, pt, pr, pp = PAPER.get(key, ("-",) * 4)
         lines.append(f"| {key} | {ps} | {succ} | {mean_txt} | {pt} | {t} | {pr} / {pp} | {ang} |")

@@ -294,3 +294,13 @@ def test_cpu_threads_give_the_same_episodes():
     assert float(a[-1][1].abs().max()) > 0.1  # real patches, not zeros
     with pytest.raises(ValueError, match="cpu_threads"):
         TerrainNavEnv(num_envs=2, preset="v4w", device="cpu", encoder=False, cpu_threads=0)
+
+
+@pytest.mark.parametrize("preset, size, says", [("hmmwv", 2.88, "circle_radius"), ("v4w", 2.0, "course_half_length")])
+def test_starts_and_goals_beyond_the_map_are_refused(preset, size, says):
+    """The hmmwv's start/goal circle (radius 10.5 m) on a 2.88 m map, the v4w's course (x = +-1.2 m) on a 2 m map:
+    refused with what to change (before, every episode ended after its first step as "out of map")."""
+    fm = flat(size, size, 16, 16)
+    ts = TerrainSet.from_maps(fm, fm, 2, device="cpu")
+    with pytest.raises(ValueError, match=says):
+        TerrainNavEnv(2, preset=preset, terrain=ts, device="cpu", encoder=False)

@@ -24,6 +24,7 @@ def test_metrics_from_trajectories_hand_computed():
     r = metrics_from_trajectories("m", [True, False, True], [2.0, 20.0, 3.0], [[1, 2, 3], [4], [5, 6]], [[0, 0, 0], [10], [2, 2]])
     assert (r.trials, r.successes) == (3, 2)
     assert r.time_mean == pytest.approx(2.5) and r.time_std == pytest.approx(0.5)  # population std of {2, 3}
+    assert r.time_var == pytest.approx(0.25)
     assert r.roll_mean == pytest.approx(3.5)
     assert r.roll_var == pytest.approx(17.5 / 6)  # (2.5^2 + 1.5^2 + 0.5^2 + 0.5^2 + 1.5^2 + 2.5^2) / 6
     # pitch {0, 0, 0, 10, 2, 2}: mean 14/6, var = mean(x^2) - mean^2 = 108/6 - (14/6)^2

@@ -20,7 +20,8 @@ the default 12345 is the seed of the periodic test evaluation of ``python -m vwa
 Table I row: successes/trials, traversal time of the successful trials (mean +- std, s), |roll| and
 |pitch| (mean +- variance, deg, over every step of every trial). ``--json`` writes those numbers (keys
 ``method, trials, successes, time_mean, time_std, roll_mean, roll_var, pitch_mean, pitch_var``, NaN as
-null, plus ``outcomes`` and the set-up); ``--save-rollouts`` writes the trajectories
+null, plus ``outcomes``, ``time_var`` (s^2: the paper's Table I most likely prints its time spread as a variance)
+and the set-up); ``--save-rollouts`` writes the trajectories
 in the viewer's format (:mod:`vwarp.rollout`; ``python -m vwarp.view --rollout PATH`` plays it).
 
 ``--backend newton`` runs the trials on the Newton multibody reference of the same vehicle

@@ -32,6 +32,9 @@ class TrialResult:
     pitch_mean: float
     pitch_var: float
     outcomes: list | None = None  # per trial: "success", "timeout", "flipped", "out_of_map"
+    #: variance of the successful trials' times (s^2): the paper's Table I prints its time spread most likely as a
+    #: variance, like its angles (VR's 8.74 +- 10.25 s cannot be a standard deviation when every success takes 4-20 s)
+    time_var: float = float("nan")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -65,6 +68,7 @@ def metrics_from_trajectories(method: str, success: np.ndarray, times: np.ndarra
         successes=int(success.sum()),
         time_mean=float(ok.mean()) if ok.size else float("nan"),
         time_std=float(ok.std()) if ok.size else float("nan"),
+        time_var=float(ok.var()) if ok.size else float("nan"),
         roll_mean=float(roll.mean()) if roll.size else float("nan"),
         roll_var=float(roll.var()) if roll.size else float("nan"),
         pitch_mean=float(pitch.mean()) if pitch.size else float("nan"),
