@@ -250,3 +250,15 @@ def test_a_trial_does_not_depend_on_the_others_in_its_batch(name, opts):
     assert len(set(out8)) > 1 or len(a8) > len(a3)  # some trial ended while others drove on
     steps = min(len(a3), len(a8))
     assert torch.equal(a3[:steps], a8[:steps])
+
+
+@pytest.mark.parametrize(
+    "name, opts, says",
+    [("np", {"speed": float("nan")}, "speed"), ("wmvct", {"speed": 5.0}, "speed"), ("wmvct", {"limit_deg": float("nan")}, "limit_deg"),
+     ("op", {"kp": float("inf")}, "kp"), ("mppi", {"substep": 0.0}, "substep"), ("lookahead", {"kp": float("nan")}, "kp")],
+)
+def test_non_finite_or_out_of_range_options_are_refused(name, opts, says):
+    """Before: NP took a NaN speed (failing later in the env, the option unnamed), WMVCT clamped speed 5 to 1 and with a
+    NaN limit picked full left lock, an infinite gain passed, MPPI's substep 0 silently meant the env's."""
+    with pytest.raises(ValueError, match=says):
+        make_planner(name, **opts)

@@ -49,6 +49,25 @@ class Planner:
         return f"{type(self).__name__}({opts})"
 
 
+def check_gain(name: str, value) -> float:
+    """``value`` as a float if it is a finite positive gain, else a ``ValueError`` naming the option."""
+    if not (math.isfinite(float(value)) and float(value) > 0):
+        raise ValueError(f"{name} must be a finite positive number, got {value}")
+    return float(value)
+
+
+def check_speed(value) -> float:
+    """``value`` as a float if it is a finite speed action in ``[-1, 1]``, else a ``ValueError``."""
+    if not (math.isfinite(float(value)) and -1.0 <= float(value) <= 1.0):
+        raise ValueError(f"speed must be a finite action in [-1, 1], got {value}")
+    return float(value)
+
+
+def check_substep(value) -> float | None:
+    """A physics substep in s for planner rollouts: ``None`` (the env's) or a finite positive number."""
+    return None if value is None else check_gain("substep", value)
+
+
 def goal_heading_error(env) -> torch.Tensor:
     """Heading error to the goal in radians, ``(N,)``, + = goal to the left (from ``env.heading_error``)."""
     return env.heading_error * math.pi

@@ -34,7 +34,7 @@ import math
 import torch
 import warp as wp
 
-from .base import Planner, goal_heading_error, steer_towards
+from .base import Planner, check_gain, check_substep, goal_heading_error, steer_towards
 from .rollouts import SimRollouts
 
 
@@ -75,8 +75,8 @@ class LookaheadPlanner(Planner):
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a non-negative distance in metres, got {margin}")
         self.offsets, self.hold, self.horizon, self.every, self.margin = offsets, float(hold), float(horizon), float(every), float(margin)
-        self.kp, self.flip = float(kp), math.radians(flip_deg)
-        self.substep = substep
+        self.kp, self.flip = check_gain("kp", kp), math.radians(check_gain("flip_deg", flip_deg))
+        self.substep = check_substep(substep)
 
     def options(self) -> dict:
         return {"offsets": list(self.offsets), "hold": self.hold, "horizon": self.horizon, "every": self.every, "margin": self.margin, "kp": self.kp}

@@ -37,7 +37,7 @@ import math
 
 import torch
 
-from .base import Planner, goal_heading_error, steer_towards
+from .base import Planner, check_gain, check_substep, goal_heading_error, steer_towards
 from .rollouts import SimRollouts
 
 
@@ -77,10 +77,13 @@ class MPPIPlanner(Planner):
                 raise ValueError(f"{name} must be non-negative, got {v}")
         self.samples, self.horizon, self.dt, self.lam = int(samples), int(horizon), float(dt), float(lam)
         self.sigma = (float(sigma_steer), float(sigma_speed))
-        self.substep = substep
+        self.substep = check_substep(substep)
         self.w = dict(w_goal=w_goal, w_run=w_run, w_tilt=w_tilt, w_angle=w_angle, w_flip=w_flip)
-        self.tilt, self.flip = math.radians(tilt_deg), math.radians(flip_deg)
-        self.kp = float(kp)
+        for name, v in self.w.items():
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+        self.tilt, self.flip = math.radians(check_gain("tilt_deg", tilt_deg)), math.radians(check_gain("flip_deg", flip_deg))
+        self.kp = check_gain("kp", kp)
         self.seed = int(seed)
 
     def options(self) -> dict:

@@ -28,7 +28,7 @@ import math
 import numpy as np
 import torch
 
-from .base import Planner, goal_heading_error, steer_towards
+from .base import Planner, check_gain, check_speed, goal_heading_error, steer_towards
 
 #: Pixel boundaries of the 5 columns across a 64-px patch (right to left).
 COLUMN_EDGES = (0, 13, 26, 38, 51, 64)
@@ -65,11 +65,11 @@ class NaivePlanner(Planner):
 
     def __init__(self, kp: float = 1.0, speed: float = 1.0, column_weight: float = 0.25, tie_tol: float = 1e-3):
         super().__init__()
-        if not kp > 0:
-            raise ValueError(f"kp must be positive, got {kp}")
         if not 0.0 <= column_weight <= 1.0:
             raise ValueError(f"column_weight must lie in [0, 1], got {column_weight}")
-        self.kp, self.speed, self.column_weight, self.tie_tol = float(kp), float(speed), float(column_weight), float(tie_tol)
+        if not (math.isfinite(tie_tol) and tie_tol >= 0):
+            raise ValueError(f"tie_tol must be a finite non-negative fraction, got {tie_tol}")
+        self.kp, self.speed, self.column_weight, self.tie_tol = check_gain("kp", kp), check_speed(speed), float(column_weight), float(tie_tol)
         self._dirs = None
 
     def options(self) -> dict:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from .base import Planner, goal_heading_error, steer_towards
+from .base import Planner, check_gain, check_speed, goal_heading_error, steer_towards
 
 
 class OptimisticPlanner(Planner):
@@ -26,12 +26,8 @@ class OptimisticPlanner(Planner):
 
     def __init__(self, kp: float = 1.0, speed: float = 1.0):
         super().__init__()
-        if not kp > 0:
-            raise ValueError(f"kp must be positive, got {kp}")
-        if not -1.0 <= speed <= 1.0:
-            raise ValueError(f"speed must lie in [-1, 1], got {speed}")
-        self.kp = float(kp)
-        self.speed = float(speed)
+        self.kp = check_gain("kp", kp)
+        self.speed = check_speed(speed)
 
     def options(self) -> dict:
         return {"kp": self.kp, "speed": self.speed}

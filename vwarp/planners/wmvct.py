@@ -27,7 +27,7 @@ import torch
 import warp as wp
 
 from . import kernels as PK
-from .base import Planner
+from .base import Planner, check_gain, check_speed
 from .footprint import Footprint, RollPitchModel, weights_path
 
 
@@ -57,8 +57,15 @@ class WMVCTPlanner(Planner):
             raise ValueError(f"samples must be a positive integer, got {samples}")
         if int(steps) != steps or steps < 1:
             raise ValueError(f"steps must be a positive integer, got {steps}")
-        if step_length is not None and not step_length > 0:
-            raise ValueError(f"step_length must be positive, got {step_length}")
+        if step_length is not None:
+            check_gain("step_length", step_length)
+        if steer_range_deg is not None:
+            check_gain("steer_range_deg", steer_range_deg)
+        for name, v in (("w_angle", w_angle), ("w_limit", w_limit)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite non-negative weight, got {v}")
+        check_gain("limit_deg", limit_deg)
+        check_speed(speed)
         self.samples, self.steps = int(samples), int(steps)
         self.step_length = step_length
         self.steer_range_deg = steer_range_deg
