@@ -155,9 +155,41 @@ def test_validation_wrong_shapes(env_and_rollout, tmp_path):
         rollout_from_arrays(a)
     a = _arrays(path)
     a["level"] = a["level"] + 1
+    a["level_weight"] = a["level"] / float(int(a["num_levels"]) - 1)
     del a["base_flat"], a["base_rugged"]
     with pytest.raises(ValueError, match="not stored"):
         rollout_from_arrays(a)
+
+
+def _changed(a, **kw):
+    a = dict(a)
+    for k, v in kw.items():
+        if v is None:
+            del a[k]
+        else:
+            a[k] = v(a[k]) if callable(v) else v
+    return a
+
+
+def test_validation_cross_checks(env_and_rollout):
+    """What the shapes alone let through: another format version (named as such), a level outside the set, a stored
+    level twice, quaternions not of unit length, level weights or valid masks that disagree with the levels and
+    lengths, one base map without the other."""
+    _, _, path = env_and_rollout
+    a = _arrays(path)
+    n = int(a["num_levels"])
+    cases = [
+        (dict(meta=np.array(json.dumps({"format": "vwarp-rollout/2"})), pos=None), "'vwarp-rollout/2' is not supported"),
+        (dict(level=lambda v: v + n, level_weight=lambda w: w + n / (n - 1.0)), "must lie in"),
+        (dict(height_levels=lambda h: np.repeat(h[:1], h.size + 1), heights=lambda h: np.repeat(h[:1], h.shape[0] + 1, 0)), "repeats a level"),
+        (dict(quat=lambda q: np.zeros_like(q)), "unit length"),
+        (dict(level_weight=lambda w: w + 0.1), "level_weight"),
+        (dict(valid=lambda v: np.ones_like(v)), "'valid'"),
+        (dict(base_rugged=None), "come together"),
+    ]
+    for change, says in cases:
+        with pytest.raises(ValueError, match=says):
+            rollout_from_arrays(_changed(a, **change))
 
 
 def test_not_a_rollout(tmp_path):

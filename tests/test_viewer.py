@@ -466,3 +466,59 @@ def test_cli_level_with_a_rollout_file_alone_must_be_its_level(rollout, tmp_path
         assert a.rollout is not None and np.all(a.rollout.level == 3)
     finally:
         a.stop()
+
+
+def test_each_rollout_is_drawn_on_its_own_terrain(rollout, tmp_path):
+    """A second rollout recorded on another terrain (and a rollout shown beside a viewer terrain) is drawn on the
+    terrain it was recorded on, not on the first one's (before: 0.31 m off, a rock's height on the v4w course)."""
+    from vwarp.env.nav_env import TerrainNavEnv
+    from vwarp.terrain import TerrainSet, flat_like, rock_testbed
+    from vwarp.train import straight_to_goal
+
+    rugged = rock_testbed("v4w", seed=11, nx=96, ny=41, num_rocks=80)
+    other = TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=10, device="cpu")
+    env = TerrainNavEnv(2, preset="v4w", terrain=other, device="cpu", encoder=False, fixed_level=6, seed=5)
+    second = record_rollout(env, straight_to_goal, steps=5)
+    a = ViewerApp(port=0, terrain=other, rollouts=[("first", rollout), ("second", second)], plots=False, out_dir=tmp_path)
+    try:
+        a.show_rollout(0)
+        lv = int(rollout.level[0])
+        np.testing.assert_allclose(a.level_heights(lv), rollout.level_heights(lv), atol=1e-5)
+        a.show_rollout(1)
+        np.testing.assert_allclose(a.level_heights(6), other.level_map(6).heights, atol=1e-5)
+        assert np.abs(second.level_heights(6) - rollout.level_heights(6)).max() > 0.05  # the two terrains differ
+    finally:
+        a.stop()
+
+
+def test_a_failed_start_frees_the_port(rollout, tmp_path):
+    """A viewer whose constructor fails (here: a level outside the terrain) stops its server and threads."""
+    import threading
+
+    port = _free_port()
+    before = {t.name for t in threading.enumerate()}
+    with pytest.raises(ValueError, match="outside"):
+        ViewerApp(port=port, rollouts=[("ro", rollout)], level=99, plots=True, out_dir=tmp_path)
+    deadline = time.time() + 5.0
+    while not _port_free(port) and time.time() < deadline:
+        time.sleep(0.1)
+    assert _port_free(port)
+    time.sleep(0.2)
+    assert not {"vwarp-playback", "vwarp-plots"} & ({t.name for t in threading.enumerate() if t.is_alive()} - before)
+
+
+def test_slider_on_a_level_the_rollout_has_no_map_of(rollout, tmp_path):
+    """A rollout with its level maps only (no base maps): the slider going to a level it has no map of leaves the
+    viewer on the level it showed and says why (before: the slider and ``app.level`` moved, the terrain did not)."""
+    import dataclasses
+
+    bare = dataclasses.replace(rollout, base_flat=None, base_rugged=None)
+    a = ViewerApp(port=0, rollouts=[("bare", bare)], plots=False, out_dir=tmp_path)
+    try:
+        shown = int(bare.level[0])
+        other = (shown + 1) % int(bare.num_levels)
+        a.gui_level.value = other  # as the browser would
+        assert a.level == shown and a.gui_level.value == shown
+        assert "not stored" in a.gui_terrain_info.content
+    finally:
+        a.stop()

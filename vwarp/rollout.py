@@ -244,6 +244,13 @@ def _bilinear(h: np.ndarray, size_x: float, size_y: float, x, y) -> np.ndarray:
 # ---------------------------------------------------------------------- validation and loading
 def _validate(arrays: dict, where: str) -> None:
     """Raise ``ValueError`` naming the problem if ``arrays`` is not a well-formed rollout."""
+    if "meta" in arrays:  # the format tag first: another version is named as such, not as missing keys
+        try:
+            tag = json.loads(str(arrays["meta"])).get("format")
+        except (json.JSONDecodeError, AttributeError):
+            tag = None
+        if isinstance(tag, str) and tag.startswith("vwarp-rollout/") and tag != FORMAT:
+            raise ValueError(f"{where}: rollout format {tag!r} is not supported by this vwarp (it reads {FORMAT!r})")
     missing = [k for k in _SCHEMA if k not in arrays]
     if missing:
         raise ValueError(f"{where}: not a vwarp rollout, missing key(s) {missing}")
@@ -285,7 +292,27 @@ def _validate(arrays: dict, where: str) -> None:
         raise ValueError(f"{where}: dt must be positive, got {float(arrays['dt'])}")
     if np.any(np.asarray(arrays["terrain_size"]) <= 0):
         raise ValueError(f"{where}: terrain_size must be positive, got {np.asarray(arrays['terrain_size']).tolist()}")
-    stored = set(np.asarray(arrays["height_levels"]).tolist())
+    num_levels = int(arrays["num_levels"])
+    if num_levels < 1:
+        raise ValueError(f"{where}: num_levels must be at least 1, got {num_levels}")
+    height_levels = np.asarray(arrays["height_levels"])
+    if len(set(height_levels.tolist())) != height_levels.size:
+        raise ValueError(f"{where}: height_levels repeats a level ({height_levels.tolist()}): which map is it?")
+    for key in ("level", "height_levels"):
+        lv = np.asarray(arrays[key])
+        if np.any(lv < 0) or np.any(lv >= num_levels):
+            raise ValueError(f"{where}: {key!r} must lie in [0, {num_levels - 1}] (num_levels {num_levels}), got {sorted(set(lv.tolist()))}")
+    for key, q in (("quat", np.asarray(arrays["quat"])), ("wheels", np.asarray(arrays["wheels"])[..., 3:])):
+        norm = np.linalg.norm(q.astype(np.float64), axis=-1)
+        if norm.size and np.max(np.abs(norm - 1.0)) > 1e-3:
+            raise ValueError(f"{where}: {key!r} holds quaternions that are not of unit length (|q| from {norm.min():.4g} to {norm.max():.4g})")
+    if num_levels > 1:
+        expect = np.asarray(arrays["level"]) / float(num_levels - 1)
+        if np.any(np.abs(np.asarray(arrays["level_weight"], dtype=np.float64) - expect) > 1e-4):
+            raise ValueError(f"{where}: 'level_weight' disagrees with level / (num_levels - 1)")
+    if ("base_flat" in arrays) != ("base_rugged" in arrays):
+        raise ValueError(f"{where}: 'base_flat' and 'base_rugged' come together (one of them is missing)")
+    stored = set(height_levels.tolist())
     has_base = "base_flat" in arrays and "base_rugged" in arrays
     absent = sorted(set(np.asarray(arrays["level"]).tolist()) - stored)
     if absent and not has_base:
@@ -296,6 +323,8 @@ def _validate(arrays: dict, where: str) -> None:
     length = np.asarray(arrays["length"])
     if np.any(length < 0) or np.any(length > dims["T"]):
         raise ValueError(f"{where}: episode lengths must lie in [0, {dims['T']}], got {length.tolist()}")
+    if not np.array_equal(np.asarray(arrays["valid"]).sum(axis=0), length + 1):
+        raise ValueError(f"{where}: 'valid' marks other frames than each episode's length + 1 (lengths {length.tolist()})")
     try:
         meta = json.loads(str(arrays["meta"]))
     except json.JSONDecodeError as e:

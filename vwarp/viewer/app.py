@@ -61,8 +61,9 @@ class ViewerApp:
 
     Args:
         host, port: where to listen (``port=0``: any free port; :attr:`port` tells which).
-        terrain: a :class:`~vwarp.terrain.TerrainSet` for the level slider and the live mode (default:
-            rebuilt from the first rollout's base maps).
+        terrain: a :class:`~vwarp.terrain.TerrainSet` for the level slider when no rollout is shown, and for the
+            live mode (default: the shown rollout's). A rollout is always drawn on its own terrain: rebuilt from
+            its base maps, else its stored level maps.
         preset: vehicle/task preset of the live mode (default: the rollout's, else ``"v4w"``).
         rollouts: rollouts to show, as ``[(name, Rollout), ...]`` or a single :class:`Rollout`.
         controllers: live-mode controllers by name (default: ``straight-to-goal``).
@@ -108,11 +109,22 @@ class ViewerApp:
         self._lock = threading.RLock()
         self._tl = threading.local()
         self._stopped = False
+        self.playback = None
+        self._plot_thread = None
+        self._live_thread = None
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
+        try:
+            self._setup(host, terrain, terrain_name, preset, rollouts, controllers, metrics, env_factory, level, live_envs, out_dir, plots, lighting)
+        except BaseException:
+            self.stop()  # no server, playback or plot thread outlives a failed start
+            raise
+
+    def _setup(self, host, terrain, terrain_name, preset, rollouts, controllers, metrics, env_factory, level, live_envs, out_dir, plots, lighting) -> None:
         self.host = host
         self.scene = self.server.scene
         self.out_dir = Path(out_dir)
-        self.terrain = terrain
+        self._app_terrain = terrain
+        self._rollout_terrains: dict[int, object] = {}  # id(rollout) -> its TerrainSet (None: only level maps stored)
         self.terrain_name = terrain_name
         self.preset = preset
         self.rollouts: list[tuple[str, Rollout]] = []
@@ -143,7 +155,6 @@ class ViewerApp:
         self.metrics = None
         self._plots_enabled = plots
         self._plot_event = threading.Event()
-        self._plot_thread = None
         self.plot_image = None
         self.curriculum_image = None
 
@@ -185,9 +196,12 @@ class ViewerApp:
         if self._stopped:
             return
         self._stopped = True
-        self.stop_live(wait=True)
-        self.playback.stop()
-        self._plot_event.set()
+        if hasattr(self, "_live_stop"):
+            self.stop_live(wait=True)
+        if self.playback is not None:
+            self.playback.stop()
+        if hasattr(self, "_plot_event"):
+            self._plot_event.set()
         if self._plot_thread is not None:
             self._plot_thread.join(timeout=5.0)
         self.server.stop()
@@ -220,6 +234,18 @@ class ViewerApp:
 
     def _is_quiet(self) -> bool:
         return getattr(self._tl, "quiet", 0) > 0
+
+    @property
+    def terrain(self):
+        """The terrain set of what is shown: the shown rollout's own (rebuilt from its base maps; None when it stores
+        only level maps), else the one the viewer was given."""
+        if self.rollout is not None:
+            return self._rollout_terrains.get(id(self.rollout))
+        return self._app_terrain
+
+    def _live_terrain(self):
+        """The terrain set of the live mode: the viewer's, else the shown rollout's."""
+        return self._app_terrain if self._app_terrain is not None else self.terrain
 
     def _num_levels(self) -> int:
         if self.terrain is not None:
@@ -322,8 +348,14 @@ class ViewerApp:
 
         @self.gui_level.on_update
         def _(event):
-            if not self._is_quiet():
+            if self._is_quiet():
+                return
+            try:
                 self.show_level(int(self.gui_level.value))
+            except ValueError as e:  # e.g. a level the shown rollout stores no map of: the slider goes back
+                with self._quiet():
+                    self.gui_level.value = self.level
+                self.gui_terrain_info.content = f"{e}"
 
         @self.gui_rollout.on_update
         def _(event):
@@ -401,8 +433,8 @@ class ViewerApp:
         if not 0 <= level < n:
             raise ValueError(f"level {level} outside [0, {n - 1}]")
         with self._lock:
+            mesh = self._terrain_mesh(level)  # raises for a level the shown rollout has no map of: nothing changes
             self.level = level
-            mesh = self._terrain_mesh(level)
             self.terrain_node = self.scene.add_mesh_trimesh("/terrain", mesh, cast_shadow=False, receive_shadow=True, visible=self.layout == LAYOUTS[0])
             with self._quiet():
                 self.gui_level.max = max(1, n - 1)
@@ -427,9 +459,9 @@ class ViewerApp:
             self.rollouts.append((name, rollout))
             with self._quiet():
                 self.gui_rollout.options = tuple(n for n, _ in self.rollouts)
-            if self.terrain is None and rollout.base_flat is not None and rollout.base_rugged is not None:
+            if rollout.base_flat is not None and rollout.base_rugged is not None:
                 try:
-                    self.terrain = rollout.terrain_set("cpu")
+                    self._rollout_terrains[id(rollout)] = rollout.terrain_set("cpu")
                 except Exception as e:  # the viewer still works from the stored maps
                     print(f"(vwarp.viewer) cannot rebuild the terrain set from the rollout: {e}")
             if self.preset is None and rollout.preset:
@@ -681,17 +713,18 @@ class ViewerApp:
 
     # ------------------------------------------------------------------ live mode
     def _live_env(self, num_envs: int, level: int, needs_encoder: bool):
-        key = (int(num_envs), bool(needs_encoder))
+        terrain = self._live_terrain()
+        key = (int(num_envs), bool(needs_encoder), id(terrain))
         env = self._live_envs.get(key)
         if env is None:
             if self.env_factory is not None:
                 env = self.env_factory(int(num_envs), int(level), bool(needs_encoder))
             else:
-                if self.terrain is None:
+                if terrain is None:
                     raise RuntimeError("the live mode needs a terrain set (pass --run/--checkpoint/--demo, or a rollout with its base maps)")
                 from .sources import make_env
 
-                env = make_env(self.preset or "v4w", self.terrain, int(num_envs), int(level), bool(needs_encoder))
+                env = make_env(self.preset or "v4w", terrain, int(num_envs), int(level), bool(needs_encoder))
             self._live_envs[key] = env
         return env
 
@@ -705,7 +738,8 @@ class ViewerApp:
         if name not in self.controllers:
             raise ValueError(f"unknown controller {name!r}; have {list(self.controllers)}")
         lv = self.level if level is None else int(level)
-        n = self._num_levels()
+        live = self._live_terrain()
+        n = int(live.num_levels) if live is not None else self._num_levels()
         if not 0 <= lv < max(n, 1):
             raise ValueError(f"level {lv} outside [0, {n - 1}]")
         if int(num_envs) < 1:
