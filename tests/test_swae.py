@@ -217,10 +217,28 @@ def test_fused_encoder_matches_the_original():
     assert torch.allclose(encode(f2, x), encode(e2, x), rtol=1e-4, atol=1e-5)
 
 
+def test_an_fp16_encoder_encodes():
+    """``encode`` feeds an fp16 encoder fp16 patches (before: fp32 patches, a dtype error in the first convolution)."""
+    import copy
+
+    ts = named_terrain("train", "v4w", device="cpu")
+    x = random_patches(ts, 8, size="v4w", seed=6)
+    enc = load_pretrained("v4w", "cpu")
+    ref = encode(enc, x)
+    half = encode(copy.deepcopy(enc).half(), x)
+    assert half.dtype == torch.float32
+    assert float((half - ref).norm() / ref.norm()) < 0.01
+
+
 def test_resolve_precision(monkeypatch):
     from vwarp.encoders import swae
 
+    # CUDA: bf16 from compute capability 8.0 (Ampere) on; a V100 / T4 emulates it
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: (9, 0))
     assert swae.resolve_precision("auto", "cuda:0") == "bf16"
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: (7, 5))
+    assert swae.resolve_precision("auto", "cuda:0") == "fp32"
     assert swae.resolve_precision("fp32", "cuda:0") == "fp32"
     assert swae.resolve_precision("bf16", "cpu") == "bf16"
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)

@@ -181,12 +181,14 @@ def _to_torch(patches) -> torch.Tensor:
 
 def native_bf16(device: str) -> bool:
     """True where bf16 encoder inference is both fast and accurate enough to be the default on ``device``:
-    every CUDA device (tensor cores), and CPUs with native bf16 matrix units (AVX512-BF16 or AMX), where
-    autocast runs the SWAE 2.7x faster than fp32 (128 envs on 2 cores: 0.63 s vs 1.70 s of encoder time per
-    training iteration, RESULTS.md) with latents within 0.25 % relative RMS of fp32 (max abs error 0.014
-    at latent std 0.92). Other CPUs emulate bf16 and are slower with it."""
+    CUDA devices of compute capability 8.0 or newer (bf16 tensor cores), and CPUs with native bf16 matrix units
+    (AVX512-BF16 or AMX), where autocast runs the SWAE 2.7x faster than fp32 (128 envs on 2 cores: 0.63 s vs 1.70 s
+    of encoder time per training iteration, RESULTS.md) with latents within 0.25-0.35 % relative RMS of fp32 (max abs
+    error 0.014-0.021 at latent std ~0.9; folded, channels-last). Older GPUs and other CPUs emulate bf16."""
     if str(device).startswith("cuda"):
-        return True
+        if not torch.cuda.is_available():
+            return False
+        return torch.cuda.get_device_capability(torch.device(device))[0] >= 8
     probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None), getattr(torch.cpu, "_is_amx_tile_supported", None)
     return any(bool(f()) for f in probe if f is not None)
 
@@ -238,7 +240,7 @@ def encode(encoder: SWAEEncoder, patches, batch_size: int | None = None, bf16: b
     if x.ndim != 4 or x.shape[1] != 1:
         raise ValueError(f"patches must be (B, 1, H, W), got shape {tuple(x.shape)}")
     param = next(encoder.parameters())
-    x = x.to(device=param.device, dtype=param.dtype if param.dtype != torch.float16 else torch.float32, non_blocking=True)
+    x = x.to(device=param.device, dtype=param.dtype, non_blocking=True)  # fp32 patches for fp32 weights, fp16 for fp16
     if channels_last:
         x = x.contiguous(memory_format=torch.channels_last)
     bs = x.shape[0] if not batch_size else int(batch_size)

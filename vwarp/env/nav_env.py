@@ -101,7 +101,7 @@ class TerrainNavEnv(_VecEnvBase):
         patch_obs: include the ``"patch"`` group in the observations. Training passes False: rsl-rl's
             rollout storage keeps every group of every step (16 KiB per env-step for the patch), which
             the paper's policy never reads.
-        encoder_precision: ``"fp32"`` (default), ``"bf16"`` (autocast; latents within 0.25 % RMS of fp32)
+        encoder_precision: ``"fp32"`` (default), ``"bf16"`` (autocast; latents within 0.25-0.35 % RMS of fp32)
             or ``"auto"`` (bf16 where it is native, see :func:`vwarp.encoders.swae.resolve_precision`).
         backend: vehicle physics, ``"vwarp"`` (default; :class:`~vwarp.vehicle.Simulator`) or ``"newton"``
             (the Newton multibody reference, :class:`vwarp.newton_ref.backend.NewtonSimulator`; needs
