@@ -4,17 +4,21 @@
 #   OUT=$OUT bash benchmarks/gpu_table1.sh [ITERATIONS] [NUM_ENVS]     (defaults 30 and 8192)
 #
 # Run on the lease machine with PYTHONPATH set (benchmarks/gpu_lease.py's header, ../shared/tools/gpu-stage).
-# Everything is written under VWARP_WORK (default /tmp/gpu_table1):
+# Everything is written under VWARP_WORK (default /tmp/gpu_table1; the runs in its pt/, the warm-up run in pt_warmup/):
 # 1. a tiny warm-up run fills Warp's kernel cache (so nine processes do not compile the same modules at once);
 # 2. VS, MC and VR x seeds 0 1 2 train as nine `gpu_lease.py --sections paper_table` processes side by side
-#    on the one card, each into /tmp/pt (tensorboard files and all checkpoints stay there) and each
+#    on the one card, each into pt/ (tensorboard files and all checkpoints stay there) and each
 #    bringing back only its own run (config, metrics, summary, last checkpoint) to pt_runs/ (afterwards every
-#    run in /tmp/pt is collected there again, so that a process stopped by VWARP_TRAIN_S is not missing);
+#    run in pt/ is collected there again, so that a process stopped by VWARP_TRAIN_S is not missing); each
+#    run also gets --max-minutes (VWARP_TRAIN_S less 90 s, at least 1 min), so that it stops itself with its
+#    summary and export before the hard cap;
 # 3. one `--skip-training` call evaluates all nine runs and the planners and writes the table to pt_all/.
 # A device call returns at most 8 files of $OUT, 2 folders down: so with OUT set the work folder is packed
-# into $OUT/table1.tgz (~7 MB, the nine checkpoints most of it), and the table is copied to $OUT/paper_table.md.
+# into $OUT/table1.tgz (~7 MB, the nine checkpoints most of it; not pt/ and pt_warmup/, which hold every checkpoint and
+# the tensorboard files), and the table is copied to $OUT/paper_table.md.
 # Afterwards, on any machine: tar xzf table1.tgz, then
-#   python benchmarks/train_efficiency.py --from-runs pt_runs --out <dir>   (the #5 curves)
+#   python benchmarks/train_efficiency.py --from-runs pt_runs --concurrent-runs 9 --out <dir>   (the #5 curves; run it
+#   in a scratch directory: per-run minutes and throughput there are those of nine runs sharing the card)
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
 # five) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
@@ -26,27 +30,28 @@ work=${VWARP_WORK:-/tmp/gpu_table1}
 dev=${VWARP_DEVICE:-cuda:0}
 planners=${VWARP_PLANNERS:-op np wmvct mppi lookahead}
 train_s=${VWARP_TRAIN_S:-420}
+max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
 mkdir -p "$work"
 t0=$(date +%s)
 python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
-    --run-dir /tmp/pt_warmup --overwrite --quiet > "$work/warmup.log" 2>&1
+    --run-dir "$work/pt_warmup" --overwrite --quiet > "$work/warmup.log" 2>&1
 echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
 for m in VS MC VR; do
     for s in 0 1 2; do
-        OUT="$work" VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --num-envs $envs --iterations $its --train-args=--no-nan-check --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
+        OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
             timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
     done
 done
 wait
 echo "training: done after $(( $(date +%s) - t0 )) s"
 # a process stopped by VWARP_TRAIN_S brought nothing back: collect every run's files from the runs directory
-python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('/tmp/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
+python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('$work/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
     || echo "collecting the runs failed"
-OUT="$work" VWARP_PT_ARGS="--runs-dir /tmp/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
+OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
     python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
 echo "table: rc $? after $(( $(date +%s) - t0 )) s"
-tail -n 20 "$work/pt_all.log"
+cat "$work/pt_all/paper_table.md" 2>/dev/null || tail -n 20 "$work/pt_all.log"
 if [ -n "${OUT:-}" ]; then
     cp "$work/pt_all/paper_table.md" "$OUT/" 2>/dev/null
-    tar czf "$OUT/table1.tgz" -C "$work" . && echo "packed: $(du -h "$OUT/table1.tgz" | cut -f1) in $OUT/table1.tgz"
+    tar czf "$OUT/table1.tgz" -C "$work" --exclude=./pt --exclude=./pt_warmup . && echo "packed: $(du -h "$OUT/table1.tgz" | cut -f1) in $OUT/table1.tgz"
 fi

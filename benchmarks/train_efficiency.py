@@ -15,9 +15,12 @@ them to retrain).
 
     python benchmarks/train_efficiency.py --from-runs DIR [--out OUT]
 
-trains nothing: it summarises every finished run directory under ``DIR`` (any names, e.g. the
+trains nothing: it summarises every run directory under ``DIR`` (any names, e.g. the
 ``<preset>_<vs|mc|vr>_s<seed>`` runs of ``benchmarks/paper_table.py``), taking sampler, seed and device
-from each run's ``config.json`` / ``summary.json``, so one set of GPU runs gives both Table I and these curves.
+from each run's ``config.json`` / ``summary.json``, so one set of GPU runs gives both Table I and these curves. A run
+stopped before its summary (a wall-time cap) counts with the evaluations in its ``metrics.csv``. Runs trained side by
+side on one card (``gpu_table1.sh``: nine) report per-run throughput and minutes on the shared card: say so with
+``--concurrent-runs 9`` (recorded in ``summary.json``).
 """
 
 from __future__ import annotations
@@ -58,30 +61,44 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
 
 
 def find_runs(root: Path) -> tuple[dict, dict]:
-    """Finished runs under ``root`` (directories with ``config.json`` and ``summary.json``):
-    ``({(sampler, seed): run_dir}, info)`` where ``info`` has the runs' preset, num_envs, iterations and
-    device names. Raises ``SystemExit`` with a clear message when there are none, when two runs share a
-    (sampler, seed), or when the runs differ in preset or env count (their curves would not compare)."""
-    runs, presets, envs, devices, its = {}, set(), set(), set(), set()
+    """Runs under ``root`` (directories with ``config.json`` and a ``metrics.csv``; ``summary.json`` where the run
+    finished): ``({(sampler, seed): run_dir}, info)`` where ``info`` has the runs' preset, num_envs, iterations
+    (a stopped run's from its last metrics row), device names and which runs were ``stopped`` before their summary
+    (e.g. killed by a wall-time cap: they count with the evaluations they made). Raises ``SystemExit`` with a clear
+    message when there are none, when two runs share a (sampler, seed), or when the runs differ in preset or env count
+    (their curves would not compare)."""
+    from vwarp.train import metrics_rows
+
+    runs, presets, envs, devices, its, stopped = {}, set(), set(), set(), set(), []
     for d in sorted(p for p in Path(root).iterdir() if p.is_dir()) if Path(root).is_dir() else []:
-        if not ((d / "config.json").is_file() and (d / "summary.json").is_file()):
+        if not ((d / "config.json").is_file() and ((d / "summary.json").is_file() or (d / "metrics.csv").is_file())):
             continue
         st = json.loads((d / "config.json").read_text())["settings"]
         key = (st["sampler"], int(st["seed"]))
         if key in runs:
             raise SystemExit(f"error: {runs[key]} and {d} are both sampler {key[0]!r} seed {key[1]}; keep one")
+        if (d / "summary.json").is_file():
+            summary = json.loads((d / "summary.json").read_text())
+            its.add(int(summary["iterations"]))
+            devices.add(summary.get("device_name") or st["device"])
+        else:
+            rows = metrics_rows(d)
+            if not rows:
+                continue  # stopped before its first evaluation: nothing to plot
+            its.add(int(rows[-1]["iteration"]))  # iterations completed by its last evaluation
+            devices.add(st["device"])
+            stopped.append(d.name)
         runs[key] = d
         presets.add(st["preset"])
         envs.add(int(st["num_envs"]))
-        summary = json.loads((d / "summary.json").read_text())
-        its.add(int(summary["iterations"]))
-        devices.add(summary.get("device_name") or st["device"])
     if not runs:
-        raise SystemExit(f"error: no finished run (config.json and summary.json) under {root}")
+        raise SystemExit(f"error: no run with config.json and evaluations (metrics.csv or summary.json) under {root}")
     for what, vals in (("presets", presets), ("env counts", envs)):
         if len(vals) > 1:
             raise SystemExit(f"error: the runs under {root} mix {what} {sorted(vals)}; their curves do not compare")
-    return runs, dict(preset=presets.pop(), num_envs=envs.pop(), iterations=sorted(its), devices=sorted(devices))
+    if stopped:
+        print(f"note: {len(stopped)} run(s) stopped before their summary, counted with the evaluations they made: {', '.join(stopped)}")
+    return runs, dict(preset=presets.pop(), num_envs=envs.pop(), iterations=sorted(its), devices=sorted(devices), stopped=stopped)
 
 
 def read_curves(runs: dict) -> list[dict]:
@@ -167,11 +184,16 @@ def main(argv=None) -> int:
     ap.add_argument("--goal-bonus", type=float, default=None, help="passed to vwarp.train (default: its own)")
     ap.add_argument("--train-args", default="", help="further vwarp.train arguments, e.g. \"--relief-obs --privileged-critic\" (use a separate --out per setting)")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
-    ap.add_argument("--from-runs", default=None, metavar="DIR", help="train nothing: summarise the finished runs under DIR (e.g. paper_table.py's --runs-dir)")
+    ap.add_argument("--from-runs", default=None, metavar="DIR", help="train nothing: summarise the runs under DIR (e.g. paper_table.py's --runs-dir)")
+    ap.add_argument("--concurrent-runs", type=int, default=1, metavar="K",
+                    help="with --from-runs: the runs trained K at a time on one device (gpu_table1.sh: 9); recorded beside the "
+                         "throughput and minutes, which are then per run on a shared device, not what one run alone gets")
     args = ap.parse_args(argv)
+    if args.concurrent_runs < 1:
+        ap.error(f"--concurrent-runs must be at least 1, got {args.concurrent_runs}")
     if args.from_runs:
         runs, info = find_runs(Path(args.from_runs))
-        return write_results(runs, Path(args.out), args.target, dict(source=str(args.from_runs), **info))
+        return write_results(runs, Path(args.out), args.target, dict(source=str(args.from_runs), concurrent_runs=args.concurrent_runs, **info))
     if args.quick:
         args.num_envs, args.iterations, args.eval_every, args.eval_trials, args.preset = 16, 4, 2, 8, "v4w"
     from vwarp.train import default_device, device_name

@@ -117,6 +117,17 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     assert summary["devices"] == [train.device_name("cpu")]
     assert (seed0["final_successes"], seed0["final_trials"]) == (int(row["test_successes"]), int(row["test_trials"]))
     assert (out / "curves.png").stat().st_size > 0 and len((out / "curves.csv").read_text().splitlines()) == 2
+    # a run stopped before its summary (a wall-time cap) counts with the evaluations it made (before: left out)
+    stopped = root / "hmmwv_vs_s1"
+    shutil.copytree(vs_run, stopped)
+    (stopped / "summary.json").unlink()
+    cfg = json.loads((stopped / "config.json").read_text())
+    cfg["settings"]["seed"] = 1
+    (stopped / "config.json").write_text(json.dumps(cfg))
+    assert train_efficiency.main(["--from-runs", str(root), "--out", str(out), "--concurrent-runs", "9"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary["samplers"]["vs"]["seeds"]) == ["0", "1"] and summary["stopped"] == ["hmmwv_vs_s1"]
+    assert summary["concurrent_runs"] == 9 and summary["iterations"] == [3]
     shutil.copytree(vs_run, root / "copy")
     with pytest.raises(SystemExit, match="both sampler 'vs' seed 0"):
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
