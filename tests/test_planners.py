@@ -225,30 +225,33 @@ def test_planner_option_types_are_named():
     assert make_planner("mppi", samples=np.int64(8), lam=np.float32(0.5)).options()["samples"] == 8
 
 
-@pytest.mark.parametrize("name, opts", [("lookahead", {}), ("mppi", {"samples": 6, "horizon": 4})])
+@pytest.mark.parametrize("name, opts", [("lookahead", {}), ("mppi", {"samples": 6, "horizon": 4}), ("mppi", {"samples": 5, "horizon": 3})])
 def test_a_trial_does_not_depend_on_the_others_in_its_batch(name, opts):
     """The first three trials drive the same actions in a batch of three and in a batch of eight (the same start/goal
     draws): the planners keep one decision clock for all envs, and MPPI restarts its noise stream from (seed, update
     count) at every update. (Before, a trial ending anywhere in the batch re-timed every env's decisions, and MPPI's
-    noise depended on the number of envs: the actions parted within the first seconds.)"""
+    noise depended on the number of envs: the actions parted within the first seconds. K * H = 15 checks that each env
+    draws whole blocks of torch's CPU generator, which fills 16 numbers at a time.)"""
     ts = named_terrain("test", "v4w", device="cpu")
     lvl = NAMED_TERRAINS["test"].eval_level
     actions = {}
     for n in (3, 8):
         env = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
-        planner, seen = make_planner(name, **opts), []
+        planner, seen, restarts = make_planner(name, **opts), [], []
 
-        def act(obs, env, planner=planner, seen=seen):
+        def act(obs, env, planner=planner, seen=seen, restarts=restarts):
+            if seen and bool((env.episode_length_buf[3:] == 0).any()):
+                restarts.append(len(seen))  # one of the other trials ended and its env started again
             a = planner(obs, env)
             seen.append(a[:3].clone())
             return a
 
         res = run_trials(env, act, name)
-        actions[n] = (torch.stack(seen), res.outcomes[:3])
-    (a3, out3), (a8, out8) = actions[3], actions[8]
+        actions[n] = (torch.stack(seen), res.outcomes[:3], restarts)
+    (a3, out3, _), (a8, out8, restarts) = actions[3], actions[8]
     assert out3 == out8
-    assert len(set(out8)) > 1 or len(a8) > len(a3)  # some trial ended while others drove on
     steps = min(len(a3), len(a8))
+    assert restarts and restarts[0] < steps - 10  # the event that moved the others' decisions happened
     assert torch.equal(a3[:steps], a8[:steps])
 
 

@@ -386,12 +386,12 @@ def test_inertia_is_about_the_centroid_of_the_mass_model(preset):
         assert abs(d["inertia"][0, 2]) > 0.01 * scale[0]
 
 
-@pytest.mark.parametrize("mass_scale", [1.0, 2.0])
-def test_a_spinning_car_in_the_air_keeps_its_angular_momentum(mass_scale, device):
+def test_a_spinning_car_in_the_air_keeps_its_angular_momentum(device):
     """The hmmwv, high above the ground, its suspension settled, spun about its roll axis at 3 rad/s: no torque acts
-    about the CG, so its angular momentum R I w (the full tensor times ``mass_scale``) stays put (2 s: within 0.03 %
-    here, the explicit gyroscopic term's error). With the products of inertia dropped from the kernels (a diagonal
-    tensor, as before) it wandered by 3.6 %: the car's axes are not quite principal."""
+    about the CG, so its angular momentum R I w (the full tensor) stays put (2 s: within 0.03 % here, the explicit
+    gyroscopic term's error). With the products of inertia dropped from the kernels (a diagonal tensor, as before) it
+    wandered by 3.6 %: the car's axes are not quite principal. (A torque-free spin does not depend on a mass scale.)"""
+    mass_scale = 1.0
     from vwarp.vehicle.hostmath import quat_rotate
 
     p = vehicle_preset("hmmwv")

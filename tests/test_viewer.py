@@ -522,3 +522,31 @@ def test_slider_on_a_level_the_rollout_has_no_map_of(rollout, tmp_path):
         assert "not stored" in a.gui_terrain_info.content
     finally:
         a.stop()
+
+
+def test_live_mode_on_the_shown_rollouts_terrain(rollout):
+    """A viewer given rollouts only (``python -m vwarp.view --rollout FILE``) runs live on the shown rollout's terrain,
+    rebuilt from its base maps (failed after the per-rollout terrains: no terrain while the live run was on screen)."""
+    a = ViewerApp(port=0, rollouts=[("ro", rollout)], plots=False)
+    try:
+        t = a.start_live("straight-to-goal", level=int(rollout.level[0]), num_envs=2, steps=8, realtime=False)
+        t.join(timeout=120)
+        assert a.live_status.startswith("done"), a.live_status
+        assert len(a.rollouts) == 2 and a.rollout is a.rollouts[1][1]
+        np.testing.assert_allclose(a.rollout.base_rugged, rollout.base_rugged)
+    finally:
+        a.stop()
+
+
+def test_the_live_mode_reuses_a_given_env(terrain):
+    """An env handed to the viewer (as the command line does with the policy's env: its seed, device and encoder) is the
+    one the live mode runs (before: the key it was stored under was never looked up, and a default env was built)."""
+    from vwarp.env.nav_env import TerrainNavEnv
+
+    env = TerrainNavEnv(2, preset="v4w", terrain=terrain, device="cpu", encoder=False, fixed_level=2, seed=7)
+    a = ViewerApp(port=0, terrain=terrain, preset="v4w", level=2, plots=False)
+    try:
+        a.add_live_env(env, needs_encoder=False)
+        assert a._live_env(2, 2, False) is env
+    finally:
+        a.stop()

@@ -183,7 +183,7 @@ def build_app(args):
         env_factory=None if policy_enc is True or terrain is None else policy_env,
     )
     for (n, enc), env in envs.items():
-        app._live_envs[(n, enc)] = env
+        app.add_live_env(env, enc)
     return app
 
 

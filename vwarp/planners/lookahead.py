@@ -130,6 +130,8 @@ class LookaheadPlanner(Planner):
             # (all trials of an evaluation start together), so that an episode ending elsewhere in the batch does not
             # move another env's decisions
             self.offset = torch.where(new, torch.zeros_like(self.offset), self.offset)
+            if bool(new.all()):  # every env starts (e.g. after env.reset()): the clock starts again
+                self._phase = 0
         if self._phase == 0:
             self.offset = self.decide(env)
         elif self._phase == self.hold_steps:

@@ -121,9 +121,11 @@ class MPPIPlanner(Planner):
         r.start()
         # the stream restarts at every update from (seed, update count): on the CPU env i's noise is the i-th block of
         # the same stream whatever the number of envs, so a trial does not depend on the others beside it
+        # (torch's CPU generator fills blocks of 16: each env draws a whole number of blocks)
         self.gen.manual_seed(self.seed * 1_000_003 + self._updates)
         self._updates += 1
-        eps = torch.randn(n, K, H, 2, generator=self.gen, device=env.device) * self._sigma
+        per_env = K * H * 2
+        eps = torch.randn(n, -(-per_env // 16) * 16, generator=self.gen, device=env.device)[:, :per_env].reshape(n, K, H, 2) * self._sigma
         eps[:, 0] = 0.0
         V = (self.U[:, None] + eps).clamp(-1.0, 1.0)
         for t in range(H):
@@ -144,6 +146,8 @@ class MPPIPlanner(Planner):
             # ending elsewhere in the batch does not move another env's updates
             self._init_nominal(env, new)
             self._hold = torch.where(new[:, None], self.U[:, 0], self._hold)
+            if bool(new.all()):  # every env starts (e.g. after env.reset()): the clock starts again
+                self._phase, self._updates = 0, 0
         if self._phase == 0:
             self._hold = self.optimise(env)
         self._phase = (self._phase + 1) % self.repeat

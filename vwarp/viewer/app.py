@@ -125,6 +125,7 @@ class ViewerApp:
         self.out_dir = Path(out_dir)
         self._app_terrain = terrain
         self._rollout_terrains: dict[int, object] = {}  # id(rollout) -> its TerrainSet (None: only level maps stored)
+        self._live_shown_terrain = None  # the terrain of the live run on screen (no rollout shown then)
         self.terrain_name = terrain_name
         self.preset = preset
         self.rollouts: list[tuple[str, Rollout]] = []
@@ -241,7 +242,7 @@ class ViewerApp:
         only level maps), else the one the viewer was given."""
         if self.rollout is not None:
             return self._rollout_terrains.get(id(self.rollout))
-        return self._app_terrain
+        return self._live_shown_terrain if self._live_shown_terrain is not None else self._app_terrain
 
     def _live_terrain(self):
         """The terrain set of the live mode: the viewer's, else the shown rollout's."""
@@ -712,6 +713,11 @@ class ViewerApp:
         return img
 
     # ------------------------------------------------------------------ live mode
+    def add_live_env(self, env, needs_encoder: bool) -> None:
+        """Let the live mode reuse ``env`` (a built :class:`~vwarp.env.nav_env.TerrainNavEnv`) for runs of its
+        ``num_envs`` vehicles on its terrain; ``needs_encoder``: whether it computes the SWAE latents."""
+        self._live_envs[(int(env.num_envs), bool(needs_encoder), id(env.terrain))] = env
+
     def _live_env(self, num_envs: int, level: int, needs_encoder: bool):
         terrain = self._live_terrain()
         key = (int(num_envs), bool(needs_encoder), id(terrain))
@@ -777,6 +783,7 @@ class ViewerApp:
             levels = env.levels.detach().cpu().numpy()
             with self._lock:
                 self.rollout = None
+                self._live_shown_terrain = env.terrain
                 self._clear_episodes()
                 self.selected = "all"
                 if self.level != level and self._num_levels() > 0:
