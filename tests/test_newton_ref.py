@@ -56,7 +56,39 @@ def newton_run():
         out["quat"].append(sim.quaternion())
     for k in ("v", "pos", "quat"):
         out[k] = np.array(out[k])
+    out["sim"] = sim
     return out
+
+
+def test_both_backends_start_a_car_at_one_height(newton_run):
+    """Newton's reset lifts the car by vwarp's rule (the unloaded tyre clears the ground): the same start pose as vwarp's
+    reset (before: 4 mm lower for the v4w, 20 mm for the hmmwv, so every cross-check began with that error)."""
+    from vwarp.terrain import TerrainSet
+    from vwarp.vehicle import Model, Simulator
+
+    m = _flat_map()
+    model = Model(P, TerrainSet.from_maps(m, m, 2, device="cpu"), 1, device="cpu")
+    s = model.state()
+    Simulator(model).reset(s, [0], [STRAIGHT_START])
+    pos, quat, comp = newton_run["sim"].rest_pose(0, *STRAIGHT_START)
+    np.testing.assert_allclose(pos, s.pos.numpy()[0], atol=1e-6)
+    np.testing.assert_allclose(comp, s.susp.numpy()[0], atol=1e-6)
+
+
+@pytest.mark.parametrize("preset", ["v4w", "hmmwv"])
+def test_the_articulation_has_vwarps_inertia(preset):
+    """Chassis + unsprung point masses + the wheels' and upright links' own inertias = vwarp's tensor about the CG
+    (before, the bodies' own inertias came on top: +2 % roll inertia for the v4w)."""
+    from vwarp.newton_ref.vehicle import UPRIGHT_RADIUS_FACTOR, vehicle_geometry
+    from vwarp.vehicle.params import point_inertia
+
+    p = vehicle_preset(preset)
+    d, g = p.derived(), vehicle_geometry(p)
+    total = g.chassis_inertia + point_inertia(g.chassis_mass, g.chassis_com)
+    for x, y, _ in d["mounts"]:
+        total = total + point_inertia(p.unsprung_mass, [x, y, d["z_wheel_rest"]]) + np.diag(g.wheel_inertia)
+        total = total + 0.4 * g.upright_mass * (UPRIGHT_RADIUS_FACTOR * g.wheel_radius) ** 2 * np.eye(3)
+    np.testing.assert_allclose(total, d["inertia"], rtol=1e-9, atol=1e-12 * np.abs(d["inertia"]).max())
 
 
 def test_heightfield_index_convention():
@@ -283,6 +315,29 @@ def test_backend_switch_refuses_bad_input(monkeypatch):
         NewtonSimulator(Model(P, ts, 1, requires_grad=True), level=1)
     with pytest.raises(ValueError, match="taken from the vwarp model"):
         NewtonSimulator(Model(P, ts, 1), level=1, num_envs=3)
+    # the terrain's friction goes to Newton (before: 0.9 whatever the terrain said); a map or another value is refused
+    m = flat(3.2, 1.4, 33, 15)
+    with pytest.raises(ValueError, match="friction map"):
+        NewtonSimulator(Model(P, TerrainSet.from_maps(m, m, 2, device="cpu", friction=np.array([[0.3, 0.9], [0.9, 0.9]])), 1), level=1)
+    slippery = TerrainSet.from_maps(m, m, 2, device="cpu", friction=0.3)
+    with pytest.raises(ValueError, match="disagrees with the terrain's friction"):
+        NewtonSimulator(Model(P, slippery, 1), level=1, friction=0.9)
+    import vwarp.newton_ref.vehicle as newton_vehicle
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(*args, **kwargs):
+        seen.update(kwargs)
+        raise Stop
+
+    monkeypatch.setattr(newton_vehicle, "NewtonVehicleSim", capture)
+    with pytest.raises(Stop):
+        NewtonSimulator(Model(P, slippery, 1), level=1)
+    assert seen["friction"] == pytest.approx(0.3)
+    monkeypatch.undo()
     with pytest.raises(EvaluateError, match="unknown backend"):
         run_evaluation(planner="op", preset="v4w", trials=1, device="cpu", backend="bullet")
     with pytest.raises(SystemExit):

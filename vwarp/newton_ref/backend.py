@@ -149,6 +149,14 @@ class NewtonSimulator(Simulator):
         super().__init__(model)
         from .vehicle import NewtonVehicleSim  # noqa: PLC0415
 
+        # the terrain's friction: Newton takes one coefficient for the ground (a map would be silently ignored)
+        fr = np.asarray(model.terrain.friction_map)
+        if fr.max() - fr.min() > 1e-6:
+            raise ValueError("the newton backend takes one friction coefficient for the whole terrain: this terrain has a friction map")
+        friction = round(float(fr.flat[0]), 6)  # float32 storage: 0.9 back as 0.9
+        if "friction" in newton_kwargs and abs(float(newton_kwargs["friction"]) - friction) > 1e-6:
+            raise ValueError(f"friction={newton_kwargs['friction']} disagrees with the terrain's friction {friction:g}")
+        newton_kwargs["friction"] = friction
         self.level = lv
         self._level_weight = float(model.terrain.level_weight(lv))
         self.newton = NewtonVehicleSim(model.params, model.terrain, model.num_envs, device=model.device, level=lv, solver=solver, **newton_kwargs)

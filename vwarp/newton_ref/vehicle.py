@@ -114,6 +114,10 @@ class NewtonVehicleGeometry:
     susp_preload: np.ndarray
 
 
+#: radius of the (spherical) upright and steering links, as a fraction of the wheel radius
+UPRIGHT_RADIUS_FACTOR = 0.3
+
+
 def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
     """Derive the Newton articulation's masses, inertias and gains from ``p``."""
     d = p.derived()
@@ -129,7 +133,15 @@ def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
     rest = np.array([[x, y, z] for x, y, _ in d["mounts"]])
     com = -mu * rest.sum(axis=0) / m_c
 
-    inertia = np.array(d["inertia"], dtype=np.float64) - sum(point_inertia(mu, r) for r in rest) - point_inertia(m_c, com)
+    mw = p.wheel_mass
+    w = p.wheel_width
+    i_roll = mw * (3 * r * r + w * w) / 12.0
+    wheel_inertia = np.array([i_roll, 0.5 * mw * r * r, i_roll])
+    upright_mass = max(mu - mw, 1e-3 * mu)
+    # and the unsprung bodies' own inertias (each wheel's about its centre, the upright links' as spheres of
+    # UPRIGHT_RADIUS_FACTOR * r, see build_vehicle), so that the whole articulation has vwarp's tensor
+    own = 4.0 * (np.diag(wheel_inertia) + 0.4 * upright_mass * (UPRIGHT_RADIUS_FACTOR * r) ** 2 * np.eye(3))
+    inertia = np.array(d["inertia"], dtype=np.float64) - sum(point_inertia(mu, r) for r in rest) - point_inertia(m_c, com) - own
     if np.linalg.eigvalsh(inertia).min() <= 0:
         raise ValueError(f"chassis inertia not positive definite after removing the unsprung masses: {inertia}")
     # vwarp's springs carry the whole weight (its unsprung masses are weightless): here they carry the
@@ -138,10 +150,6 @@ def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
     preload = (d["wheel_loads"] - mu * GRAVITY) / d["susp_k"] - sag
     if np.any(preload < 0):
         raise ValueError("unsprung weight exceeds the spring preload; lower unsprung_mass")
-    mw = p.wheel_mass
-    w = p.wheel_width
-    i_roll = mw * (3 * r * r + w * w) / 12.0
-    wheel_inertia = np.array([i_roll, 0.5 * mw * r * r, i_roll])
     armature = max(p.drive_inertia / 4.0 - wheel_inertia[1], 0.0)
     # Steering: stiff enough that a torque of mu * N * r (the whole friction force at the rim) turns
     # the wheel by only 0.01 rad; natural frequency 10 Hz (well above the servo's 1 / time constant).
@@ -158,7 +166,7 @@ def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
         wheel_radius=r,
         chassis_mass=m_c,
         chassis_inertia=inertia,
-        upright_mass=max(mu - mw, 1e-3 * mu),
+        upright_mass=upright_mass,
         wheel_inertia=wheel_inertia,
         wheel_armature=armature,
         steer_kp=steer_kp,
@@ -248,7 +256,7 @@ def build_vehicle(
     for i in range(4):
         front = i < 2
         m_up = g.upright_mass * (0.5 if front else 1.0)
-        rad = 0.3 * g.wheel_radius
+        rad = UPRIGHT_RADIUS_FACTOR * g.wheel_radius
         s_link = builder.add_link(mass=m_up, inertia=_sphere_inertia(m_up, rad), label=f"upright_{i}", lock_inertia=True)
         # suspension: q = compression (0 at full droop, susp_travel at the bump stop), wheel centre at mount + q z;
         # spring, damper and anti-roll bar act through joint_f (vwarp's control kernel), as in vwarp
@@ -716,13 +724,14 @@ class NewtonVehicleSim:
         q = quat_mul(quat_mul(quat_axis_angle([0, 0, 1], yaw), quat_axis_angle([0, 1, 0], pitch)), quat_axis_angle([1, 0, 0], roll))
         cos_tilt = quat_rotate(q, [0, 0, 1])[2]
         rest = float(d["static_compression"].mean())
-        pre = d["susp_preload"]
+        pre = self.geom.susp_preload  # this model's springs (they carry the sprung weight only)
         comp = np.clip((rest + pre) * cos_tilt - pre, 0.0, p.susp_travel)
         pos = np.array([x, y, float(h.mean()) + (p.cg_height + rest - comp.mean()) / max(cos_tilt, 0.1)])
         lift = 0.0
         for i in range(4):
             c = pos + quat_rotate(q, mounts[i] + np.array([0.0, 0.0, comp[i]]))
-            lift = max(lift, float(_ground_height(m, c[0], c[1])) - (c[2] - self.geom.wheel_radius))
+            # vwarp's rule: the full (unloaded) tyre radius clears the ground, so both backends start at one height
+            lift = max(lift, float(_ground_height(m, c[0], c[1])) - (c[2] - p.wheel_radius))
         pos[2] += lift + drop
         return pos, q, comp
 
@@ -827,6 +836,8 @@ class NewtonVehicleSim:
         """
         for arr, v in ((self.cmd_speed, speed_cmd), (self.cmd_steer, steer_cmd)):
             if isinstance(v, wp.array):
+                if v.shape != (self.num_envs,) or v.dtype != wp.float32:
+                    raise ValueError(f"a command array must be float32 of shape ({self.num_envs},), got {v.dtype.__name__} {v.shape}")
                 wp.copy(arr, v)
             else:
                 arr.assign(np.broadcast_to(np.asarray(v, dtype=np.float32), (self.num_envs,)).copy())
