@@ -33,7 +33,8 @@ NAMED_TERRAINS: dict[str, NamedTerrain] = {
     "train": NamedTerrain(seed=0, amplitude=1.0, rock_factor=1.0, num_levels=100, eval_level=99),
     # Test amplitudes calibrated so that the straight-to-goal planner (OP) succeeds in about 14 of the 50
     # evaluation trials, the paper's OP figure (Table I). Measured with 50 trials at level 4 (seed 12345):
-    # hmmwv 0.8 -> 12/50 (1.0 -> 1/50, 0.75 -> 19/50); v4w 1.6 -> 13/50 (1.5 -> 17/50, 1.25 -> 24/50).
+    # hmmwv 0.8 -> 12/50 (1.0 -> 1/50, 0.75 -> 19/50); v4w 1.6 -> 13/50 (1.5 -> 17/50, 1.25 -> 24/50). Under later
+    # physics (session 16: sidewalls, full inertia tensor) the same trials give hmmwv 12/50, v4w 11/50.
     "test": NamedTerrain(seed=1001, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
 }
 

@@ -240,8 +240,9 @@ class Simulator:
     def reset(self, state: State, env_ids, poses, drop: float = 0.0) -> None:
         """Place the envs ``env_ids`` at ``poses`` (rows ``(x, y, yaw)`` in m, m, rad) at rest on the ground.
 
-        The chassis is level at its static ride height above the highest ground under its wheels, plus
-        ``drop`` metres. ``env_ids`` and ``poses`` may be numpy arrays or Warp arrays on the model's device.
+        The chassis is tilted to the plane through the ground under its four wheels, at its static ride height and
+        suspension compression, raised until no unloaded tyre is below the ground, plus ``drop`` metres
+        (:func:`vwarp.vehicle.kernels.place_vehicle`; on flat ground it so starts one tyre deflection high). ``env_ids`` and ``poses`` may be numpy arrays or Warp arrays on the model's device.
         """
         m = self.model
         ids = env_ids if isinstance(env_ids, wp.array) else wp.array(np.asarray(env_ids, dtype=np.int32), dtype=int, device=m.device)
