@@ -118,8 +118,9 @@ class NewtonVehicleGeometry:
 UPRIGHT_RADIUS_FACTOR = 0.3
 
 
-def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
-    """Derive the Newton articulation's masses, inertias and gains from ``p``."""
+def vehicle_geometry(p: VehicleParams, friction: float = FRICTION) -> NewtonVehicleGeometry:
+    """Derive the Newton articulation's masses, inertias and gains from ``p`` (``friction``: the ground's Coulomb
+    coefficient, which sizes the steering servo)."""
     d = p.derived()
     r = p.wheel_radius - p.tyre_deflection
     mu = p.unsprung_mass
@@ -154,7 +155,7 @@ def vehicle_geometry(p: VehicleParams) -> NewtonVehicleGeometry:
     # Steering: stiff enough that a torque of mu * N * r (the whole friction force at the rim) turns
     # the wheel by only 0.01 rad; natural frequency 10 Hz (well above the servo's 1 / time constant).
     n_front = float(d["wheel_loads"][0])
-    steer_kp = FRICTION * n_front * r / 0.01
+    steer_kp = friction * n_front * r / 0.01
     omega = 2.0 * math.pi * 10.0
     i_steer = steer_kp / omega**2
     steer_arm = max(i_steer - i_roll, 0.0)
@@ -220,7 +221,7 @@ def build_vehicle(
     ignores them and uses MuJoCo's default soft contact, solref (0.02, 1)).
     """
     newton = _newton()
-    g = geom if geom is not None else vehicle_geometry(p)
+    g = geom if geom is not None else vehicle_geometry(p, friction)
     d = p.derived()
     cfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=friction, mu_torsional=0.0, mu_rolling=0.0, restitution=0.0, gap=CONTACT_GAP)
     body_cfg = cfg.copy() if hasattr(cfg, "copy") else newton.ModelBuilder.ShapeConfig(**vars(cfg))
@@ -523,7 +524,7 @@ class NewtonVehicleSim:
         if abs(ns - round(ns)) > 1e-6:
             raise ValueError(f"substep {self.substep} must divide control_dt {p.control_dt}")
         self.num_substeps = int(round(ns))
-        self.geom = vehicle_geometry(p)
+        self.geom = vehicle_geometry(p, friction)
         # explicit drives through joint_f where the solver has no implicit joint drive that we can use
         # (Featherstone: PD targets are explicit too; XPBD's targets are implicit constraints, no effort limit)
         self.force_drive = solver in ("featherstone", "semi_implicit")

@@ -537,11 +537,11 @@ class ViewerApp:
     # ------------------------------------------------------------------ frames and playback
     def set_frame(self, frame: int) -> int:
         """Put every vehicle at its pose of ``frame`` (clamped); moves the time slider; returns the frame."""
-        r = self.rollout
-        if r is None:
-            return 0
-        f = min(max(int(frame), 0), r.num_frames - 1)
-        with self._lock:
+        with self._lock:  # the rollout and its episode nodes change together (show_rollout holds the lock)
+            r = self.rollout
+            if r is None:
+                return 0
+            f = min(max(int(frame), 0), r.num_frames - 1)
             self.frame = f
             self.playback.seek(f, notify=False)
             for ep in self.episodes:
