@@ -58,6 +58,9 @@ def test_goal_prior_actor_starts_at_straight_to_goal():
         torch.testing.assert_close(m(obs), expect, atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="action prior"):
         VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", 2, distribution_cfg=dist, action_prior="mppi")
+    # a distribution with several output heads is refused by name (was a TypeError from nn.Linear)
+    with pytest.raises(ValueError, match="BetaDistribution needs"):
+        VertiSelectorModel(obs, {"actor": ["policy"], "critic": ["policy"]}, "actor", 2, distribution_cfg={"class_name": "BetaDistribution"})
 
 
 @pytest.fixture(scope="module")

@@ -111,6 +111,11 @@ class VertiSelectorModel(MLPModel):
             raise ValueError(f"unknown action prior {action_prior!r}; choose one of {ACTION_PRIORS}")
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims=(8,), activation="relu", obs_normalization=obs_normalization, distribution_cfg=distribution_cfg)
         out = self.distribution.input_dim if self.distribution is not None else output_dim
+        if not isinstance(out, int):  # e.g. rsl-rl's heteroscedastic / Beta distributions: several output heads
+            raise ValueError(
+                f"the paper's network has one output head; {type(self.distribution).__name__} needs {out} "
+                "(use rsl-rl's GaussianDistribution, as vwarp.train does)"
+            )
         self.mlp = PaperNet(self._get_latent_dim(), out, latent_dim=latent_dim, mapped_dim=mapped_dim)
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)

@@ -19,7 +19,9 @@ Score kinds, each the mean over all ``T_ep`` steps of an episode of a per-step e
     true value functions" taken literally; it equals ``"gae"`` when GAE uses ``λ = 1``. Needs the
     PPO discount ``gamma``.
 ``"original"`` (authors' code)
-    ``e_t = |r_t - V_t|``.
+    ``e_t = |r_t - V_t|``. (Where the env reports time-outs to rsl-rl, ``r_t`` on a time-out step already holds
+    rsl-rl's bootstrap ``+ γ V(s_t)``, which the authors' code, treating time-outs as terminal, did not add; vwarp's
+    env reports none by default, so the default is exact.)
 
 Episodes that span several rollouts are scored over their whole length: the accumulator keeps,
 per env, the running sum of ``e_t`` and the step count of the unfinished episode, and completes
