@@ -34,6 +34,24 @@ class Planner:
     def plan(self, obs, env) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _episodes_starting(self, env) -> torch.Tensor | None:
+        """Mask ``(N,)`` of the envs whose episode starts at this step, or None when none does.
+
+        Planners that decide every few steps keep one decision clock for all envs (``_phase``: steps since the last
+        decision). It restarts (:meth:`_restart_clock`) only when every env starts, as all trials of an evaluation do,
+        so that an episode ending elsewhere in the batch does not move another env's decisions.
+        """
+        new = env.episode_length_buf == 0
+        if not bool(new.any()):
+            return None
+        if bool(new.all()):
+            self._restart_clock()
+        return new
+
+    def _restart_clock(self) -> None:
+        """Decide at this step (see :meth:`_episodes_starting`)."""
+        self._phase = 0
+
     def __call__(self, obs, env) -> torch.Tensor:
         if self._env is not env:
             self.reset(env)

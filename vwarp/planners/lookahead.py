@@ -124,14 +124,9 @@ class LookaheadPlanner(Planner):
         return torch.where(better, self._offsets[best], torch.zeros_like(best, dtype=self._offsets.dtype))
 
     def plan(self, obs, env) -> torch.Tensor:
-        new = env.episode_length_buf == 0
-        if bool(new.any()):
-            # a new episode drives straight-to-goal until the next decision: the decisions keep one clock for all envs
-            # (all trials of an evaluation start together), so that an episode ending elsewhere in the batch does not
-            # move another env's decisions
+        new = self._episodes_starting(env)
+        if new is not None:  # a new episode drives straight-to-goal until the next decision
             self.offset = torch.where(new, torch.zeros_like(self.offset), self.offset)
-            if bool(new.all()):  # every env starts (e.g. after env.reset()): the clock starts again
-                self._phase = 0
         if self._phase == 0:
             self.offset = self.decide(env)
         elif self._phase == self.hold_steps:

@@ -138,16 +138,14 @@ class MPPIPlanner(Planner):
         self.U = torch.cat([self.U[:, 1:], self.U[:, -1:]], dim=1)
         return first
 
+    def _restart_clock(self) -> None:
+        self._phase, self._updates = 0, 0  # the noise streams start again too
+
     def plan(self, obs, env) -> torch.Tensor:
-        new = env.episode_length_buf == 0
-        if bool(new.any()):
-            # a new episode starts from the optimistic plan and drives its first action until the next update; the
-            # updates keep one clock for all envs (all trials of an evaluation start together), so that an episode
-            # ending elsewhere in the batch does not move another env's updates
+        new = self._episodes_starting(env)
+        if new is not None:  # a new episode starts from the optimistic plan, driving its first action until the next update
             self._init_nominal(env, new)
             self._hold = torch.where(new[:, None], self.U[:, 0], self._hold)
-            if bool(new.all()):  # every env starts (e.g. after env.reset()): the clock starts again
-                self._phase, self._updates = 0, 0
         if self._phase == 0:
             self._hold = self.optimise(env)
         self._phase = (self._phase + 1) % self.repeat

@@ -56,6 +56,11 @@ class Controller:
     needs_encoder: bool = False
 
 
+def _live_key(num_envs: int, needs_encoder: bool, terrain) -> tuple:
+    """Key of a live-mode env: its vehicle count, whether it computes latents, and its terrain set."""
+    return int(num_envs), bool(needs_encoder), id(terrain)
+
+
 class ViewerApp:
     """The viewer: a viser server bound to ``host:port`` (127.0.0.1 unless told otherwise).
 
@@ -111,7 +116,9 @@ class ViewerApp:
         self._stopped = False
         self.playback = None
         self._plot_thread = None
+        self._plot_event = threading.Event()
         self._live_thread = None
+        self._live_stop = threading.Event()
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=verbose)
         try:
             self._setup(host, terrain, terrain_name, preset, rollouts, controllers, metrics, env_factory, level, live_envs, out_dir, plots, lighting)
@@ -149,13 +156,10 @@ class ViewerApp:
             self.controllers["straight-to-goal"] = Controller(straight_to_goal, False)
         self.env_factory = env_factory
         self._live_envs: dict[tuple, object] = {}
-        self._live_thread: threading.Thread | None = None
-        self._live_stop = threading.Event()
         self._live_count = 0
         self.live_status = "idle"
         self.metrics = None
         self._plots_enabled = plots
-        self._plot_event = threading.Event()
         self.plot_image = None
         self.curriculum_image = None
 
@@ -197,12 +201,10 @@ class ViewerApp:
         if self._stopped:
             return
         self._stopped = True
-        if hasattr(self, "_live_stop"):
-            self.stop_live(wait=True)
+        self.stop_live(wait=True)
         if self.playback is not None:
             self.playback.stop()
-        if hasattr(self, "_plot_event"):
-            self._plot_event.set()
+        self._plot_event.set()
         if self._plot_thread is not None:
             self._plot_thread.join(timeout=5.0)
         self.server.stop()
@@ -716,11 +718,11 @@ class ViewerApp:
     def add_live_env(self, env, needs_encoder: bool) -> None:
         """Let the live mode reuse ``env`` (a built :class:`~vwarp.env.nav_env.TerrainNavEnv`) for runs of its
         ``num_envs`` vehicles on its terrain; ``needs_encoder``: whether it computes the SWAE latents."""
-        self._live_envs[(int(env.num_envs), bool(needs_encoder), id(env.terrain))] = env
+        self._live_envs[_live_key(env.num_envs, needs_encoder, env.terrain)] = env
 
     def _live_env(self, num_envs: int, level: int, needs_encoder: bool):
         terrain = self._live_terrain()
-        key = (int(num_envs), bool(needs_encoder), id(terrain))
+        key = _live_key(num_envs, needs_encoder, terrain)
         env = self._live_envs.get(key)
         if env is None:
             if self.env_factory is not None:
