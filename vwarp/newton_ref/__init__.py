@@ -1,8 +1,9 @@
 """Newton multibody reference of the vwarp vehicle: the same :class:`~vwarp.vehicle.VehicleParams` as a
 Newton articulation on a ``newton.Heightfield``, stepped by ``SolverMuJoCo`` (mujoco-warp).
 
-Needs the optional dependencies ``newton`` (1.8) and ``mujoco-warp`` (4.0.0; Newton 1.8 pins ~=3.17
-but runs with 4.0.0, with a version warning).
+Needs the optional dependencies ``newton`` (1.9) and ``mujoco-warp`` (4.1, which Newton 1.9 requires;
+Newton 1.8 and mujoco-warp 4.0 were used before 2026-12-20: the notes below were found with them and
+the tests still hold with 1.9 / 4.1).
 
 API (close to :class:`vwarp.vehicle.Simulator`, host arrays)::
 
@@ -90,7 +91,7 @@ run, the solver every comparison uses: hmmwv on training level 30, 2,069 / 13,42
 (``benchmarks/RESULTS.md``, "GPU lease 3"); model build 32-58 s, and the first run on a fresh machine
 also compiles mujoco-warp's kernels (over 150 s).
 
-Problems found in Newton 1.8 / mujoco-warp 4.0.0 and how this module avoids them:
+Problems found in Newton 1.8 / mujoco-warp 4.0.0 and how this module avoids them (the avoidances stay with 1.9 / 4.1):
 
 * Warp's CPU graph capture records, but does not run, the bodies of ``wp.capture_while`` loops
   (mujoco-warp's solver iterations), while top-level launches do run: the control step executed while

@@ -52,7 +52,7 @@ def _require_newton(solver: str) -> None:
         import newton  # noqa: F401, PLC0415
     except ImportError as e:
         raise ImportError(
-            f"backend='newton' needs the package newton (pip install 'newton>=1.8' 'vwarp[newton]'); import failed: {e}"
+            f"backend='newton' needs the package newton (pip install 'vwarp[newton]'); import failed: {e}"
         ) from e
     if solver in ("mujoco", "mujoco_cpu"):
         try:
