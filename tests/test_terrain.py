@@ -474,7 +474,7 @@ def _write_npy(path, arr):
 @pytest.mark.parametrize(
     "arr,match",
     [
-        (np.array([[0.0, np.nan], [1.0, 2.0]]), "non-finite"),
+        (np.array([[0.0, np.nan], [1.0, 2.0]]), "hold NaN.*nodata_fill"),
         (np.array([[0.0, np.inf], [1.0, 2.0]]), "non-finite"),
         (np.array([[0.0, 1e39], [1.0, 2.0]]), "float32 range"),
         (np.zeros(5), "2-D"),
@@ -528,7 +528,141 @@ def test_load_tiny_image_refused(tmp_path):
         load_map(tmp_path / "t.png", (1.0, 1.0), z_range=(0.0, 1.0))
 
 
-@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp"])
+# ----------------------------------------------------------------------------------------------------
+# file I/O: (Geo)TIFF digital elevation models
+
+
+def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), nodata=None, transformation=False):
+    """Write ``raster`` (rows north to south) as a TIFF with the given GeoTIFF tags, as a GIS would."""
+    from PIL import TiffImagePlugin, TiffTags
+
+    tags = TiffImagePlugin.ImageFileDirectory_v2()
+    if scale is not None:
+        tags[33550] = (*scale, 0.0)
+        tags.tagtype[33550] = TiffTags.DOUBLE
+    if keys:
+        tags[34735] = tuple([1, 1, 0, len(keys)] + [v for k, val in keys for v in (k, 0, 1, val)])
+        tags.tagtype[34735] = TiffTags.SHORT
+    if nodata is not None:
+        tags[42113] = str(nodata)
+        tags.tagtype[42113] = TiffTags.ASCII
+    if transformation:
+        tags[34264] = tuple(float(v) for v in np.eye(4).ravel())
+        tags.tagtype[34264] = TiffTags.DOUBLE
+    Image.fromarray(raster).save(path, format="TIFF", tiffinfo=tags)
+    return path
+
+
+@pytest.mark.parametrize("ext", [".tif", ".TIFF"])
+def test_roundtrip_geotiff_exact_with_its_extent(tmp_path, rock_map, ext):
+    path = tmp_path / f"m{ext}"
+    assert save_map(rock_map, path) is None
+    with Image.open(path) as img:
+        assert img.mode == "F" and img.size == (rock_map.shape[0], rock_map.shape[1])  # north-up: x along the columns
+        assert tuple(img.tag_v2[33550])[:2] == pytest.approx((rock_map.cell_x, rock_map.cell_y), rel=1e-12)
+    back = load_map(path)  # the extent comes from the pixel scale
+    assert back.heights.tobytes() == rock_map.heights.tobytes()
+    assert (back.size_x, back.size_y) == pytest.approx((rock_map.size_x, rock_map.size_y), rel=1e-12)
+    # An explicit extent wins over the tags; the "xy" layout stores the array as it is, without geo-tags.
+    assert load_map(path, (7.0, 3.0)).size_x == 7.0
+    save_map(rock_map, tmp_path / "xy.tif", layout="xy")
+    with Image.open(tmp_path / "xy.tif") as img:
+        assert img.size == (rock_map.shape[1], rock_map.shape[0]) and 33550 not in img.tag_v2
+    with pytest.raises(ValueError, match="no GeoTIFF pixel scale"):
+        load_map(tmp_path / "xy.tif", layout="xy")
+    xy = load_map(tmp_path / "xy.tif", (rock_map.size_x, rock_map.size_y), layout="xy")
+    assert xy.heights.tobytes() == rock_map.heights.tobytes()
+
+
+def test_north_up_layout_puts_the_top_row_at_plus_y(tmp_path):
+    raster = np.zeros((3, 5), np.float32)  # 3 rows (north to south), 5 columns (west to east)
+    raster[0, 4] = 2.0  # north-east corner
+    raster[2, 1] = 1.0  # southern row, second column
+    m = load_map(_geotiff(tmp_path / "ne.tif", raster), layout=None)
+    assert m.shape == (5, 3) and (m.size_x, m.size_y) == (2.0, 0.5)  # (5 - 1) * 0.5 m, (3 - 1) * 0.25 m
+    i, j = np.unravel_index(np.argmax(m.heights), m.shape)
+    assert m.index_to_world(i, j) == pytest.approx((1.0, 0.25))  # +x (east), +y (north)
+    assert m.heights[1, 0] == 1.0  # x index 1, the southern (-y) edge
+    # The same picture as an 8-bit PNG with layout="north-up" lands on the same cells.
+    Image.fromarray((raster * 100).astype(np.uint8)).save(tmp_path / "ne.png")
+    png = load_map(tmp_path / "ne.png", (2.0, 0.5), z_range=(0.0, 2.55), layout="north-up")
+    np.testing.assert_allclose(png.heights, m.heights, atol=1e-6)
+
+
+def test_geotiff_nodata_refused_or_filled(tmp_path):
+    raster = np.array([[10, 11, -9999], [12, 13, 14]], np.int16)
+    path = _geotiff(tmp_path / "dem.tif", raster, scale=(2.0, 3.0), nodata=-9999)
+    with pytest.raises(ValueError, match=r"1 of 6 cells hold the no-data value -9999 or NaN \(first at row 0, column 2.*nodata_fill"):
+        load_map(path)
+    m = load_map(path, nodata_fill=5.5)
+    assert (m.size_x, m.size_y) == (4.0, 3.0)
+    np.testing.assert_array_equal(m.heights, np.array([[12, 10], [13, 11], [14, 5.5]], np.float32))
+    # NaN cells of a float raster (or an .npy) are no-data too.
+    nan_raster = np.array([[0.0, np.nan], [1.0, 2.0]], np.float32)
+    with pytest.raises(ValueError, match="1 of 4 cells hold NaN"):
+        load_map(_geotiff(tmp_path / "nan.tif", nan_raster))
+    np.save(tmp_path / "nan.npy", nan_raster)
+    np.testing.assert_array_equal(load_map(tmp_path / "nan.npy", (1.0, 1.0), nodata_fill=-1.0).heights, [[0.0, -1.0], [1.0, 2.0]])
+    with pytest.raises(ValueError, match="nodata_fill must be a finite"):
+        load_map(tmp_path / "nan.npy", (1.0, 1.0), nodata_fill=float("nan"))
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"keys": ((1024, 2),)}, "geographic"),  # pixel scale in degrees
+        ({"keys": ((1024, 1), (3076, 9002))}, "linear unit is EPSG code 9002"),  # feet
+        ({"transformation": True}, "ModelTransformationTag"),
+        ({"scale": None}, "no GeoTIFF pixel scale"),
+    ],
+)
+def test_geotiff_extent_refused_unless_metric(tmp_path, kwargs, match):
+    path = _geotiff(tmp_path / "g.tif", np.zeros((3, 4), np.float32), **kwargs)
+    with pytest.raises(ValueError, match=match):
+        load_map(path)
+    assert load_map(path, (3.0, 2.0)).shape == (4, 3)  # an explicit extent loads it
+
+
+def test_bad_tiff_input_refused(tmp_path):
+    with pytest.raises(ValueError, match="vertical unit is EPSG code 9002"):
+        load_map(_geotiff(tmp_path / "ft.tif", np.zeros((3, 3), np.float32), keys=((1024, 1), (4099, 9002))))
+    path = _geotiff(tmp_path / "ok.tif", np.zeros((3, 3), np.float32))
+    with pytest.raises(ValueError, match="z_range must be None"):
+        load_map(path, z_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="layout must be one of"):
+        load_map(path, layout="south-up")
+    for arr in (np.zeros((3, 3), np.uint8), np.zeros((3, 3, 3), np.uint8)):
+        Image.fromarray(arr).save(tmp_path / "pic.tif")
+        with pytest.raises(ValueError, match="not a single band"):
+            load_map(tmp_path / "pic.tif", (1.0, 1.0))
+    Image.fromarray(np.zeros((3, 3), np.uint8)).save(tmp_path / "png_content.tif", format="PNG")
+    with pytest.raises(ValueError, match="file content is PNG"):
+        load_map(tmp_path / "png_content.tif", (1.0, 1.0))
+    (tmp_path / "cut.tif").write_bytes(path.read_bytes()[:40])
+    with pytest.raises(ValueError, match="cannot read"):
+        load_map(tmp_path / "cut.tif", (1.0, 1.0))
+    with pytest.raises(ValueError, match="z_range and bit_depth must be None"):
+        save_map(flat(1.0, 1.0, 3, 3), tmp_path / "o.tif", z_range=(0.0, 1.0))
+
+
+def test_evaluate_plays_a_geotiff_without_extent(tmp_path, rock_map):
+    from vwarp.evaluate import EvaluateError, build_terrain
+
+    save_map(rock_map, tmp_path / "dem.tif")
+    ts, level, desc = build_terrain(str(tmp_path / "dem.tif"), "v4w", "cpu")
+    assert (level, ts.num_levels) == (1, 2) and desc.endswith("dem.tif")
+    assert (ts.size_x, ts.size_y) == pytest.approx((rock_map.size_x, rock_map.size_y), rel=1e-12)
+    h, _, _ = sample(ts, 1.0, 0.0, 0.0)  # the map itself is level I_N of weight 1
+    ref = ElevationMap(rock_map.heights, rock_map.size_x, rock_map.size_y)
+    assert h[0] == pytest.approx(float(ndimage.map_coordinates(ref.heights.astype(np.float64), [[(ref.shape[0] - 1) / 2], [(ref.shape[1] - 1) / 2]], order=1)[0]), abs=1e-5)
+    save_map(rock_map, tmp_path / "m.npy")
+    with pytest.raises(EvaluateError, match="--extent SX,SY"):
+        build_terrain(str(tmp_path / "m.npy"), "v4w", "cpu")
+    with pytest.raises(EvaluateError, match="--map-layout"):
+        build_terrain("test", "v4w", "cpu", layout="xy")
+
+
+@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp", ".tif"])
 def test_load_truncated_file(tmp_path, rock_map, ext):
     full = tmp_path / f"full{ext}"
     save_map(rock_map, full)
@@ -536,14 +670,14 @@ def test_load_truncated_file(tmp_path, rock_map, ext):
     cut = tmp_path / f"cut{ext}"
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="truncated"):
-        load_map(cut, (1.0, 1.0), z_range=None if ext == ".npy" else (0.0, 1.0))
+        load_map(cut, (1.0, 1.0), z_range=None if ext in (".npy", ".tif") else (0.0, 1.0))
 
 
-@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp"])
+@pytest.mark.parametrize("ext", [".npy", ".png", ".bmp", ".tif"])
 def test_load_unreadable_file(tmp_path, ext):
     junk = tmp_path / f"junk{ext}"
     junk.write_bytes(b"this is not a map file\x00\x01\x02" * 10)
-    z = None if ext == ".npy" else (0.0, 1.0)
+    z = None if ext in (".npy", ".tif") else (0.0, 1.0)
     with pytest.raises(ValueError, match="cannot read"):
         load_map(junk, (1.0, 1.0), z_range=z)
     with pytest.raises(ValueError, match="no such file"):
@@ -568,7 +702,7 @@ def test_load_format_extension_mismatch(tmp_path):
         load_map(tmp_path / "x.png", (1.0, 1.0), z_range=(0.0, 1.0))
 
 
-@pytest.mark.parametrize("name", ["m.jpg", "m.tif", "m.npz", "m", "m.png.txt"])
+@pytest.mark.parametrize("name", ["m.jpg", "m.tga", "m.npz", "m", "m.png.txt"])
 def test_unsupported_extension(tmp_path, rock_map, name):
     (tmp_path / name).write_bytes(b"\x00" * 64)
     with pytest.raises(ValueError, match="unsupported file extension"):

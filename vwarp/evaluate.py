@@ -7,12 +7,15 @@ Examples::
     python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --json vs.json --save-rollouts vs.npz
     python -m vwarp.evaluate --planner np --terrain train:40 --preset v4w
     python -m vwarp.evaluate --planner wmvct --terrain mymap.png --extent 31.5,31.5 --z-range 0,7
+    python -m vwarp.evaluate --planner lookahead --terrain dem.tif --nodata-fill 0
     python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --backend newton --trials 10 --device cpu
 
 ``--terrain``: ``test`` (the named test set at its evaluation level, as the paper), ``test:<level>``,
 ``train`` / ``train:<level>`` (default level: the set's ``eval_level``), or an elevation-map file
-(``.npy`` heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
-``--extent SX,SY`` (m) and, for images, ``--z-range ZMIN,ZMAX`` (m). A file is played as the level
+(``.npy`` or (Geo)TIFF heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
+``--extent SX,SY`` (m; a GeoTIFF in a metric CRS gives its own) and, for images, ``--z-range ZMIN,ZMAX`` (m);
+``--map-layout xy|north-up`` says how the file's rows lie (default: north-up for TIFF, rows along +x for the
+others) and ``--nodata-fill Z`` fills cells without data with the height Z m. A file is played as the level
 ``I_N`` of weight 1 (a two-level set with a flat ``I_0``).
 
 One trial = the first episode of one of ``--trials`` envs that start together (start/goal from ``--seed``;
@@ -88,15 +91,20 @@ def parse_planner_options(items) -> dict:
     return out
 
 
-def build_terrain(spec: str, preset: str, device, extent=None, z_range=None):
-    """Parse a ``--terrain`` spec; returns ``(TerrainSet, level, description)``."""
+def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, layout=None, nodata_fill=None):
+    """Parse a ``--terrain`` spec; returns ``(TerrainSet, level, description)``.
+
+    ``extent``, ``z_range``, ``layout`` and ``nodata_fill`` describe a map file (:func:`vwarp.terrain.load_map`).
+    """
     from .terrain import NAMED_TERRAINS, TerrainSet, flat_like, load_map, named_terrain
 
     spec = str(spec)
     name, _, lv = spec.partition(":")
     if name in NAMED_TERRAINS:
-        if extent is not None or z_range is not None:
-            raise EvaluateError(f"--extent and --z-range describe an elevation-map file; the named terrain {name!r} has its own")
+        if extent is not None or z_range is not None or layout is not None or nodata_fill is not None:
+            raise EvaluateError(
+                f"--extent, --z-range, --map-layout and --nodata-fill describe an elevation-map file; the named terrain {name!r} has its own"
+            )
         terrain = named_terrain(name, preset, device=device)
         if lv == "":
             level = NAMED_TERRAINS[name].eval_level
@@ -113,10 +121,10 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None):
         if path.exists():
             raise EvaluateError(f"--terrain {spec!r} is not a file")
         raise EvaluateError(f"unknown terrain {spec!r}: expected test, test:<level>, train, train:<level> or an elevation-map file (no such file)")
-    if extent is None:
+    if extent is None and path.suffix.lower() not in (".tif", ".tiff"):
         raise EvaluateError(f"--terrain {spec} is a map file: give its size in metres with --extent SX,SY")
     try:
-        m = load_map(path, extent=extent, z_range=z_range)
+        m = load_map(path, extent=extent, z_range=z_range, layout=layout, nodata_fill=nodata_fill)
     except ValueError as e:
         raise EvaluateError(f"cannot load terrain {spec}: {e}") from None
     return TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device), 1, str(path)
@@ -242,6 +250,8 @@ def run_evaluation(
     preset: str | None = None,
     extent=None,
     z_range=None,
+    map_layout=None,
+    nodata_fill=None,
     save_rollouts=None,
     planner_options: dict | None = None,
     method: str | None = None,
@@ -251,7 +261,8 @@ def run_evaluation(
 
     Returns a dict: ``result`` (:class:`~vwarp.eval.trials.TrialResult`), ``preset``, ``terrain``
     (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, and ``planner`` (the planner
-    object) or ``checkpoint``. ``backend``: ``"vwarp"`` or ``"newton"`` (the vehicle physics of the env, see
+    object) or ``checkpoint``. ``extent`` (m), ``z_range`` (m), ``map_layout`` and ``nodata_fill`` (m) describe a map
+    file given as ``terrain`` (:func:`vwarp.terrain.load_map`). ``backend``: ``"vwarp"`` or ``"newton"`` (the vehicle physics of the env, see
     :class:`~vwarp.env.nav_env.TerrainNavEnv`). Raises :class:`EvaluateError` for bad input.
     """
     if (planner is None) == (policy is None):
@@ -316,7 +327,7 @@ def run_evaluation(
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)
-    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range)
+    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill)
     from .env.task import task_config
 
     check_task_fits(task_config(preset), terrain_set)
@@ -372,6 +383,8 @@ def parse_args(argv=None):
     ap.add_argument("--preset", default=None, help="hmmwv or v4w (default: the policy's, or hmmwv for planners)")
     ap.add_argument("--extent", default=None, metavar="SX,SY", help="size of a map file in metres")
     ap.add_argument("--z-range", default=None, metavar="ZMIN,ZMAX", help="heights in metres of pixel values 0 and max (image files)")
+    ap.add_argument("--map-layout", default=None, choices=("xy", "north-up"), help="how a map file's rows lie: xy (rows along +x) or north-up (top row at +y, columns along +x); default north-up for TIFF, xy otherwise")
+    ap.add_argument("--nodata-fill", type=float, default=None, metavar="Z", help="height in metres for a map file's cells without data (NaN or the GeoTIFF no-data value; default: refuse such maps)")
     ap.add_argument("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="planner option (repeatable), e.g. samples=64")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
     ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories for python -m vwarp.view (.npz, appended if missing)")
@@ -418,7 +431,7 @@ def main(argv=None) -> int:
         z_range = _pair(args.z_range, "--z-range") if args.z_range else None
         info = run_evaluation(
             planner=args.planner, policy=args.policy, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device,
-            preset=args.preset, extent=extent, z_range=z_range, save_rollouts=rollouts,
+            preset=args.preset, extent=extent, z_range=z_range, map_layout=args.map_layout, nodata_fill=args.nodata_fill, save_rollouts=rollouts,
             planner_options=parse_planner_options(args.planner_opt), method=args.method, backend=args.backend,
         )
         base = None
@@ -426,7 +439,7 @@ def main(argv=None) -> int:
             # the same terrain, level, trials and start/goal seed: trial i of both starts from the same pose
             base = run_evaluation(
                 planner=args.compare, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
-                extent=extent, z_range=z_range, backend=args.backend,
+                extent=extent, z_range=z_range, map_layout=args.map_layout, nodata_fill=args.nodata_fill, backend=args.backend,
             )
     except (EvaluateError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)

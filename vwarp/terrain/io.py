@@ -1,12 +1,20 @@
-"""Reading and writing elevation maps: ``.npy`` (heights in metres) and grayscale ``.png`` / ``.bmp``.
+"""Reading and writing elevation maps: ``.npy`` (heights in metres), grayscale ``.png`` / ``.bmp``, and
+single-band (Geo)TIFF ``.tif`` / ``.tiff`` (heights in metres, the format of most real DEMs).
 
 Array convention
 ----------------
-The file's 2-D array is exactly :attr:`ElevationMap.heights <vwarp.terrain.elevation_map.ElevationMap.heights>`:
-axis 0 runs along ``+x``, axis 1 along ``+y``. For an image this means **row r of the image is x index r**
-(the top row is ``x = -size_x/2``, the bottom row ``x = +size_x/2``) and **column c is y index c** (the left
-column is ``y = -size_y/2``). An image ``W`` pixels wide and ``H`` pixels high is an ``(H, W)`` map, and
-``extent = (size_x, size_y)`` is the metric distance between the first and last vertex along each axis.
+:attr:`ElevationMap.heights <vwarp.terrain.elevation_map.ElevationMap.heights>` has axis 0 along ``+x`` and
+axis 1 along ``+y``. How a file's 2-D array maps onto it is the *layout*:
+
+* ``"xy"`` (the default for ``.npy``, ``.png`` and ``.bmp``): the file's array is exactly ``heights``. For an
+  image this means **row r of the image is x index r** (the top row is ``x = -size_x/2``, the bottom row
+  ``x = +size_x/2``) and **column c is y index c** (the left column is ``y = -size_y/2``). An image ``W``
+  pixels wide and ``H`` pixels high is an ``(H, W)`` map.
+* ``"north-up"`` (the default for TIFF, as GeoTIFF rasters and map pictures are drawn): the top row is the
+  far edge ``y = +size_y/2``, rows run towards ``-y``, columns run along ``+x``. A raster ``W`` wide and
+  ``H`` high is a ``(W, H)`` map; ``heights = raster[::-1, :].T``.
+
+``extent = (size_x, size_y)`` is the metric distance between the first and last vertex along x and y.
 
 Images
 ------
@@ -14,6 +22,16 @@ Only single-channel grayscale images are accepted: 8-bit (``maxval = 255``; PNG 
 (``maxval = 65535``; PNG). Pixel value ``p`` stands for the height ``z_min + p / maxval * (z_max - z_min)``
 metres; image files do not record ``z_range``, so :func:`load_map` needs it and :func:`save_map` returns
 the one it used. Colour, palette, alpha and 1-bit images are refused, not converted.
+
+TIFF and GeoTIFF
+----------------
+A TIFF's values are heights in metres (float32, or 16/32-bit integers), so ``z_range`` is not used. A
+GeoTIFF's pixel scale (``ModelPixelScaleTag``) gives the extent when ``extent`` is ``None``: ``((W - 1) *
+scale_x, (H - 1) * scale_y)`` for a north-up raster, refused unless its CRS is projected in metres
+(geographic rasters have their scale in degrees; reproject them first, or pass ``extent``). A vertical
+unit other than metres is refused. Cells equal to the GDAL no-data value (``GDAL_NODATA`` tag) or NaN are
+refused unless ``nodata_fill`` gives the height in metres to put there. :func:`save_map` writes float32
+with the pixel scale, a tie point and metric geo-keys, so :func:`load_map` reads the extent back.
 
 Nothing is clipped, filled or converted silently: bad input raises :class:`ValueError` naming the problem.
 """
@@ -28,9 +46,12 @@ import numpy as np
 from .elevation_map import ElevationMap
 
 #: File extensions understood by :func:`load_map` / :func:`save_map`.
-SUPPORTED_EXTENSIONS = (".npy", ".png", ".bmp")
+SUPPORTED_EXTENSIONS = (".npy", ".png", ".bmp", ".tif", ".tiff")
+#: How a file's 2-D array maps onto ``ElevationMap.heights`` (see the module docstring).
+LAYOUTS = ("xy", "north-up")
+_TIFF_EXTENSIONS = (".tif", ".tiff")
 
-_IMAGE_FORMAT = {".png": "PNG", ".bmp": "BMP"}
+_IMAGE_FORMAT = {".png": "PNG", ".bmp": "BMP", ".tif": "TIFF", ".tiff": "TIFF"}
 _MODES_8BIT = {"L"}
 _MODES_16BIT = {"I;16", "I;16L", "I;16B", "I;16N"}
 
@@ -65,14 +86,19 @@ def _check_z_range(z_range) -> tuple[float, float]:
     return lo, hi
 
 
-def _check_heights(h: np.ndarray, source: str) -> np.ndarray:
-    """Validate a raw height array (2-D, >= 2 x 2, real numbers, finite in float32); return it as float32."""
+def _check_array(h: np.ndarray, source: str) -> None:
+    """Validate a raw height array's type and shape: real numbers, 2-D, at least 2 x 2."""
     if h.dtype.fields is not None or not (np.issubdtype(h.dtype, np.floating) or np.issubdtype(h.dtype, np.integer)):
         raise ValueError(f"{source}: heights must be real numbers (float or integer), got dtype {h.dtype}")
     if h.ndim != 2:
         raise ValueError(f"{source}: heights must be a 2-D array, got shape {h.shape}")
     if h.shape[0] < 2 or h.shape[1] < 2:
         raise ValueError(f"{source}: map must be at least 2 x 2, got {h.shape[0]} x {h.shape[1]}")
+
+
+def _check_heights(h: np.ndarray, source: str) -> np.ndarray:
+    """Validate a raw height array (2-D, >= 2 x 2, real numbers, finite in float32); return it as float32."""
+    _check_array(h, source)
     with np.errstate(over="ignore", invalid="ignore"):
         h32 = h.astype(np.float32)  # overflow to Inf is detected just below
     bad = ~np.isfinite(h32)
@@ -130,62 +156,242 @@ def _read_image(path: str, ext: str) -> tuple[np.ndarray, int]:
     return pixels, maxval
 
 
-def load_map(path, extent, z_range=None) -> ElevationMap:
-    """Read an elevation map from ``path`` (``.npy``, ``.png`` or ``.bmp``).
+# GeoTIFF tags and geo-keys (GeoTIFF 1.1, OGC 19-008r4) and the GDAL no-data tag.
+_TAG_PIXEL_SCALE = 33550
+_TAG_TIEPOINT = 33922
+_TAG_TRANSFORMATION = 34264
+_TAG_GEO_KEYS = 34735
+_TAG_GDAL_NODATA = 42113
+_KEY_MODEL_TYPE = 1024  # 1 projected, 2 geographic, 3 geocentric
+_KEY_RASTER_TYPE = 1025  # 1 PixelIsArea, 2 PixelIsPoint
+_KEY_PROJ_LINEAR_UNITS = 3076
+_KEY_VERTICAL_UNITS = 4099
+_UNIT_METRE = 9001
+_MODEL_PROJECTED, _MODEL_GEOGRAPHIC = 1, 2
+_TIFF_MODES = {"F", "I", "I;16", "I;16L", "I;16B", "I;16N", "I;16S"}
+
+
+def _check_layout(layout, ext: str) -> str:
+    if layout is None:
+        return "north-up" if ext in _TIFF_EXTENSIONS else "xy"
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    return layout
+
+
+def _file_array_to_heights(a: np.ndarray, layout: str) -> np.ndarray:
+    """The file's 2-D array (rows, columns) as ``heights`` (axis 0 along +x, axis 1 along +y)."""
+    return a if layout == "xy" else a[::-1, :].T
+
+
+def _heights_to_file_array(h: np.ndarray, layout: str) -> np.ndarray:
+    """Inverse of :func:`_file_array_to_heights`."""
+    return h if layout == "xy" else h.T[::-1, :]
+
+
+def _geo_keys(tags) -> dict[int, int]:
+    """The GeoKeyDirectory's short-valued keys (those stored inline) as ``{key id: value}``."""
+    d = tags.get(_TAG_GEO_KEYS)
+    if d is None:
+        return {}
+    d = [int(v) for v in d]
+    if len(d) < 4 or len(d) < 4 + 4 * d[3]:
+        raise ValueError(f"the GeoKeyDirectory holds {len(d)} numbers, too few for its {d[3] if len(d) >= 4 else '?'} keys (corrupt GeoTIFF)")
+    keys = {}
+    for k in range(d[3]):
+        key, location, _count, value = d[4 + 4 * k : 8 + 4 * k]
+        if location == 0:
+            keys[key] = value
+    return keys
+
+
+def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
+    """Read a single-band TIFF: its raw array (rows, columns) and its geo information.
+
+    The information dict has ``pixel_scale`` ((scale along columns, scale along rows) or ``None``),
+    ``extent_problem`` (why the pixel scale cannot give an extent in metres, or ``None``) and ``nodata``
+    (the GDAL no-data value or ``None``).
+    """
+    from PIL import Image, ImageFile
+
+    if ImageFile.LOAD_TRUNCATED_IMAGES:
+        raise ValueError("PIL.ImageFile.LOAD_TRUNCATED_IMAGES is set; refusing to read images that may be silently filled")
+    try:
+        with Image.open(path) as img:
+            img.load()
+            fmt, mode, n_frames = img.format, img.mode, getattr(img, "n_frames", 1)
+            tags = dict(img.tag_v2) if hasattr(img, "tag_v2") else {}
+            raw = np.array(img)
+    except FileNotFoundError:
+        raise ValueError(f"cannot read {path!r}: no such file") from None
+    except Exception as e:  # Pillow raises OSError / SyntaxError / ValueError for corrupt, truncated or unsupported data
+        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e})") from e
+    if fmt != "TIFF":
+        raise ValueError(f"{path!r}: file content is {fmt}, but the extension says TIFF")
+    if mode not in _TIFF_MODES or raw.ndim != 2:
+        raise ValueError(
+            f"{path!r}: TIFF mode {mode!r} (array shape {raw.shape}) is not a single band of float32 or 16/32-bit integer heights "
+            "in metres (8-bit, colour, palette and multi-band TIFFs are refused: an 8-bit grayscale picture belongs in a .png "
+            "with z_range)"
+        )
+    if n_frames != 1:
+        raise ValueError(f"{path!r}: the TIFF holds {n_frames} images (pages); expected one elevation raster")
+    info = {"pixel_scale": None, "extent_problem": None, "nodata": None}
+    keys = _geo_keys(tags)
+    if keys.get(_KEY_VERTICAL_UNITS, _UNIT_METRE) != _UNIT_METRE:
+        raise ValueError(
+            f"{path!r}: the GeoTIFF's vertical unit is EPSG code {keys[_KEY_VERTICAL_UNITS]}, not metres (9001); "
+            "convert the heights to metres first"
+        )
+    scale = tags.get(_TAG_PIXEL_SCALE)
+    if scale is not None:
+        try:
+            sx, sy = float(scale[0]), float(scale[1])
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"{path!r}: malformed ModelPixelScaleTag {scale!r}") from None
+        if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
+            raise ValueError(f"{path!r}: the GeoTIFF pixel scale ({sx}, {sy}) is not positive and finite")
+        info["pixel_scale"] = (sx, sy)
+        if keys.get(_KEY_MODEL_TYPE) == _MODEL_GEOGRAPHIC:
+            info["extent_problem"] = "its CRS is geographic: the pixel scale is in degrees, not metres (reproject it to a metric CRS)"
+        elif keys.get(_KEY_PROJ_LINEAR_UNITS, _UNIT_METRE) != _UNIT_METRE:
+            info["extent_problem"] = f"its linear unit is EPSG code {keys[_KEY_PROJ_LINEAR_UNITS]}, not metres (9001)"
+        elif _TAG_TRANSFORMATION in tags:
+            info["extent_problem"] = "it also has a ModelTransformationTag (possibly rotated or sheared)"
+    elif _TAG_TRANSFORMATION in tags:
+        info["extent_problem"] = "it places its raster by a ModelTransformationTag (possibly rotated or sheared), not a pixel scale"
+    nodata = tags.get(_TAG_GDAL_NODATA)
+    if nodata is not None:
+        try:
+            info["nodata"] = float(str(nodata).strip().strip("\x00"))
+        except ValueError:
+            raise ValueError(f"{path!r}: unreadable GDAL no-data value {nodata!r}") from None
+    return raw, info
+
+
+def _fill_nodata(raw: np.ndarray, nodata, nodata_fill, path: str) -> np.ndarray:
+    """Replace the no-data cells (``== nodata`` or NaN) by ``nodata_fill`` m; refuse them if it is ``None``."""
+    missing = np.zeros(raw.shape, bool)
+    if np.issubdtype(raw.dtype, np.floating):
+        missing |= np.isnan(raw)
+    if nodata is not None and np.isfinite(nodata):
+        missing |= raw == np.asarray(nodata).astype(raw.dtype)
+    if not missing.any():
+        return raw
+    r, c = np.argwhere(missing)[0]
+    if nodata_fill is None:
+        what = f"the no-data value {nodata:g} or NaN" if nodata is not None else "NaN"
+        raise ValueError(
+            f"{path}: {int(missing.sum())} of {raw.size} cells hold {what} (first at row {r}, column {c} of the file); "
+            "pass nodata_fill=<height in m> to fill them"
+        )
+    fill = float(nodata_fill)
+    if not np.isfinite(fill):
+        raise ValueError(f"nodata_fill must be a finite height in metres, got {nodata_fill!r}")
+    out = raw.astype(np.float64)
+    out[missing] = fill
+    return out
+
+
+def _tiff_extent(raw_shape, info: dict, layout: str, path: str) -> tuple[float, float]:
+    """The extent ``(size_x, size_y)`` in m from a GeoTIFF's pixel scale."""
+    if info["pixel_scale"] is None:
+        raise ValueError(
+            f"{path!r} has no GeoTIFF pixel scale: give the map's size in metres (extent=(size_x, size_y); --extent SX,SY on the "
+            "command line)"
+        )
+    if info["extent_problem"] is not None:
+        raise ValueError(f"cannot take the extent of {path!r} from its geo-tags: {info['extent_problem']}; give extent=(size_x, size_y) in m")
+    rows, cols = raw_shape
+    along_cols, along_rows = info["pixel_scale"]  # GeoTIFF: the first scale is along the raster's columns (I)
+    size_cols, size_rows = (cols - 1) * along_cols, (rows - 1) * along_rows
+    return (size_cols, size_rows) if layout == "north-up" else (size_rows, size_cols)
+
+
+def load_map(path, extent=None, z_range=None, layout=None, nodata_fill=None) -> ElevationMap:
+    """Read an elevation map from ``path`` (``.npy``, ``.png``, ``.bmp``, ``.tif`` or ``.tiff``).
 
     Args:
         path: file path; the format is chosen by the (case-insensitive) extension.
         extent: ``(size_x, size_y)`` in metres, the distance between the first and the last vertex
-            along x (array axis 0 / image rows) and y (array axis 1 / image columns).
+            along x and y. Required, except for a GeoTIFF whose pixel scale is in metres, which gives
+            it when ``extent`` is ``None`` (an explicit ``extent`` wins).
         z_range: ``(z_min, z_max)`` in metres that pixel values ``0`` and ``maxval`` stand for. Required
-            for images; must be ``None`` for ``.npy``, whose values already are heights in metres.
+            for ``.png`` / ``.bmp``; must be ``None`` for ``.npy`` and TIFF, whose values already are
+            heights in metres.
+        layout: ``"xy"`` (the file's array is ``heights``: rows along +x) or ``"north-up"`` (top row at
+            +y, columns along +x); default ``"north-up"`` for TIFF, ``"xy"`` otherwise (module docstring).
+        nodata_fill: height in metres for cells without data (NaN, or a TIFF's GDAL no-data value);
+            ``None`` (default) refuses such maps.
 
     Returns:
         The :class:`ElevationMap` (float32 heights in metres).
 
     Raises:
         ValueError: missing/unreadable/truncated file, unsupported extension, non-grayscale image,
-            array not 2-D or smaller than 2 x 2, NaN/Inf heights, non-positive extent, missing or
-            empty ``z_range`` (``z_max <= z_min``), or a ``z_range`` given for ``.npy``.
+            array not 2-D or smaller than 2 x 2, NaN/Inf heights (or no-data cells without
+            ``nodata_fill``), non-positive extent, missing extent (and no metric GeoTIFF pixel scale),
+            missing or empty ``z_range`` (``z_max <= z_min``), a ``z_range`` given for ``.npy`` / TIFF,
+            an unknown layout, or a GeoTIFF whose heights are not in metres.
     """
     ext = _extension(path)
     path = os.fspath(path)
-    sx, sy = _check_extent(extent)
-    if ext == ".npy":
+    layout = _check_layout(layout, ext)
+    if extent is not None:
+        extent = _check_extent(extent)
+    if ext in (".npy", *_TIFF_EXTENSIONS):
         if z_range is not None:
-            raise ValueError(".npy files hold heights in metres; z_range must be None for them")
-        heights = _check_heights(_read_npy(path), path)
+            raise ValueError(f"{ext} files hold heights in metres; z_range must be None for them")
+        if ext == ".npy":
+            raw, nodata = _read_npy(path), None
+            _check_array(raw, path)
+            if extent is None:
+                raise ValueError(f"extent=(size_x, size_y) in metres is required to load {path!r}")
+        else:
+            raw, info = _read_tiff(path)
+            _check_array(raw, path)
+            nodata = info["nodata"]
+            if extent is None:
+                extent = _tiff_extent(raw.shape, info, layout, path)
+        raw = _fill_nodata(raw, nodata, nodata_fill, path)
+        heights = _check_heights(raw, path)
     else:
         if z_range is None:
             raise ValueError(f"z_range=(z_min, z_max) in metres is required to load the image {path!r}")
+        if extent is None:
+            raise ValueError(f"extent=(size_x, size_y) in metres is required to load {path!r}")
         lo, hi = _check_z_range(z_range)
         pixels, maxval = _read_image(path, ext)
-        _check_heights(pixels, path)  # shape checks
+        _check_array(pixels, path)
         heights = _check_heights(lo + pixels.astype(np.float64) / maxval * (hi - lo), path)
-    return ElevationMap(heights, sx, sy)
+    heights = np.ascontiguousarray(_file_array_to_heights(heights, layout))
+    return ElevationMap(heights, *extent)
 
 
-def save_map(map: ElevationMap, path, z_range=None, bit_depth: int | None = None):
-    """Write ``map`` to ``path`` (``.npy``, ``.png`` or ``.bmp``); see the module docstring for the layout.
+def save_map(map: ElevationMap, path, z_range=None, bit_depth: int | None = None, layout=None):
+    """Write ``map`` to ``path`` (``.npy``, ``.png``, ``.bmp``, ``.tif`` or ``.tiff``); see the module docstring.
 
-    ``.npy`` stores the float32 heights in metres unchanged (exact round trip). Images store
+    ``.npy`` and TIFF store the float32 heights in metres unchanged (exact round trip); a north-up TIFF
+    also stores the GeoTIFF pixel scale, a tie point (the world frame's origin at the map centre) and
+    metric geo-keys, so :func:`load_map` needs no ``extent`` for it. Images store
     ``p = round((h - z_min) / (z_max - z_min) * maxval)``, so a round trip is within half a quantum,
     ``(z_max - z_min) / maxval / 2`` metres.
 
     Args:
         map: the elevation map.
         path: file path; its extension picks the format.
-        z_range: ``(z_min, z_max)`` in metres for images (must be ``None`` for ``.npy``). Default: the
-            map's own ``(min, max)``. A flat map (min == max == z) defaults to ``(z, z + 1)`` m, i.e. an
+        z_range: ``(z_min, z_max)`` in metres for images (must be ``None`` for ``.npy`` and TIFF). Default:
+            the map's own ``(min, max)``. A flat map (min == max == z) defaults to ``(z, z + 1)`` m, i.e. an
             all-zero image that loads back exactly with that z_range. Heights outside an explicit
             ``z_range`` raise instead of being clipped.
         bit_depth: 8 or 16 for PNG (default 16); BMP supports only 8 (the default).
+        layout: ``"xy"`` or ``"north-up"``, as for :func:`load_map` (the same defaults).
 
     Returns:
-        The ``(z_min, z_max)`` used for an image (pass it to :func:`load_map`), ``None`` for ``.npy``.
+        The ``(z_min, z_max)`` used for an image (pass it to :func:`load_map`), ``None`` for ``.npy`` and TIFF.
 
     Raises:
-        ValueError: unsupported extension, bad ``z_range`` or ``bit_depth``, heights outside ``z_range``.
+        ValueError: unsupported extension, bad ``z_range``, ``bit_depth`` or ``layout``, heights outside ``z_range``.
         TypeError: ``map`` is not an :class:`ElevationMap`.
         OSError: the file cannot be written (e.g. a missing directory).
     """
@@ -193,12 +399,17 @@ def save_map(map: ElevationMap, path, z_range=None, bit_depth: int | None = None
         raise TypeError(f"map must be an ElevationMap, got {type(map).__name__}")
     ext = _extension(path)
     path = os.fspath(path)
-    h = map.heights
-    if ext == ".npy":
+    layout = _check_layout(layout, ext)
+    h = _heights_to_file_array(map.heights, layout)
+    if ext in (".npy", *_TIFF_EXTENSIONS):
         if z_range is not None or bit_depth is not None:
-            raise ValueError(".npy files hold heights in metres; z_range and bit_depth must be None for them")
-        with open(path, "wb") as f:
-            np.save(f, np.ascontiguousarray(h, dtype=np.float32), allow_pickle=False)
+            raise ValueError(f"{ext} files hold heights in metres; z_range and bit_depth must be None for them")
+        a = np.ascontiguousarray(h, dtype=np.float32)
+        if ext == ".npy":
+            with open(path, "wb") as f:
+                np.save(f, a, allow_pickle=False)
+        else:
+            _write_tiff(path, a, map, layout)
         return None
 
     if bit_depth is None:
@@ -222,3 +433,21 @@ def save_map(map: ElevationMap, path, z_range=None, bit_depth: int | None = None
     img = Image.fromarray(p.astype(np.uint8 if bit_depth == 8 else np.uint16))
     img.save(path, format=_IMAGE_FORMAT[ext])
     return (lo, hi)
+
+
+def _write_tiff(path: str, a: np.ndarray, map: ElevationMap, layout: str) -> None:
+    """Write the float32 raster ``a``; a north-up raster gets the GeoTIFF tags that place it in metres."""
+    from PIL import Image, TiffImagePlugin, TiffTags
+
+    tags = TiffImagePlugin.ImageFileDirectory_v2()
+    if layout == "north-up":
+        dx, dy = map.cell_x, map.cell_y
+        tags[_TAG_PIXEL_SCALE] = (dx, dy, 0.0)
+        tags.tagtype[_TAG_PIXEL_SCALE] = TiffTags.DOUBLE
+        # Raster point (0, 0) (the corner of the first pixel, PixelIsArea) in the world frame (origin at the map centre).
+        tags[_TAG_TIEPOINT] = (0.0, 0.0, 0.0, -0.5 * map.size_x - 0.5 * dx, 0.5 * map.size_y + 0.5 * dy, 0.0)
+        tags.tagtype[_TAG_TIEPOINT] = TiffTags.DOUBLE
+        keys = [(_KEY_MODEL_TYPE, _MODEL_PROJECTED), (_KEY_RASTER_TYPE, 1), (_KEY_PROJ_LINEAR_UNITS, _UNIT_METRE), (_KEY_VERTICAL_UNITS, _UNIT_METRE)]
+        tags[_TAG_GEO_KEYS] = tuple([1, 1, 0, len(keys)] + [v for key, value in keys for v in (key, 0, 1, value)])
+        tags.tagtype[_TAG_GEO_KEYS] = TiffTags.SHORT
+    Image.fromarray(a).save(path, format="TIFF", tiffinfo=tags)
