@@ -576,3 +576,57 @@ def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
 
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(tmp_path / "y"), "--encoder", str(weights_path("hmmwv"))]) == 2
     assert "is an encoder of preset 'hmmwv', not 'v4w'" in capsys.readouterr().err
+
+
+def test_training_on_a_map_file(tmp_path, capsys):
+    """--train-map: the levels run from flat ground to the file's map (shifted to its lowest point), the run
+    records the file with its SHA-256, the final easy evaluation and the viewer use the same map, resume
+    refuses a changed file, and map flags without --train-map (or with --resume) or a map too small for the
+    task are refused before a run directory is made."""
+    from vwarp.terrain import load_map, rock_testbed, save_map
+
+    rock = rock_testbed("v4w", seed=11, nx=81, ny=41)
+    survey = rock.heights.astype(np.float64) + 512.25  # a survey's heights above sea level
+    from vwarp.terrain import ElevationMap
+
+    dem = tmp_path / "site.tif"
+    save_map(ElevationMap(survey.astype(np.float32), rock.size_x, rock.size_y), dem)
+    run = tmp_path / "on_map"
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(run), "--train-map", str(dem)]) == 0
+    rec = json.loads((run / "config.json").read_text())["settings"]["train_map"]
+    assert rec["path"] == str(dem.resolve()) and rec["extent"] == pytest.approx([rock.size_x, rock.size_y], rel=1e-12)
+    import hashlib
+
+    assert rec["sha256"] == hashlib.sha256(dem.read_bytes()).hexdigest()
+    settings = train.TrainSettings(**json.loads((run / "config.json").read_text())["settings"])
+    ts = settings.train_terrain("cpu")
+    assert ts.num_levels == 100
+    expected = load_map(dem).heights - load_map(dem).heights.min()
+    np.testing.assert_array_equal(ts.rugged_map.heights, expected)
+    np.testing.assert_allclose(ts.level_map(30).heights, 30 / 99 * expected, atol=1e-5)  # Eq. 1 with a flat I_0 at 0
+    assert float(ts.rugged_map.heights.min()) == 0.0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["easy"]["terrain"] == str(dem.resolve()) and summary["easy"]["policy"]["trials"] == 4
+    assert f"Easy training level 30 of {dem.resolve()}" in capsys.readouterr().out
+    from vwarp import view
+
+    app = view.build_app(view.parse_args(["--run", str(run), "--port", "0", "--no-record", "--episodes", "2"]))
+    try:
+        np.testing.assert_array_equal(app.terrain.rugged_map.heights, expected)
+    finally:
+        app.stop()
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 0
+    # refused: a changed file on resume; map flags with --resume or without --train-map; a map smaller than the course
+    save_map(ElevationMap((survey + 1.0).astype(np.float32), rock.size_x, rock.size_y), dem)
+    capsys.readouterr()
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 2
+    assert "changed since it was recorded" in capsys.readouterr().err
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--train-map", str(dem)]) == 2
+    assert "cannot change it" in capsys.readouterr().err
+    assert train.main(TINY + ["--run-dir", str(tmp_path / "a"), "--extent", "3,1"]) == 2
+    assert "--extent describe the map file of --train-map" in capsys.readouterr().err
+    save_map(rock_testbed("v4w", seed=1, nx=9, ny=9, size_x=1.0, size_y=1.0), tmp_path / "small.tif")
+    assert train.main(TINY + ["--run-dir", str(tmp_path / "b"), "--train-map", str(tmp_path / "small.tif")]) == 2
+    assert "too small for the v4w course" in capsys.readouterr().err and not (tmp_path / "b").exists()
+    assert train.main(TINY + ["--run-dir", str(tmp_path / "c"), "--train-map", str(tmp_path / "missing.npy")]) == 2
+    assert "no such file" in capsys.readouterr().err and not (tmp_path / "c").exists()

@@ -44,3 +44,40 @@ def output_dir_error(path, option: str) -> str | None:
     if p.exists() and not p.is_dir():
         return f"{option} {path} is a file, not a directory"
     return _parent_file_error(p, option)
+
+
+def add_map_file_args(ap: argparse.ArgumentParser, what: str) -> None:
+    """The options that say how to read an elevation-map file (:func:`vwarp.terrain.load_map`); ``what`` names
+    the option that gives the file (e.g. ``"--terrain"``)."""
+    ap.add_argument("--extent", default=None, metavar="SX,SY", help=f"size in metres of the map file of {what} (a GeoTIFF in a metric CRS gives its own)")
+    ap.add_argument("--z-range", default=None, metavar="ZMIN,ZMAX", help=f"heights in metres of pixel values 0 and max (an image file of {what})")
+    ap.add_argument("--map-layout", default=None, choices=("xy", "north-up"), help=f"how the rows of the map file of {what} lie: xy (rows along +x) or north-up (top row at +y, columns along +x); default north-up for TIFF, xy otherwise")
+    ap.add_argument("--nodata-fill", type=float, default=None, metavar="Z", help=f"height in metres for cells without data in the map file of {what} (NaN or the GeoTIFF no-data value; default: refuse such maps)")
+
+
+def parse_pair(text: str, name: str) -> tuple[float, float]:
+    """``"A,B"`` as two finite floats; ``ValueError`` naming the option ``name`` otherwise."""
+    import math
+
+    try:
+        a, b = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"{name} must be two comma-separated numbers (e.g. 31.5,31.5), got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{name} must be finite, got {text!r}")
+    return a, b
+
+
+def map_file_options(args) -> dict:
+    """The :func:`vwarp.terrain.load_map` keyword arguments of the options of :func:`add_map_file_args`
+    (``ValueError`` for a malformed pair); the keys of options not given are left out."""
+    out = {}
+    if args.extent is not None:
+        out["extent"] = parse_pair(args.extent, "--extent")
+    if args.z_range is not None:
+        out["z_range"] = parse_pair(args.z_range, "--z-range")
+    if args.map_layout is not None:
+        out["layout"] = args.map_layout
+    if args.nodata_fill is not None:
+        out["nodata_fill"] = args.nodata_fill
+    return out

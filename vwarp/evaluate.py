@@ -16,7 +16,8 @@ Examples::
 ``--extent SX,SY`` (m; a GeoTIFF in a metric CRS gives its own) and, for images, ``--z-range ZMIN,ZMAX`` (m);
 ``--map-layout xy|north-up`` says how the file's rows lie (default: north-up for TIFF, rows along +x for the
 others) and ``--nodata-fill Z`` fills cells without data with the height Z m. A file is played as the level
-``I_N`` of weight 1 (a two-level set with a flat ``I_0``).
+``I_N`` of weight 1 (a two-level set with a flat ``I_0``; heights relative to the map's lowest point,
+:func:`vwarp.terrain.map_terrain`).
 
 One trial = the first episode of one of ``--trials`` envs that start together (start/goal from ``--seed``;
 the default 12345 is the seed of the periodic test evaluation of ``python -m vwarp.train``). Prints the
@@ -56,16 +57,6 @@ class EvaluateError(ValueError):
 
 
 # ---------------------------------------------------------------------------------------------- inputs
-def _pair(text: str, name: str) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in str(text).split(","))
-    except ValueError:
-        raise EvaluateError(f"{name} must be two comma-separated numbers (e.g. 31.5,31.5), got {text!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise EvaluateError(f"{name} must be finite, got {text!r}")
-    return a, b
-
-
 def _parse_value(v: str):
     low = v.lower()
     if low in ("true", "false"):
@@ -96,7 +87,7 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
 
     ``extent``, ``z_range``, ``layout`` and ``nodata_fill`` describe a map file (:func:`vwarp.terrain.load_map`).
     """
-    from .terrain import NAMED_TERRAINS, TerrainSet, flat_like, load_map, named_terrain
+    from .terrain import NAMED_TERRAINS, load_map, map_terrain, named_terrain
 
     spec = str(spec)
     name, _, lv = spec.partition(":")
@@ -127,7 +118,7 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
         m = load_map(path, extent=extent, z_range=z_range, layout=layout, nodata_fill=nodata_fill)
     except ValueError as e:
         raise EvaluateError(f"cannot load terrain {spec}: {e}") from None
-    return TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device), 1, str(path)
+    return map_terrain(m, num_levels=2, device=device), 1, str(path)
 
 
 def check_task_fits(task, terrain) -> None:
@@ -370,7 +361,7 @@ def result_json(info: dict) -> dict:
 
 
 def parse_args(argv=None):
-    from .cli import HelpFormatter
+    from .cli import HelpFormatter, add_map_file_args
 
     ap = argparse.ArgumentParser(prog="python -m vwarp.evaluate", description="Evaluate a policy or planner: the paper's Table I row.", formatter_class=HelpFormatter)
     g = ap.add_mutually_exclusive_group(required=True)
@@ -381,10 +372,7 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
     ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")
     ap.add_argument("--preset", default=None, help="hmmwv or v4w (default: the policy's, or hmmwv for planners)")
-    ap.add_argument("--extent", default=None, metavar="SX,SY", help="size of a map file in metres")
-    ap.add_argument("--z-range", default=None, metavar="ZMIN,ZMAX", help="heights in metres of pixel values 0 and max (image files)")
-    ap.add_argument("--map-layout", default=None, choices=("xy", "north-up"), help="how a map file's rows lie: xy (rows along +x) or north-up (top row at +y, columns along +x); default north-up for TIFF, xy otherwise")
-    ap.add_argument("--nodata-fill", type=float, default=None, metavar="Z", help="height in metres for a map file's cells without data (NaN or the GeoTIFF no-data value; default: refuse such maps)")
+    add_map_file_args(ap, "--terrain")
     ap.add_argument("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="planner option (repeatable), e.g. samples=64")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
     ap.add_argument("--save-rollouts", default=None, metavar="PATH", help="write the trajectories for python -m vwarp.view (.npz, appended if missing)")
@@ -407,7 +395,7 @@ def main(argv=None) -> int:
         import torch
 
         torch.set_num_threads(args.torch_threads)
-    from .cli import output_file_error
+    from .cli import map_file_options, output_file_error
 
     if args.policy is not None and args.planner_opt:
         print("error: --planner-opt sets a planner's options; it does not apply to --policy", file=sys.stderr)
@@ -427,8 +415,11 @@ def main(argv=None) -> int:
                 planner_key(args.compare)  # before the main evaluation, not after it
             except EvaluateError as e:
                 raise EvaluateError(f"--compare: {e}") from None
-        extent = _pair(args.extent, "--extent") if args.extent else None
-        z_range = _pair(args.z_range, "--z-range") if args.z_range else None
+        try:
+            map_opts = map_file_options(args)
+        except ValueError as e:
+            raise EvaluateError(str(e)) from None
+        extent, z_range = map_opts.get("extent"), map_opts.get("z_range")
         info = run_evaluation(
             planner=args.planner, policy=args.policy, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device,
             preset=args.preset, extent=extent, z_range=z_range, map_layout=args.map_layout, nodata_fill=args.nodata_fill, save_rollouts=rollouts,

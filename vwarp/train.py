@@ -6,6 +6,7 @@ Examples::
     python -m vwarp.train --sampler uniform --seed 1        # the paper's vanilla RL (VR)
     python -m vwarp.train --preset v4w --num-envs 256 --iterations 200 --run-dir runs/v4w_vs
     python -m vwarp.train --run-dir runs/v4w_vs --resume --iterations 100   # 100 more iterations
+    python -m vwarp.train --train-map site_dem.tif --nodata-fill 0          # levels from flat ground to a survey
 
 A run directory holds: ``config.json`` (the full configuration), rsl-rl's tensorboard logs,
 ``checkpoints/model_<it>.pt`` (policy, optimiser, sampler state, SWAE id; loadable with
@@ -98,6 +99,10 @@ class TrainSettings:
     # wall-time budget of the training loop (min; None: none): the last chunk of iterations is shortened to
     # fit (train_loop). A CPU run with no --iterations / --env-steps gets CPU_DEFAULT_MINUTES.
     max_minutes: float | None = None
+    # beyond the paper: the training levels run from flat ground to this map file instead of the synthetic
+    # rock testbed (vwarp.terrain.MapFile.to_dict(): path, extent, how it was read, SHA-256; levels as
+    # vwarp.terrain.map_terrain). None: the named "train" set. The periodic evaluation stays on the test terrain.
+    train_map: dict | None = None
 
     def task(self):
         """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
@@ -110,6 +115,19 @@ class TrainSettings:
         if err:
             raise ValueError(err)
         return t.replace(reward=replace(t.reward, goal_bonus=float(self.goal_bonus)))
+
+    def train_terrain(self, device):
+        """The training level set on ``device``: the named ``"train"`` set, or the levels of ``train_map``
+        (``ValueError`` if that file is gone or changed since the run started)."""
+        from .terrain import MapFile, map_terrain, named_terrain
+
+        if self.train_map is None:
+            return named_terrain("train", self.preset, device=device)
+        return map_terrain(MapFile.from_dict(self.train_map).load(), device=device)
+
+    def train_terrain_name(self) -> str:
+        """How records name the training terrain: ``"train"`` or the map file's path."""
+        return "train" if self.train_map is None else self.train_map["path"]
 
     def policy_encoder(self):
         """The frozen SWAE encoder of these settings (:func:`vwarp.encoders.swae.policy_encoder`) on their device."""
@@ -138,7 +156,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg"}
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None}
 
 
 def obs_groups(s: TrainSettings) -> dict:
@@ -208,7 +226,7 @@ def device_name(device: str) -> str:
 
 
 def parse_args(argv=None):
-    from .cli import HelpFormatter
+    from .cli import HelpFormatter, add_map_file_args
 
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=HelpFormatter)
     ap.add_argument("--sampler", default=None, help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum) (default: vs)")
@@ -242,6 +260,8 @@ def parse_args(argv=None):
     ap.add_argument("--desired-kl", type=float, default=None, help="KL divergence the adaptive schedule aims at (default 0.01)")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--encoder", default=None, metavar="PATH", help="a SWAE encoder file of python -m vwarp.encoders.swae --out PATH for the policy's terrain latent (default: the preset's shipped one)")
+    ap.add_argument("--train-map", default=None, metavar="PATH", help="beyond the paper: train on levels from flat ground to this elevation-map file (.npy, .png, .bmp, GeoTIFF; see vwarp.terrain.load_map) instead of the rock testbed")
+    add_map_file_args(ap, "--train-map")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     args = ap.parse_args(argv)
@@ -339,12 +359,11 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     from .curriculum import make_sampler
     from .env.nav_env import TerrainNavEnv
     from .learn.runner import VwarpRunner
-    from .terrain import named_terrain
 
     dev = wp.get_device(settings.device)
     rank, world = _rank_world()
     torch.manual_seed(settings.seed)  # the same initial network on every rank
-    terrain = named_terrain("train", settings.preset, device=dev)
+    terrain = settings.train_terrain(dev)
     kw = {}
     if settings.sampler == "vs":
         kw = dict(alpha=settings.vs_alpha, beta=settings.vs_beta, rank_form=settings.vs_rank_form)
@@ -373,7 +392,7 @@ class Evaluator:
         import warp as wp
 
         dev = wp.get_device(settings.device)
-        self.terrain = named_terrain(terrain_name, settings.preset, device=dev)
+        self.terrain = settings.train_terrain(dev) if terrain_name == "train" else named_terrain(terrain_name, settings.preset, device=dev)
         self.level = NAMED_TERRAINS[terrain_name].eval_level if level is None else level
         n = trials or settings.eval_trials
         self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level, encoder=settings.policy_encoder())
@@ -416,6 +435,11 @@ def main(argv=None) -> int:
         return _fail(f"{', '.join(vs_flags)} set VertiSelector's parameters; --sampler {args.sampler} has none")
     if args.encoder is not None:
         args.encoder = str(Path(args.encoder).resolve())  # checked against the run's preset below
+    map_flags = [f"--{k.replace('_', '-')}" for k in ("train_map", "extent", "z_range", "map_layout", "nodata_fill") if getattr(args, k) is not None]
+    if map_flags and args.resume:
+        return _fail(f"--resume continues a run on its own training terrain; {', '.join(map_flags)} cannot change it (start a new run)")
+    if map_flags and args.train_map is None:
+        return _fail(f"{', '.join(map_flags)} describe the map file of --train-map, which is not given")
     if args.iterations is not None and args.env_steps is not None:
         return _fail("give --iterations or --env-steps, not both")
     if args.warm_start_teacher is not None and not args.warm_start_steps:
@@ -510,6 +534,24 @@ def main(argv=None) -> int:
             # flags left out keep the TrainSettings defaults
             **{k: getattr(args, k) for k in ("encoder", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
+    if args.train_map is not None:  # before anything is written: a bad map is a message, not a half-made run
+        from .cli import map_file_options
+        from .evaluate import EvaluateError, check_task_fits
+        from .terrain import MapFile
+
+        try:
+            record, train_map = MapFile.open(args.train_map, **map_file_options(args))
+            check_task_fits(settings.task(), train_map)
+        except (ValueError, EvaluateError) as e:
+            return _fail(f"--train-map: {e}")
+        settings.train_map = record.to_dict()
+    elif settings.train_map is not None:  # a resumed run on a map file: the same file, unchanged
+        from .terrain import MapFile
+
+        try:
+            MapFile.from_dict(settings.train_map).load()
+        except ValueError as e:
+            return _fail(f"the run's training map: {e}")
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
     settings.max_minutes = budget_minutes(args, on_gpu)
@@ -742,7 +784,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         "wall_time_s": round(prior_wall + time.time() - t0, 1),
         "device_name": device_name(settings.device),
         "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
-        "easy": {"terrain": "train", "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict(), "paired": paired},
+        "easy": {"terrain": settings.train_terrain_name(), "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict(), "paired": paired},
     }
     from .learn.export import export_policy
 
@@ -757,7 +799,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     if last:
         print(last.row())
     print(res_test_op.row())
-    print(f"Easy training level {settings.easy_level} ({res_easy.trials} trials):")
+    on_map = "" if settings.train_map is None else f" of {settings.train_map['path']}"
+    print(f"Easy training level {settings.easy_level}{on_map} ({res_easy.trials} trials):")
     print(res_easy.row())
     print(res_easy_op.row())
     verdict = "beats" if res_easy.successes > res_easy_op.successes else ("ties with" if res_easy.successes == res_easy_op.successes else "does not beat")

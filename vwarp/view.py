@@ -36,7 +36,7 @@ def parse_args(argv=None):
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (0.0.0.0 exposes the viewer on every interface)")
     ap.add_argument("--port", type=int, default=8080, help="port (the next free one is taken if busy)")
     ap.add_argument("--preset", default=None, help="v4w or hmmwv (default: the run's / checkpoint's / rollout's, else v4w)")
-    ap.add_argument("--terrain", default="train", help="named terrain set for --run/--checkpoint: train or test")
+    ap.add_argument("--terrain", default="train", help="named terrain set for --run/--checkpoint: train (a run's own training map if it trained on one) or test")
     ap.add_argument("--level", type=int, default=None, help="level to record and show first (default: the demo's 60 %% level, the terrain's evaluation level)")
     ap.add_argument("--episodes", type=int, default=4, help="vehicles side by side in the initial recording and the live mode")
     ap.add_argument("--steps", type=int, default=None, help="record at most this many steps (default: until every episode ends)")
@@ -107,7 +107,13 @@ def build_app(args):
     elif args.run or ckpt:
         if args.terrain not in NAMED_TERRAINS:
             raise ValueError(f"unknown terrain {args.terrain!r}; choose one of {sorted(NAMED_TERRAINS)}")
-        terrain = named_terrain(args.terrain, preset, device=args.device)
+        train_map = (cfg or {}).get("settings", {}).get("train_map")
+        if args.terrain == "train" and train_map is not None:  # the run trained on a map file (train --train-map)
+            from .terrain import MapFile, map_terrain
+
+            terrain = map_terrain(MapFile.from_dict(train_map).load(), device=args.device)
+        else:
+            terrain = named_terrain(args.terrain, preset, device=args.device)
         terrain_name = args.terrain
         if level is None and rollout is None:
             level = NAMED_TERRAINS[args.terrain].eval_level

@@ -6,8 +6,8 @@ See :mod:`vwarp.terrain.elevation_map` for the coordinate convention shared by a
 from .device import TerrainData, terrain_friction, terrain_height, terrain_height_grad, terrain_normal
 from .elevation_map import ElevationMap
 from .generate import ROCK_PRESETS, RockTestbedParams, flat, flat_like, plane, rock_testbed
-from .io import load_map, save_map
-from .named import NAMED_TERRAINS, named_terrain
+from .io import MapFile, load_map, save_map
+from .named import NAMED_TERRAINS, map_terrain, named_terrain
 from .terrain_set import DEFAULT_FRICTION, DEFAULT_RESTITUTION, TerrainSet
 from . import reference
 
@@ -15,6 +15,7 @@ __all__ = [
     "DEFAULT_FRICTION",
     "DEFAULT_RESTITUTION",
     "ElevationMap",
+    "MapFile",
     "NAMED_TERRAINS",
     "ROCK_PRESETS",
     "RockTestbedParams",
@@ -23,6 +24,7 @@ __all__ = [
     "flat",
     "flat_like",
     "load_map",
+    "map_terrain",
     "named_terrain",
     "plane",
     "reference",

@@ -38,7 +38,9 @@ Nothing is clipped, filled or converted silently: bad input raises :class:`Value
 
 from __future__ import annotations
 
+import hashlib
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -451,3 +453,63 @@ def _write_tiff(path: str, a: np.ndarray, map: ElevationMap, layout: str) -> Non
         tags[_TAG_GEO_KEYS] = tuple([1, 1, 0, len(keys)] + [v for key, value in keys for v in (key, 0, 1, value)])
         tags.tagtype[_TAG_GEO_KEYS] = TiffTags.SHORT
     Image.fromarray(a).save(path, format="TIFF", tiffinfo=tags)
+
+
+def file_sha256(path) -> str:
+    """The SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class MapFile:
+    """An elevation-map file and how to read it (:func:`load_map`'s arguments), with its SHA-256.
+
+    What a training run records of a map it trains on (``python -m vwarp.train --train-map``), so that
+    resuming, evaluating or viewing the run reads the same map — or refuses a file that changed since.
+    Build one with :meth:`open`; ``path`` is absolute, ``extent`` (m) is the one used (also when a
+    GeoTIFF gave it), ``z_range`` (m), ``layout`` and ``nodata_fill`` (m) as passed to :func:`load_map`.
+    """
+
+    path: str
+    extent: tuple[float, float]
+    z_range: tuple[float, float] | None = None
+    layout: str | None = None
+    nodata_fill: float | None = None
+    sha256: str = ""
+
+    @classmethod
+    def open(cls, path, extent=None, z_range=None, layout=None, nodata_fill=None) -> tuple["MapFile", ElevationMap]:
+        """Load ``path`` with :func:`load_map` (same arguments and errors); returns the record and the map."""
+        path = os.path.abspath(os.fspath(path))
+        if not os.path.isfile(path):
+            raise ValueError(f"cannot read {path!r}: no such file")
+        digest = file_sha256(path)
+        m = load_map(path, extent=extent, z_range=z_range, layout=layout, nodata_fill=nodata_fill)
+        z = None if z_range is None else tuple(float(v) for v in z_range)
+        fill = None if nodata_fill is None else float(nodata_fill)
+        return cls(path, (float(m.size_x), float(m.size_y)), z, layout, fill, digest), m
+
+    def load(self) -> ElevationMap:
+        """Read the map again; raises ``ValueError`` if the file is gone or its bytes changed."""
+        if not os.path.isfile(self.path):
+            raise ValueError(f"the map file {self.path!r} is gone")
+        if file_sha256(self.path) != self.sha256:
+            raise ValueError(f"the map file {self.path!r} changed since it was recorded (SHA-256 differs); restore it or start a new run")
+        return load_map(self.path, extent=self.extent, z_range=self.z_range, layout=self.layout, nodata_fill=self.nodata_fill)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able data (for ``config.json``)."""
+        return {"path": self.path, "extent": list(self.extent), "z_range": None if self.z_range is None else list(self.z_range), "layout": self.layout, "nodata_fill": self.nodata_fill, "sha256": self.sha256}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MapFile":
+        """Inverse of :meth:`to_dict`."""
+        try:
+            z = d.get("z_range")
+            return cls(str(d["path"]), tuple(float(v) for v in d["extent"]), None if z is None else tuple(float(v) for v in z), d.get("layout"), d.get("nodata_fill"), str(d["sha256"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"malformed map-file record {d!r}: {e}") from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .elevation_map import ElevationMap
 from .generate import ROCK_PRESETS, flat_like, rock_testbed
 from .terrain_set import TerrainSet
 
@@ -61,3 +62,16 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
     kw.update(rock_overrides)
     rugged = rock_testbed(preset, seed=spec.seed, **kw)
     return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=spec.num_levels, device=device, requires_grad=requires_grad)
+
+
+def map_terrain(rugged: ElevationMap, num_levels: int = NAMED_TERRAINS["train"].num_levels, device=None) -> TerrainSet:
+    """The level set of Eq. 1 from a given map (e.g. one read from a file): flat ground ``I_0`` to the map as
+    ``I_N``, in ``num_levels`` levels (default: as many as the training set).
+
+    The map is first shifted so that its lowest point lies at z = 0 m: a survey's heights above sea level
+    (hundreds of metres) would cost float32 positions their sub-millimetre resolution, and the shift
+    changes no physics. Level ``i`` is then ``(i / N) * (map - min(map))``.
+    """
+    h = rugged.heights
+    base = ElevationMap(h - h.min(), rugged.size_x, rugged.size_y) if h.min() != 0.0 else rugged
+    return TerrainSet.from_maps(flat_like(base), base, num_levels=num_levels, device=device)
