@@ -340,6 +340,34 @@ def test_cli_demo_builds_a_viewer_on_localhost(monkeypatch):
         a.stop()
 
 
+def test_cli_demo_on_a_map_file(tmp_path, capsys):
+    """--demo --terrain FILE: straight-to-goal recorded on the file's map (the last of 100 levels from flat ground),
+    the map options reach load_map; map options with a named terrain, or a file without a driver, are refused."""
+    from vwarp import view
+    from vwarp.terrain import load_map, rock_testbed, save_map
+
+    rugged = rock_testbed("v4w", seed=3, nx=64, ny=28, num_rocks=40)
+    path = tmp_path / "drawn.png"
+    z_range = save_map(rugged, path, layout="north-up")
+    a = view.build_app(view.parse_args(["--demo", "--terrain", str(path), "--extent", f"{rugged.size_x},{rugged.size_y}", "--z-range", f"{z_range[0]},{z_range[1]}",
+                                        "--map-layout", "north-up", "--port", "0", "--episodes", "2", "--steps", "4"]))
+    try:
+        ref = load_map(path, (rugged.size_x, rugged.size_y), z_range=z_range, layout="north-up").heights
+        np.testing.assert_array_equal(a.terrain.rugged_map.heights, ref - ref.min())
+        np.testing.assert_allclose(a.terrain.rugged_map.heights, rugged.heights - rugged.heights.min(), atol=(z_range[1] - z_range[0]) / 65535)
+        assert a.terrain.num_levels == 100 and a.rollout.num_steps == 4 and np.all(a.rollout.level == 99)
+    finally:
+        a.stop()
+    capsys.readouterr()
+    for args, says in ((["--demo", "--extent", "1,1"], "--extent describe an elevation-map file"),
+                       (["--rollout", str(path), "--terrain", str(path)], "a --rollout brings its own terrain"),
+                       (["--demo", "--terrain", str(tmp_path / "none.tif")], "neither a named terrain")):
+        assert view.main(args) == 2
+        assert says in capsys.readouterr().err
+    assert view.main(["--demo", "--terrain", str(path), "--z-range", "0,1", "--port", "0"]) == 2  # an image needs its extent
+    assert "extent=(size_x, size_y) in metres is required" in capsys.readouterr().err
+
+
 def test_cli_run_directory(monkeypatch, tmp_path, capsys, terrain):
     """--run: the run's preset and curriculum heatmap; its latest checkpoint's policy when it loads."""
     import json

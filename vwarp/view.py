@@ -7,6 +7,8 @@ Examples::
     python -m vwarp.view --checkpoint runs/v4w_vs/checkpoints/model_59.pt --level 40
     python -m vwarp.view --rollout rollout.npz                # a recorded rollout (no simulator needed to view)
     python -m vwarp.view --demo --save-rollout demo.npz       # also write the demo's recording
+    python -m vwarp.view --demo --terrain site_dem.tif        # straight-to-goal on your own elevation map
+    python -m vwarp.view --run runs/v4w_vs --terrain map.png --extent 3.1,1.3 --z-range 0,0.3   # the policy on it
 
 It serves on 127.0.0.1:8080 (``--host 0.0.0.0`` to expose it on every interface; viser's own default)
 and prints the URL to open. The page shows the terrain of any level (slider), the recorded vehicles
@@ -25,7 +27,7 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    from .cli import HelpFormatter
+    from .cli import HelpFormatter, add_map_file_args
 
     ap = argparse.ArgumentParser(prog="python -m vwarp.view", description="Web viewer (viser) for vwarp terrains, rollouts, policies and training runs.", formatter_class=HelpFormatter)
     src = ap.add_argument_group("what to show (at least one)")
@@ -36,8 +38,9 @@ def parse_args(argv=None):
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (0.0.0.0 exposes the viewer on every interface)")
     ap.add_argument("--port", type=int, default=8080, help="port (the next free one is taken if busy)")
     ap.add_argument("--preset", default=None, help="v4w or hmmwv (default: the run's / checkpoint's / rollout's, else v4w)")
-    ap.add_argument("--terrain", default="train", help="named terrain set for --run/--checkpoint: train (a run's own training map if it trained on one) or test")
-    ap.add_argument("--level", type=int, default=None, help="level to record and show first (default: the demo's 60 %% level, the terrain's evaluation level)")
+    ap.add_argument("--terrain", default="train", help="terrain of --run/--checkpoint: train (a run's own training map if it trained on one), test, or an elevation-map file (also with --demo: levels from flat ground to the map)")
+    add_map_file_args(ap, "--terrain")
+    ap.add_argument("--level", type=int, default=None, help="level to record and show first (default: the demo's 60 %% level, the terrain's evaluation level, the map itself for a map file)")
     ap.add_argument("--episodes", type=int, default=4, help="vehicles side by side in the initial recording and the live mode")
     ap.add_argument("--steps", type=int, default=None, help="record at most this many steps (default: until every episode ends)")
     ap.add_argument("--no-record", action="store_true", help="do not record an initial rollout for --run/--checkpoint")
@@ -99,14 +102,24 @@ def build_app(args):
     preset = preset or "v4w"
 
     terrain, terrain_name, level = None, "", args.level
-    if args.demo:
+    if args.terrain not in NAMED_TERRAINS and (args.demo or args.run or ckpt):  # an elevation-map file
+        from .cli import map_file_options
+        from .evaluate import check_task_fits
+        from .env.task import task_config
+        from .terrain import load_map, map_terrain
+
+        m = load_map(args.terrain, **map_file_options(args))
+        check_task_fits(task_config(preset), m)
+        terrain = map_terrain(m, device=args.device)
+        terrain_name = Path(args.terrain).name
+        if level is None:
+            level = terrain.num_levels - 1  # the map itself
+    elif args.demo:
         terrain = S.demo_terrain(preset, seed=args.seed, device=args.device)
         terrain_name = "demo"
         if level is None:
             level = int(round(0.6 * (terrain.num_levels - 1)))
     elif args.run or ckpt:
-        if args.terrain not in NAMED_TERRAINS:
-            raise ValueError(f"unknown terrain {args.terrain!r}; choose one of {sorted(NAMED_TERRAINS)}")
         train_map = (cfg or {}).get("settings", {}).get("train_map")
         if args.terrain == "train" and train_map is not None:  # the run trained on a map file (train --train-map)
             from .terrain import MapFile, map_terrain
@@ -212,8 +225,17 @@ def main(argv=None) -> int:
 
     if args.preset is not None and args.preset not in PRESET_CHOICES:
         return _fail(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
-    if args.demo and args.terrain != "train":
-        return _fail("--terrain chooses the named terrain of --run/--checkpoint; --demo generates its own")
+    from .terrain import NAMED_TERRAINS
+
+    if args.terrain not in NAMED_TERRAINS and not Path(args.terrain).is_file():
+        return _fail(f"--terrain {args.terrain}: neither a named terrain ({', '.join(sorted(NAMED_TERRAINS))}) nor an elevation-map file")
+    if args.terrain not in NAMED_TERRAINS and not (args.demo or args.run or args.checkpoint):
+        return _fail("--terrain FILE is driven on by --demo (straight-to-goal) or the policy of --run/--checkpoint; a --rollout brings its own terrain")
+    map_flags = [f"--{k.replace('_', '-')}" for k in ("extent", "z_range", "map_layout", "nodata_fill") if getattr(args, k) is not None]
+    if map_flags and args.terrain in NAMED_TERRAINS:
+        return _fail(f"{', '.join(map_flags)} describe an elevation-map file given as --terrain; {args.terrain!r} is a named terrain")
+    if args.demo and args.terrain == "test":
+        return _fail("--terrain test chooses the named terrain of --run/--checkpoint; --demo generates its own (or drives on a map file given as --terrain)")
     err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir")
     if err:
         return _fail(err)
