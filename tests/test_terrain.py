@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import warp as wp
@@ -532,7 +534,7 @@ def test_load_tiny_image_refused(tmp_path):
 # file I/O: (Geo)TIFF digital elevation models
 
 
-def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), nodata=None, transformation=False):
+def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), nodata=None):
     """Write ``raster`` (rows north to south) as a TIFF with the given GeoTIFF tags, as a GIS would."""
     from PIL import TiffImagePlugin, TiffTags
 
@@ -546,9 +548,6 @@ def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), no
     if nodata is not None:
         tags[42113] = str(nodata)
         tags.tagtype[42113] = TiffTags.ASCII
-    if transformation:
-        tags[34264] = tuple(float(v) for v in np.eye(4).ravel())
-        tags.tagtype[34264] = TiffTags.DOUBLE
     Image.fromarray(raster).save(path, format="TIFF", tiffinfo=tags)
     return path
 
@@ -611,8 +610,9 @@ def test_geotiff_nodata_refused_or_filled(tmp_path):
     "kwargs,match",
     [
         ({"keys": ((1024, 2),)}, "geographic"),  # pixel scale in degrees
-        ({"keys": ((1024, 1), (3076, 9002))}, "linear unit is EPSG code 9002"),  # feet
-        ({"transformation": True}, "ModelTransformationTag"),
+        ({"keys": ((1024, 1), (3076, 9005))}, "linear unit is EPSG code 9005, which vwarp does not know"),  # Clarke's foot
+        ({"keys": ((1024, 1), (3072, 2227))}, "EPSG:2227 is not one whose unit vwarp knows"),
+        ({"keys": ()}, "the pixel scale's unit is unknown"),
         ({"scale": None}, "no GeoTIFF pixel scale"),
     ],
 )
@@ -624,8 +624,8 @@ def test_geotiff_extent_refused_unless_metric(tmp_path, kwargs, match):
 
 
 def test_bad_tiff_input_refused(tmp_path):
-    with pytest.raises(ValueError, match="vertical unit is EPSG code 9002"):
-        load_map(_geotiff(tmp_path / "ft.tif", np.zeros((3, 3), np.float32), keys=((1024, 1), (4099, 9002))))
+    with pytest.raises(ValueError, match="vertical unit is EPSG code 9005, which vwarp does not know"):
+        load_map(_geotiff(tmp_path / "ft.tif", np.zeros((3, 3), np.float32), keys=((1024, 1), (3076, 9001), (4099, 9005))))
     path = _geotiff(tmp_path / "ok.tif", np.zeros((3, 3), np.float32))
     with pytest.raises(ValueError, match="z_range must be None"):
         load_map(path, z_range=(0.0, 1.0))
@@ -645,6 +645,80 @@ def test_bad_tiff_input_refused(tmp_path):
         save_map(flat(1.0, 1.0, 3, 3), tmp_path / "o.tif", z_range=(0.0, 1.0))
 
 
+GDAL_DIR = Path(__file__).parent / "data" / "geotiff"
+#: The raster of every GDAL fixture (tests/data/geotiff/make_gdal_fixtures.py): 4 rows (north to south) x 6 columns
+#: (west to east), 30 m x 10 m pixels, so the map is (6, 4) vertices over 150 x 30 m with heights[i, j] = GDAL_BASE[3 - j, i].
+GDAL_BASE = np.arange(24, dtype=np.float64).reshape(4, 6) + 100.0
+US_FOOT = 1200.0 / 3937.0
+
+
+@pytest.mark.parametrize("name", ["utm_f32.tif", "utm_south_up.tif"])
+def test_gdal_written_geotiffs_load_in_the_world_frame(name):
+    """Files GDAL wrote (reference implementation): a metric UTM raster north-up or south-up (ModelTransformationTag
+    with a positive row step) gives the same map: extent from the pixel scale, north edge at +y, east at +x."""
+    m = load_map(GDAL_DIR / name)
+    assert m.shape == (6, 4) and (m.size_x, m.size_y) == (150.0, 30.0)
+    np.testing.assert_array_equal(m.heights, GDAL_BASE[::-1, :].T)
+    assert m.heights[5, 0] == 123.0  # the south-east corner: GDAL_BASE's last row and column
+    assert m.index_to_world(5, 0) == pytest.approx((75.0, -15.0))
+
+
+def test_gdal_written_geotiff_details():
+    """No-data, unsigned 32-bit samples, overviews, GDAL's band scale/offset/unit, feet, refusals: against GDAL's files."""
+    m = load_map(GDAL_DIR / "utm_i16_nodata.tif", nodata_fill=-1.0)
+    expected = GDAL_BASE[::-1, :].T.copy()
+    expected[1, 3] = -1.0  # the cell holding 101 was written as GDAL's no-data (-32768)
+    np.testing.assert_array_equal(m.heights, expected)
+    with pytest.raises(ValueError, match="1 of 24 cells hold the no-data value -32768"):
+        load_map(GDAL_DIR / "utm_i16_nodata.tif")
+    u32 = load_map(GDAL_DIR / "utm_u32.tif").heights  # 3e9 + BASE: unsigned, not wrapped to negative int32
+    assert np.all(np.abs(u32.astype(np.float64) - (3e9 + GDAL_BASE[::-1, :].T)) <= 256)
+    tiled = load_map(GDAL_DIR / "utm_tiled_overviews.tif")  # tiled, deflate, with an overview page (skipped)
+    assert tiled.shape == (48, 32) and (tiled.size_x, tiled.size_y) == (47 * 30.0, 31 * 10.0)
+    np.testing.assert_array_equal(tiled.heights, np.kron(GDAL_BASE, np.ones((8, 8)))[::-1, :].T)
+    # uint16 decimetres-of-feet with GDAL's scale 0.1, offset 100 and unit "ft": height = (raw * 0.1 + 100) ft
+    np.testing.assert_allclose(load_map(GDAL_DIR / "utm_scaled_feet.tif").heights, GDAL_BASE[::-1, :].T * 0.3048, rtol=1e-6)
+    # California zone 3 (ftUS) + NAVD88 height (ftUS): the heights are converted; the plane's CRS unit is not named
+    ft = load_map(GDAL_DIR / "ftus_compound.tif", extent=(150.0, 30.0))
+    np.testing.assert_allclose(ft.heights, GDAL_BASE[::-1, :].T * US_FOOT, rtol=1e-6)
+    for name, match in (("ftus_compound.tif", "EPSG:2227 is not one whose unit vwarp knows"), ("geographic.tif", "geographic"),
+                        ("ftus_heights_unknown.tif", "does not say in which unit its heights are"), ("utm_rotated.tif", "rotated or sheared")):
+        with pytest.raises(ValueError, match=match):
+            load_map(GDAL_DIR / name)
+    with pytest.raises(ValueError, match="rotated or sheared"):  # not even with an explicit extent
+        load_map(GDAL_DIR / "utm_rotated.tif", extent=(150.0, 30.0))
+
+
+def test_geotiff_units_and_unrepresentable_nodata(tmp_path):
+    raster = np.array([[1, 55537], [2, 3]], np.uint16)
+    # -9999 cannot be a uint16 sample (it would wrap to 55537): ignored as GDAL ignores it
+    m = load_map(_geotiff(tmp_path / "u.tif", raster, nodata=-9999))
+    assert sorted(m.heights.ravel().tolist()) == [1.0, 2.0, 3.0, 55537.0]
+    # a float no-data of -inf is matched too (GDAL writes such files)
+    inf = np.array([[-np.inf, 1.0], [2.0, 3.0]], np.float32)
+    assert load_map(_geotiff(tmp_path / "inf.tif", inf, nodata="-inf"), nodata_fill=0.0).heights.min() == 0.0
+    # map unit US survey feet (3076 = 9003) with heights in feet (4099 = 9002): both converted
+    keys = ((1024, 1), (3076, 9003), (4099, 9002))
+    ft = load_map(_geotiff(tmp_path / "ft.tif", np.full((3, 5), 10.0, np.float32), scale=(2.0, 1.0), keys=keys))
+    assert (ft.size_x, ft.size_y) == pytest.approx((4 * 2.0 * US_FOOT, 2 * 1.0 * US_FOOT))
+    np.testing.assert_allclose(ft.heights, 3.048, rtol=1e-6)
+    with pytest.raises(ValueError, match="images have no cells without data"):
+        Image.fromarray(np.zeros((3, 3), np.uint8)).save(tmp_path / "i.png")
+        load_map(tmp_path / "i.png", (1.0, 1.0), z_range=(0.0, 1.0), nodata_fill=0.0)
+
+
+def test_geotiff_writer_places_the_raster_for_gis(tmp_path, rock_map):
+    """save_map's tie point and raster type: pixel (0, 0)'s corner at (-size_x/2 - dx/2, +size_y/2 + dy/2), PixelIsArea."""
+    save_map(rock_map, tmp_path / "w.tif")
+    with Image.open(tmp_path / "w.tif") as img:
+        tags = dict(img.tag_v2)
+    dx, dy = rock_map.cell_x, rock_map.cell_y
+    assert tuple(tags[33922]) == pytest.approx((0.0, 0.0, 0.0, -0.5 * rock_map.size_x - 0.5 * dx, 0.5 * rock_map.size_y + 0.5 * dy, 0.0))
+    keys = tags[34735]
+    entries = {keys[4 + 4 * k]: keys[7 + 4 * k] for k in range(keys[3])}
+    assert entries == {1024: 1, 1025: 1, 3076: 9001, 4099: 9001}
+
+
 def test_evaluate_plays_a_geotiff_without_extent(tmp_path, rock_map):
     from vwarp.evaluate import EvaluateError, build_terrain
 
@@ -652,9 +726,10 @@ def test_evaluate_plays_a_geotiff_without_extent(tmp_path, rock_map):
     ts, level, desc = build_terrain(str(tmp_path / "dem.tif"), "v4w", "cpu")
     assert (level, ts.num_levels) == (1, 2) and desc.endswith("dem.tif")
     assert (ts.size_x, ts.size_y) == pytest.approx((rock_map.size_x, rock_map.size_y), rel=1e-12)
-    h, _, _ = sample(ts, 1.0, 0.0, 0.0)  # the map itself is level I_N of weight 1
-    ref = ElevationMap(rock_map.heights, rock_map.size_x, rock_map.size_y)
-    assert h[0] == pytest.approx(float(ndimage.map_coordinates(ref.heights.astype(np.float64), [[(ref.shape[0] - 1) / 2], [(ref.shape[1] - 1) / 2]], order=1)[0]), abs=1e-5)
+    i, j = np.unravel_index(np.argmax(rock_map.heights), rock_map.shape)  # off-centre: a mirrored map would miss it
+    x, y = rock_map.index_to_world(i, j)
+    h, _, _ = sample(ts, 1.0, x, y)  # the map itself is level I_N of weight 1 (shifted to its lowest point)
+    assert h[0] == pytest.approx(float(rock_map.heights.max() - rock_map.heights.min()), abs=1e-5)
     save_map(rock_map, tmp_path / "m.npy")
     with pytest.raises(EvaluateError, match="--extent SX,SY"):
         build_terrain(str(tmp_path / "m.npy"), "v4w", "cpu")

@@ -25,13 +25,29 @@ the one it used. Colour, palette, alpha and 1-bit images are refused, not conver
 
 TIFF and GeoTIFF
 ----------------
-A TIFF's values are heights in metres (float32, or 16/32-bit integers), so ``z_range`` is not used. A
-GeoTIFF's pixel scale (``ModelPixelScaleTag``) gives the extent when ``extent`` is ``None``: ``((W - 1) *
-scale_x, (H - 1) * scale_y)`` for a north-up raster, refused unless its CRS is projected in metres
-(geographic rasters have their scale in degrees; reproject them first, or pass ``extent``). A vertical
-unit other than metres is refused. Cells equal to the GDAL no-data value (``GDAL_NODATA`` tag) or NaN are
-refused unless ``nodata_fill`` gives the height in metres to put there. :func:`save_map` writes float32
-with the pixel scale, a tie point and metric geo-keys, so :func:`load_map` reads the extent back.
+A TIFF holds heights (float32, or 16/32-bit integers; one band; overviews of a cloud-optimised GeoTIFF are
+skipped), so ``z_range`` is not used. What the file's tags say is applied, and what they leave unknown is
+refused rather than guessed:
+
+* **Units.** Heights are metres unless the file names another unit (``VerticalUnitsGeoKey``, a vertical
+  CRS such as NAVD88 height in US feet, or GDAL's band ``UNITTYPE``): feet and US survey feet are converted,
+  unknown or contradicting units refused. GDAL's band scale and offset are applied (height = sample *
+  scale + offset).
+* **Extent.** With ``extent=None`` the pixel spacing (``ModelPixelScaleTag``, or an axis-aligned
+  ``ModelTransformationTag``) gives it: ``((W - 1) * dx, (H - 1) * dy)`` for a north-up raster, in metres
+  when the file names a known linear unit (``ProjLinearUnitsGeoKey``: metre, foot, US survey foot,
+  kilometre) or a common metric projected CRS (UTM, LAEA, Web Mercator, ...). Geographic rasters (spacing
+  in degrees) and files without a CRS need an explicit ``extent`` (or reprojecting first).
+* **Orientation.** A north-up read (the default for TIFF) turns a south-up raster (positive row step) or
+  one whose columns run west; a rotated or sheared raster is refused. ``layout="xy"`` takes the raster as
+  stored.
+* **No data.** Cells equal to the GDAL no-data value (``GDAL_NODATA``; ignored, as GDAL does, where the
+  raster's type cannot hold it) or NaN are refused unless ``nodata_fill`` gives the height in metres to put
+  there.
+
+:func:`save_map` writes float32 heights in metres; a north-up file also gets the pixel scale, a tie point
+(the world frame's origin at the map centre, PixelIsArea) and metric geo-keys, so that :func:`load_map`
+(and GIS tools) read its placement back. An ``"xy"`` TIFF has no geo-tags.
 
 Nothing is clipped, filled or converted silently: bad input raises :class:`ValueError` naming the problem.
 """
@@ -158,19 +174,42 @@ def _read_image(path: str, ext: str) -> tuple[np.ndarray, int]:
     return pixels, maxval
 
 
-# GeoTIFF tags and geo-keys (GeoTIFF 1.1, OGC 19-008r4) and the GDAL no-data tag.
+# TIFF, GeoTIFF (1.1, OGC 19-008r4) and GDAL tags; GeoTIFF keys.
+_TAG_NEW_SUBFILE_TYPE = 254
+_TAG_BITS_PER_SAMPLE = 258
+_TAG_SAMPLE_FORMAT = 339
 _TAG_PIXEL_SCALE = 33550
 _TAG_TIEPOINT = 33922
 _TAG_TRANSFORMATION = 34264
 _TAG_GEO_KEYS = 34735
+_TAG_GDAL_METADATA = 42112
 _TAG_GDAL_NODATA = 42113
 _KEY_MODEL_TYPE = 1024  # 1 projected, 2 geographic, 3 geocentric
 _KEY_RASTER_TYPE = 1025  # 1 PixelIsArea, 2 PixelIsPoint
+_KEY_PROJECTED_CRS = 3072
 _KEY_PROJ_LINEAR_UNITS = 3076
+_KEY_VERTICAL_CRS = 4096
 _KEY_VERTICAL_UNITS = 4099
 _UNIT_METRE = 9001
 _MODEL_PROJECTED, _MODEL_GEOGRAPHIC = 1, 2
+_US_FOOT = 1200.0 / 3937.0
+#: Metres per unit of the EPSG linear units a GeoTIFF may name (metre, foot, US survey foot, kilometre).
+_LINEAR_UNITS_M = {9001: 1.0, 9002: 0.3048, 9003: _US_FOOT, 9036: 1000.0}
+#: Metres per unit of GDAL's band unit names (``UNITTYPE``).
+_UNITTYPE_M = {"m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0, "ft": 0.3048, "foot": 0.3048, "feet": 0.3048,
+               "us survey foot": _US_FOOT, "ftus": _US_FOOT, "us-ft": _US_FOOT}
+#: Vertical CRSs (EPSG) of known unit, metres per unit: NAVD88, EGM96, EGM2008, MSL, ODN, DHHN92/2016 heights (m);
+#: NAVD88 (ftUS, ft) and NGVD29 (ftUS) heights.
+_VERTICAL_CRS_M = {5703: 1.0, 5773: 1.0, 3855: 1.0, 5714: 1.0, 5701: 1.0, 5783: 1.0, 7837: 1.0, 6360: _US_FOOT, 8228: 0.3048, 5702: _US_FOOT}
 _TIFF_MODES = {"F", "I", "I;16", "I;16L", "I;16B", "I;16N", "I;16S"}
+
+
+def _metric_projected_crs(code: int) -> bool:
+    """Whether the EPSG projected CRS ``code`` is one of the common metric ones (for files that name the CRS but
+    not its unit): UTM zones of WGS 84, NAD83 and ETRS89, ETRS89 LAEA/LCC, Web Mercator, Lambert-93, British
+    National Grid, GDA94/GDA2020 MGA, NZTM, Swiss LV95."""
+    return (32601 <= code <= 32660 or 32701 <= code <= 32760 or 26901 <= code <= 26923 or 25828 <= code <= 25838
+            or 28348 <= code <= 28358 or 7846 <= code <= 7859 or code in (3034, 3035, 3857, 2154, 27700, 2193, 2056))
 
 
 def _check_layout(layout, ext: str) -> str:
@@ -179,6 +218,20 @@ def _check_layout(layout, ext: str) -> str:
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     return layout
+
+
+def _check_nodata_fill(nodata_fill, ext: str) -> float | None:
+    if nodata_fill is None:
+        return None
+    if ext not in (".npy", *_TIFF_EXTENSIONS):
+        raise ValueError(f"nodata_fill applies to .npy and TIFF heights; {ext} images have no cells without data")
+    try:
+        fill = float(nodata_fill)
+    except (TypeError, ValueError):
+        fill = float("nan")
+    if not np.isfinite(fill):
+        raise ValueError(f"nodata_fill must be a finite height in metres, got {nodata_fill!r}")
+    return fill
 
 
 def _file_array_to_heights(a: np.ndarray, layout: str) -> np.ndarray:
@@ -207,12 +260,78 @@ def _geo_keys(tags) -> dict[int, int]:
     return keys
 
 
-def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
-    """Read a single-band TIFF: its raw array (rows, columns) and its geo information.
+def _gdal_band_metadata(tags, path: str) -> dict[str, str]:
+    """The first band's ``scale``, ``offset`` and ``unittype`` from GDAL's metadata tag (absent ones left out)."""
+    text = tags.get(_TAG_GDAL_METADATA)
+    if text is None:
+        return {}
+    import xml.etree.ElementTree as ET
 
-    The information dict has ``pixel_scale`` ((scale along columns, scale along rows) or ``None``),
-    ``extent_problem`` (why the pixel scale cannot give an extent in metres, or ``None``) and ``nodata``
-    (the GDAL no-data value or ``None``).
+    try:
+        root = ET.fromstring(str(text).strip().strip("\x00"))
+    except ET.ParseError as e:
+        raise ValueError(f"{path!r}: unreadable GDAL metadata tag ({e})") from None
+    out = {}
+    for item in root.iter("Item"):
+        role = (item.get("role") or "").lower()
+        if role in ("scale", "offset", "unittype") and item.get("sample", "0") == "0":
+            out[role] = (item.text or "").strip()
+    return out
+
+
+def _horizontal_unit(keys: dict) -> tuple[float | None, str | None]:
+    """(metres per unit of the raster's map coordinates, or None; why it is unknown, or None)."""
+    if keys.get(_KEY_MODEL_TYPE) == _MODEL_GEOGRAPHIC:
+        return None, "its CRS is geographic: the pixel scale is in degrees, not metres (reproject it to a metric CRS)"
+    if _KEY_PROJ_LINEAR_UNITS in keys:
+        code = keys[_KEY_PROJ_LINEAR_UNITS]
+        if code in _LINEAR_UNITS_M:
+            return _LINEAR_UNITS_M[code], None
+        return None, f"its linear unit is EPSG code {code}, which vwarp does not know"
+    crs = keys.get(_KEY_PROJECTED_CRS)
+    if crs is not None and _metric_projected_crs(crs):
+        return 1.0, None
+    if crs is not None:
+        return None, f"its projected CRS EPSG:{crs} is not one whose unit vwarp knows, and the file does not name its linear unit"
+    return None, "it names no projected CRS or linear unit, so the pixel scale's unit is unknown"
+
+
+def _vertical_unit(keys: dict, band: dict, path: str) -> float | None:
+    """Metres per stored height unit (after GDAL's scale and offset), None when the file names none;
+    ValueError when it names one vwarp does not know, or several that contradict each other."""
+    found = []
+    if _KEY_VERTICAL_UNITS in keys:
+        code = keys[_KEY_VERTICAL_UNITS]
+        if code not in _LINEAR_UNITS_M:
+            raise ValueError(f"{path!r}: the GeoTIFF's vertical unit is EPSG code {code}, which vwarp does not know; convert the heights to metres first")
+        found.append(("VerticalUnitsGeoKey", _LINEAR_UNITS_M[code]))
+    elif _KEY_VERTICAL_CRS in keys:
+        code = keys[_KEY_VERTICAL_CRS]
+        if code not in _VERTICAL_CRS_M:
+            raise ValueError(f"{path!r}: the heights are in the vertical CRS EPSG:{code}, whose unit vwarp does not know; convert them to metres first")
+        found.append((f"vertical CRS EPSG:{code}", _VERTICAL_CRS_M[code]))
+    unit = band.get("unittype", "")
+    if unit:
+        if unit.lower() not in _UNITTYPE_M:
+            raise ValueError(f"{path!r}: the heights are in {unit!r} (GDAL UNITTYPE), which vwarp does not know; convert them to metres first")
+        found.append((f"UNITTYPE {unit!r}", _UNITTYPE_M[unit.lower()]))
+    if len({f for _, f in found}) > 1:
+        raise ValueError(f"{path!r}: the file names contradicting height units ({', '.join(n for n, _ in found)})")
+    return found[0][1] if found else None
+
+
+class _PagesError(ValueError):
+    """A TIFF with other than one full-resolution image."""
+
+
+def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
+    """Read a single-band TIFF: its raw array (rows, columns as stored) and what its tags say about it.
+
+    The information dict has ``col_east`` and ``row_north`` (signed metres per column / row step towards +x
+    (east) and +y (north); ``None`` without geo-placement, or when the unit is unknown: then ``extent_problem``
+    says why), ``mirror_cols`` / ``mirror_rows`` (whether columns run west / rows run north), ``nodata`` (the
+    GDAL no-data value or ``None``), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
+    the unit) and ``z_unit`` (metres per height unit).
     """
     from PIL import Image, ImageFile
 
@@ -220,14 +339,31 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
         raise ValueError("PIL.ImageFile.LOAD_TRUNCATED_IMAGES is set; refusing to read images that may be silently filled")
     try:
         with Image.open(path) as img:
+            fmt, n_frames = img.format, getattr(img, "n_frames", 1)
+            full = []  # full-resolution images: not overviews (NewSubfileType bit 0) or masks (bit 2)
+            for k in range(n_frames):
+                img.seek(k)
+                if not int(getattr(img, "tag_v2", {}).get(_TAG_NEW_SUBFILE_TYPE, 0)) & 0b101:
+                    full.append(k)
+            if len(full) != 1:
+                raise _PagesError(f"{path!r}: the TIFF holds {len(full)} full-resolution images (pages); expected one elevation raster")
+            img.seek(full[0])
             img.load()
-            fmt, mode, n_frames = img.format, img.mode, getattr(img, "n_frames", 1)
+            mode = img.mode
             tags = dict(img.tag_v2) if hasattr(img, "tag_v2") else {}
             raw = np.array(img)
     except FileNotFoundError:
         raise ValueError(f"cannot read {path!r}: no such file") from None
-    except Exception as e:  # Pillow raises OSError / SyntaxError / ValueError for corrupt, truncated or unsupported data
-        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e})") from e
+    except _PagesError:
+        raise
+    except Image.DecompressionBombError as e:
+        raise ValueError(f"{path!r}: {e} (raise PIL.Image.MAX_IMAGE_PIXELS to read a raster this large on purpose)") from None
+    except Exception as e:  # Pillow raises OSError / SyntaxError for corrupt, truncated or unsupported data
+        raise ValueError(
+            f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e}); vwarp reads single-band float32 "
+            "and 16/32-bit integer TIFFs through Pillow: convert float64, float16, multi-band or LERC-compressed rasters first "
+            "(e.g. gdal_translate -ot Float32 -b 1 -co COMPRESS=DEFLATE)"
+        ) from e
     if fmt != "TIFF":
         raise ValueError(f"{path!r}: file content is {fmt}, but the extension says TIFF")
     if mode not in _TIFF_MODES or raw.ndim != 2:
@@ -236,77 +372,123 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             "in metres (8-bit, colour, palette and multi-band TIFFs are refused: an 8-bit grayscale picture belongs in a .png "
             "with z_range)"
         )
-    if n_frames != 1:
-        raise ValueError(f"{path!r}: the TIFF holds {n_frames} images (pages); expected one elevation raster")
-    info = {"pixel_scale": None, "extent_problem": None, "nodata": None}
+    bits = tags.get(_TAG_BITS_PER_SAMPLE, (0,))
+    bits = bits[0] if isinstance(bits, tuple) else bits
+    fmt_code = tags.get(_TAG_SAMPLE_FORMAT, (1,))
+    fmt_code = fmt_code[0] if isinstance(fmt_code, tuple) else fmt_code
+    if raw.dtype == np.int32 and int(bits) == 32 and int(fmt_code) == 1:
+        raw = raw.view(np.uint32)  # Pillow reads unsigned 32-bit samples as int32
     keys = _geo_keys(tags)
-    if keys.get(_KEY_VERTICAL_UNITS, _UNIT_METRE) != _UNIT_METRE:
+    band = _gdal_band_metadata(tags, path)
+    info = {"col_east": None, "row_north": None, "mirror_cols": False, "mirror_rows": False, "extent_problem": None, "nodata": None}
+    try:
+        info["z_scale"] = float(band.get("scale") or 1.0)
+        info["z_offset"] = float(band.get("offset") or 0.0)
+    except ValueError:
+        raise ValueError(f"{path!r}: unreadable GDAL band scale/offset {band}") from None
+    if not (np.isfinite(info["z_scale"]) and np.isfinite(info["z_offset"]) and info["z_scale"] != 0.0):
+        raise ValueError(f"{path!r}: GDAL band scale {info['z_scale']} / offset {info['z_offset']} must be finite (and the scale non-zero)")
+    z_unit = _vertical_unit(keys, band, path)
+    h_unit = _horizontal_unit(keys)[0] if (_TAG_TRANSFORMATION in tags or _TAG_PIXEL_SCALE in tags) else None
+    if z_unit is None and h_unit not in (None, 1.0):
         raise ValueError(
-            f"{path!r}: the GeoTIFF's vertical unit is EPSG code {keys[_KEY_VERTICAL_UNITS]}, not metres (9001); "
-            "convert the heights to metres first"
+            f"{path!r}: the raster's map unit is {h_unit:g} m and the file does not say in which unit its heights are; "
+            "convert them to metres (or record their unit, e.g. GDAL's band unit type) first"
         )
-    scale = tags.get(_TAG_PIXEL_SCALE)
-    if scale is not None:
+    info["z_unit"] = 1.0 if z_unit is None else z_unit
+    # where the raster lies: a pixel scale (north-up unless its y scale is negative) or an affine transformation
+    steps = None
+    if _TAG_TRANSFORMATION in tags:
+        t = [float(v) for v in tags[_TAG_TRANSFORMATION]]
+        if len(t) != 16 or not all(np.isfinite(t)):
+            raise ValueError(f"{path!r}: malformed ModelTransformationTag {tags[_TAG_TRANSFORMATION]!r}")
+        a, b, e, f = t[0], t[1], t[4], t[5]
+        if b != 0.0 or e != 0.0:
+            raise ValueError(f"{path!r}: the raster is rotated or sheared in its CRS (ModelTransformationTag); resample it to a north-up grid first")
+        steps = (a, f)  # X change per column, Y change per row
+    elif _TAG_PIXEL_SCALE in tags:
+        scale = tags[_TAG_PIXEL_SCALE]
         try:
             sx, sy = float(scale[0]), float(scale[1])
         except (TypeError, ValueError, IndexError):
             raise ValueError(f"{path!r}: malformed ModelPixelScaleTag {scale!r}") from None
-        if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
-            raise ValueError(f"{path!r}: the GeoTIFF pixel scale ({sx}, {sy}) is not positive and finite")
-        info["pixel_scale"] = (sx, sy)
-        if keys.get(_KEY_MODEL_TYPE) == _MODEL_GEOGRAPHIC:
-            info["extent_problem"] = "its CRS is geographic: the pixel scale is in degrees, not metres (reproject it to a metric CRS)"
-        elif keys.get(_KEY_PROJ_LINEAR_UNITS, _UNIT_METRE) != _UNIT_METRE:
-            info["extent_problem"] = f"its linear unit is EPSG code {keys[_KEY_PROJ_LINEAR_UNITS]}, not metres (9001)"
-        elif _TAG_TRANSFORMATION in tags:
-            info["extent_problem"] = "it also has a ModelTransformationTag (possibly rotated or sheared)"
-    elif _TAG_TRANSFORMATION in tags:
-        info["extent_problem"] = "it places its raster by a ModelTransformationTag (possibly rotated or sheared), not a pixel scale"
+        steps = (sx, -sy)  # GeoTIFF: a positive y scale means rows run south
+    if steps is None:
+        info["extent_problem"] = "it has no GeoTIFF pixel scale or transformation"
+        return raw, info
+    col, row = steps
+    if not (np.isfinite(col) and np.isfinite(row) and col != 0.0 and row != 0.0):
+        raise ValueError(f"{path!r}: the GeoTIFF pixel spacing ({col}, {row}) is not finite and non-zero")
+    info["mirror_cols"], info["mirror_rows"] = col < 0.0, row > 0.0
+    unit, problem = _horizontal_unit(keys)
+    if unit is None:
+        info["extent_problem"] = problem
+    else:
+        info["col_east"], info["row_north"] = col * unit, row * unit
     nodata = tags.get(_TAG_GDAL_NODATA)
-    if nodata is not None:
+    nodata = None if nodata is None else str(nodata).strip().strip("\x00").strip()
+    if nodata:  # an empty value sets none
         try:
-            info["nodata"] = float(str(nodata).strip().strip("\x00"))
+            info["nodata"] = float(nodata)
         except ValueError:
             raise ValueError(f"{path!r}: unreadable GDAL no-data value {nodata!r}") from None
     return raw, info
 
 
-def _fill_nodata(raw: np.ndarray, nodata, nodata_fill, path: str) -> np.ndarray:
-    """Replace the no-data cells (``== nodata`` or NaN) by ``nodata_fill`` m; refuse them if it is ``None``."""
-    missing = np.zeros(raw.shape, bool)
-    if np.issubdtype(raw.dtype, np.floating):
-        missing |= np.isnan(raw)
-    if nodata is not None and np.isfinite(nodata):
-        missing |= raw == np.asarray(nodata).astype(raw.dtype)
+def _nodata_mask(raw: np.ndarray, nodata) -> np.ndarray:
+    """Cells without data: NaN, and those equal to ``nodata`` where the raster's type can hold it (GDAL ignores
+    a no-data value it cannot represent, e.g. -9999 in an unsigned raster)."""
+    missing = np.isnan(raw) if np.issubdtype(raw.dtype, np.floating) else np.zeros(raw.shape, bool)
+    if nodata is None or np.isnan(nodata):
+        return missing
+    if np.issubdtype(raw.dtype, np.integer):
+        info = np.iinfo(raw.dtype)
+        if not (float(nodata).is_integer() and info.min <= nodata <= info.max):
+            return missing
+    elif np.isfinite(nodata) and float(raw.dtype.type(nodata)) != nodata:
+        return missing
+    return missing | (raw == raw.dtype.type(nodata))
+
+
+def _fill_nodata(heights: np.ndarray, missing: np.ndarray, nodata, nodata_fill, path: str) -> np.ndarray:
+    """``heights`` (m) with the ``missing`` cells set to ``nodata_fill`` m; refused if it is ``None``."""
     if not missing.any():
-        return raw
+        return heights
     r, c = np.argwhere(missing)[0]
     if nodata_fill is None:
         what = f"the no-data value {nodata:g} or NaN" if nodata is not None else "NaN"
         raise ValueError(
-            f"{path}: {int(missing.sum())} of {raw.size} cells hold {what} (first at row {r}, column {c} of the file); "
+            f"{path}: {int(missing.sum())} of {missing.size} cells hold {what} (first at row {r}, column {c} of the file); "
             "pass nodata_fill=<height in m> to fill them"
         )
-    fill = float(nodata_fill)
-    if not np.isfinite(fill):
-        raise ValueError(f"nodata_fill must be a finite height in metres, got {nodata_fill!r}")
-    out = raw.astype(np.float64)
-    out[missing] = fill
+    out = heights.astype(np.float64)
+    out[missing] = nodata_fill
     return out
 
 
+def _tiff_heights(raw: np.ndarray, info: dict, nodata_fill, layout: str, path: str) -> np.ndarray:
+    """A TIFF's raw samples as heights in metres, as stored (rows, columns): GDAL's scale and offset and the
+    height unit applied, no-data cells filled; a north-up read also turns south-up or east-to-west rasters."""
+    missing = _nodata_mask(raw, info["nodata"])
+    if (info["z_scale"], info["z_offset"], info["z_unit"]) != (1.0, 0.0, 1.0):
+        with np.errstate(invalid="ignore"):
+            raw = (raw.astype(np.float64) * info["z_scale"] + info["z_offset"]) * info["z_unit"]
+    h = _fill_nodata(raw, missing, info["nodata"], nodata_fill, path)
+    if layout == "north-up":
+        h = h[::-1, :] if info["mirror_rows"] else h
+        h = h[:, ::-1] if info["mirror_cols"] else h
+    return h
+
+
 def _tiff_extent(raw_shape, info: dict, layout: str, path: str) -> tuple[float, float]:
-    """The extent ``(size_x, size_y)`` in m from a GeoTIFF's pixel scale."""
-    if info["pixel_scale"] is None:
-        raise ValueError(
-            f"{path!r} has no GeoTIFF pixel scale: give the map's size in metres (extent=(size_x, size_y); --extent SX,SY on the "
-            "command line)"
-        )
+    """The extent ``(size_x, size_y)`` in m from a GeoTIFF's pixel spacing."""
     if info["extent_problem"] is not None:
-        raise ValueError(f"cannot take the extent of {path!r} from its geo-tags: {info['extent_problem']}; give extent=(size_x, size_y) in m")
+        raise ValueError(
+            f"cannot take the extent of {path!r} from its geo-tags: {info['extent_problem']}; give the map's size in metres "
+            "(extent=(size_x, size_y); --extent SX,SY on the command line)"
+        )
     rows, cols = raw_shape
-    along_cols, along_rows = info["pixel_scale"]  # GeoTIFF: the first scale is along the raster's columns (I)
-    size_cols, size_rows = (cols - 1) * along_cols, (rows - 1) * along_rows
+    size_cols, size_rows = (cols - 1) * abs(info["col_east"]), (rows - 1) * abs(info["row_north"])
     return (size_cols, size_rows) if layout == "north-up" else (size_rows, size_cols)
 
 
@@ -324,7 +506,7 @@ def load_map(path, extent=None, z_range=None, layout=None, nodata_fill=None) -> 
         layout: ``"xy"`` (the file's array is ``heights``: rows along +x) or ``"north-up"`` (top row at
             +y, columns along +x); default ``"north-up"`` for TIFF, ``"xy"`` otherwise (module docstring).
         nodata_fill: height in metres for cells without data (NaN, or a TIFF's GDAL no-data value);
-            ``None`` (default) refuses such maps.
+            ``None`` (default) refuses such maps. Not for ``.png`` / ``.bmp`` (images have no such cells).
 
     Returns:
         The :class:`ElevationMap` (float32 heights in metres).
@@ -334,28 +516,29 @@ def load_map(path, extent=None, z_range=None, layout=None, nodata_fill=None) -> 
             array not 2-D or smaller than 2 x 2, NaN/Inf heights (or no-data cells without
             ``nodata_fill``), non-positive extent, missing extent (and no metric GeoTIFF pixel scale),
             missing or empty ``z_range`` (``z_max <= z_min``), a ``z_range`` given for ``.npy`` / TIFF,
-            an unknown layout, or a GeoTIFF whose heights are not in metres.
+            an unknown layout, a GeoTIFF whose height unit is unknown, or a rotated raster.
     """
     ext = _extension(path)
     path = os.fspath(path)
     layout = _check_layout(layout, ext)
+    nodata_fill = _check_nodata_fill(nodata_fill, ext)
     if extent is not None:
         extent = _check_extent(extent)
     if ext in (".npy", *_TIFF_EXTENSIONS):
         if z_range is not None:
             raise ValueError(f"{ext} files hold heights in metres; z_range must be None for them")
         if ext == ".npy":
-            raw, nodata = _read_npy(path), None
+            raw = _read_npy(path)
             _check_array(raw, path)
             if extent is None:
                 raise ValueError(f"extent=(size_x, size_y) in metres is required to load {path!r}")
+            raw = _fill_nodata(raw, _nodata_mask(raw, None), None, nodata_fill, path)
         else:
             raw, info = _read_tiff(path)
             _check_array(raw, path)
-            nodata = info["nodata"]
             if extent is None:
                 extent = _tiff_extent(raw.shape, info, layout, path)
-        raw = _fill_nodata(raw, nodata, nodata_fill, path)
+            raw = _tiff_heights(raw, info, nodata_fill, layout, path)
         heights = _check_heights(raw, path)
     else:
         if z_range is None:
