@@ -220,3 +220,17 @@ def test_random_patches(bumpy):
     b = random_patches(bumpy, 300, size=0.8, seed=3, batch=128)
     assert a.shape == (300, 1, 64, 64) and torch.equal(a, b)
     assert not torch.equal(a[:128], a[128:256])
+
+
+def test_coarse_map_warning_compares_cells_with_patch_pixels():
+    from vwarp.env.patch import PATCH_PIXELS, PATCH_SIZE, coarse_map_warning
+    from vwarp.terrain import flat
+
+    pixel = PATCH_SIZE["hmmwv"] / PATCH_PIXELS  # 0.21 m
+    assert coarse_map_warning(flat(31.5, 31.5, 151, 151), "hmmwv") is None  # the testbed's own 0.21 m cells
+    fine_enough = flat(100 * 4 * pixel, 10 * 4 * pixel, 101, 11)  # cells exactly 4 pixels: still accepted
+    assert coarse_map_warning(fine_enough, "hmmwv") is None
+    dem = flat(300.0, 300.0, 11, 11)  # a 30 m DEM
+    msg = coarse_map_warning(dem, "hmmwv")
+    assert msg is not None and "30 m" in msg and f"{30 / pixel:.0f} times" in msg
+    assert coarse_map_warning(flat(31.5, 31.5, 151, 151), "v4w") is not None  # 0.21 m cells against 2 cm pixels

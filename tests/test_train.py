@@ -578,7 +578,7 @@ def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
     assert "is an encoder of preset 'hmmwv', not 'v4w'" in capsys.readouterr().err
 
 
-def test_training_on_a_map_file(tmp_path, capsys):
+def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
     """--train-map: the levels run from flat ground to the file's map (shifted to its lowest point), the run
     records the file with its SHA-256, the final easy evaluation and the viewer use the same map, resume
     refuses a changed file, and map flags without --train-map (or with --resume) or a map too small for the
@@ -592,14 +592,20 @@ def test_training_on_a_map_file(tmp_path, capsys):
     dem = tmp_path / "site.tif"
     save_map(ElevationMap(survey.astype(np.float32), rock.size_x, rock.size_y), dem)
     run = tmp_path / "on_map"
+    from vwarp.terrain import MapFile
+
+    loads = []
+    real_load = MapFile.load
+    monkeypatch.setattr(MapFile, "load", lambda self: loads.append(self.path) or real_load(self))
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(run), "--train-map", str(dem)]) == 0
+    assert loads == [str(dem.resolve())]  # read once, by the training env: the final evaluation uses the env's own levels
     rec = json.loads((run / "config.json").read_text())["settings"]["train_map"]
     assert rec["path"] == str(dem.resolve()) and rec["extent"] == pytest.approx([rock.size_x, rock.size_y], rel=1e-12)
     import hashlib
 
     assert rec["sha256"] == hashlib.sha256(dem.read_bytes()).hexdigest()
     settings = train.TrainSettings(**json.loads((run / "config.json").read_text())["settings"])
-    ts = settings.train_terrain("cpu")
+    ts = train.build(settings, None)[0].terrain  # what training drove on
     assert ts.num_levels == 100
     expected = load_map(dem).heights - load_map(dem).heights.min()
     np.testing.assert_array_equal(ts.rugged_map.heights, expected)
@@ -610,11 +616,17 @@ def test_training_on_a_map_file(tmp_path, capsys):
     assert f"Easy training level 30 of {dem.resolve()}" in capsys.readouterr().out
     from vwarp import view
 
-    app = view.build_app(view.parse_args(["--run", str(run), "--port", "0", "--no-record", "--episodes", "2"]))
-    try:
-        np.testing.assert_array_equal(app.terrain.rugged_map.heights, expected)
-    finally:
-        app.stop()
+    for source in (["--run", str(run)], ["--checkpoint", str(train.latest_checkpoint(run))]):
+        app = view.build_app(view.parse_args(source + ["--port", "0", "--no-record", "--episodes", "2"]))
+        try:
+            np.testing.assert_array_equal(app.terrain.rugged_map.heights, expected)
+        finally:
+            app.stop()
+    from vwarp import evaluate  # --terrain train:30 of a map run: level 30 of its map, as the final evaluation
+
+    assert evaluate.main(["--policy", str(run), "--terrain", "train:30", "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "e.json")]) == 0
+    ev = json.loads((tmp_path / "e.json").read_text())
+    assert ev["terrain"] == f"{dem.resolve()}:30" and ev["successes"] == summary["easy"]["policy"]["successes"]
     assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 0
     # refused: a changed file on resume; map flags with --resume or without --train-map; a map smaller than the course
     save_map(ElevationMap((survey + 1.0).astype(np.float32), rock.size_x, rock.size_y), dem)
@@ -630,3 +642,5 @@ def test_training_on_a_map_file(tmp_path, capsys):
     assert "too small for the v4w course" in capsys.readouterr().err and not (tmp_path / "b").exists()
     assert train.main(TINY + ["--run-dir", str(tmp_path / "c"), "--train-map", str(tmp_path / "missing.npy")]) == 2
     assert "no such file" in capsys.readouterr().err and not (tmp_path / "c").exists()
+    assert train.main(TINY + ["--run-dir", str(run), "--overwrite", "--train-map", str(tmp_path / "missing.npy")]) == 2
+    assert "no such file" in capsys.readouterr().err and train.latest_checkpoint(run) is not None  # the run is kept

@@ -11,7 +11,8 @@ Examples::
     python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --backend newton --trials 10 --device cpu
 
 ``--terrain``: ``test`` (the named test set at its evaluation level, as the paper), ``test:<level>``,
-``train`` / ``train:<level>`` (default level: the set's ``eval_level``), or an elevation-map file
+``train`` / ``train:<level>`` (default level: the set's ``eval_level``; for a policy trained with ``--train-map``, the
+levels of its map), or an elevation-map file
 (``.npy`` or (Geo)TIFF heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
 ``--extent SX,SY`` (m; a GeoTIFF in a metric CRS gives its own) and, for images, ``--z-range ZMIN,ZMAX`` (m);
 ``--map-layout xy|north-up`` says how the file's rows lie (default: north-up for TIFF, rows along +x for the
@@ -82,10 +83,12 @@ def parse_planner_options(items) -> dict:
     return out
 
 
-def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, layout=None, nodata_fill=None):
+def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, layout=None, nodata_fill=None, train_map: dict | None = None):
     """Parse a ``--terrain`` spec; returns ``(TerrainSet, level, description)``.
 
     ``extent``, ``z_range``, ``layout`` and ``nodata_fill`` describe a map file (:func:`vwarp.terrain.load_map`).
+    ``train_map``: the :class:`vwarp.terrain.MapFile` record of a policy trained on a map file
+    (``python -m vwarp.train --train-map``): ``train`` / ``train:<level>`` then name the levels of that map.
     """
     from .terrain import NAMED_TERRAINS, load_map, map_terrain, named_terrain
 
@@ -96,7 +99,16 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
             raise EvaluateError(
                 f"--extent, --z-range, --map-layout and --nodata-fill describe an elevation-map file; the named terrain {name!r} has its own"
             )
-        terrain = named_terrain(name, preset, device=device)
+        if name == "train" and train_map is not None:
+            from .terrain import MapFile
+
+            try:
+                terrain = map_terrain(MapFile.from_dict(train_map).load(), device=device)
+            except ValueError as e:
+                raise EvaluateError(f"the policy's training map: {e}") from None
+            label = train_map["path"]
+        else:
+            terrain, label = named_terrain(name, preset, device=device), name
         if lv == "":
             level = NAMED_TERRAINS[name].eval_level
         else:
@@ -106,7 +118,7 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
                 raise EvaluateError(f"bad terrain spec {spec!r}: the level after ':' must be an integer") from None
         if not 0 <= level < terrain.num_levels:
             raise EvaluateError(f"bad terrain spec {spec!r}: level {level} outside [0, {terrain.num_levels - 1}] of the {name!r} set")
-        return terrain, level, f"{name}:{level}"
+        return terrain, level, f"{label}:{level}"
     path = Path(spec)
     if not path.is_file():
         if path.exists():
@@ -118,6 +130,11 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
         m = load_map(path, extent=extent, z_range=z_range, layout=layout, nodata_fill=nodata_fill)
     except ValueError as e:
         raise EvaluateError(f"cannot load terrain {spec}: {e}") from None
+    from .env.patch import coarse_map_warning
+
+    warning = coarse_map_warning(m, preset)
+    if warning:
+        print(f"warning: --terrain: {warning}", file=sys.stderr)
     return map_terrain(m, num_levels=2, device=device), 1, str(path)
 
 
@@ -318,7 +335,8 @@ def run_evaluation(
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)
-    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill)
+    train_map = getattr(settings, "train_map", None) if policy is not None else None
+    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill, train_map=train_map)
     from .env.task import task_config
 
     check_task_fits(task_config(preset), terrain_set)

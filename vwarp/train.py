@@ -309,6 +309,35 @@ def _fail(msg: str) -> int:
     return 2
 
 
+def _check_new_run_files(args):
+    """The files a new run names, checked before its run directory is prepared: ``--encoder`` against the preset,
+    ``--train-map`` read and fitted to the task. Returns ``(MapFile record or None, error message or None)``."""
+    if args.encoder is not None:
+        from .encoders.swae import policy_encoder
+
+        try:
+            policy_encoder(args.preset, args.encoder)
+        except (FileNotFoundError, ValueError) as e:
+            return None, f"--encoder: {e}"
+    if args.train_map is None:
+        return None, None
+    from .cli import map_file_options
+    from .env.patch import coarse_map_warning
+    from .env.task import task_config
+    from .evaluate import check_task_fits
+    from .terrain import MapFile
+
+    try:
+        record, m = MapFile.open(args.train_map, **map_file_options(args))
+        check_task_fits(task_config(args.preset), m)
+    except ValueError as e:  # EvaluateError is a ValueError
+        return None, f"--train-map: {e}"
+    warning = coarse_map_warning(m, args.preset)
+    if warning:
+        print(f"warning: --train-map: {warning}", file=sys.stderr)
+    return record, None
+
+
 def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None:
     """Check the run directory; returns an error message or None."""
     from .cli import output_dir_error
@@ -383,16 +412,20 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
 
 
 class Evaluator:
-    """Periodic evaluation: ``trials`` episodes of the current policy on the test terrain's evaluation level."""
+    """Periodic evaluation: ``trials`` episodes of the current policy on the test terrain's evaluation level
+    (or ``level`` of the named set ``terrain_name``, or of the level set ``terrain``)."""
 
-    def __init__(self, settings: TrainSettings, terrain_name: str = "test", level: int | None = None, trials: int | None = None, seed: int = 12345):
+    def __init__(self, settings: TrainSettings, terrain_name: str = "test", level: int | None = None, trials: int | None = None, seed: int = 12345, terrain=None):
         from .env.nav_env import TerrainNavEnv
         from .terrain import NAMED_TERRAINS, named_terrain
 
         import warp as wp
 
         dev = wp.get_device(settings.device)
-        self.terrain = settings.train_terrain(dev) if terrain_name == "train" else named_terrain(terrain_name, settings.preset, device=dev)
+        if terrain is not None:  # e.g. the training env's own set: a map file is not read again
+            self.terrain = terrain
+        else:
+            self.terrain = settings.train_terrain(dev) if terrain_name == "train" else named_terrain(terrain_name, settings.preset, device=dev)
         self.level = NAMED_TERRAINS[terrain_name].eval_level if level is None else level
         n = trials or settings.eval_trials
         self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level, encoder=settings.policy_encoder())
@@ -484,6 +517,11 @@ def main(argv=None) -> int:
         return _fail(f"unknown or unavailable device {device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})")
     on_gpu = device.startswith("cuda")
 
+    map_record = None
+    if not args.resume:  # before the run directory is prepared (--overwrite empties it): a bad file is a message, nothing is lost
+        map_record, err = _check_new_run_files(args)
+        if err:
+            return _fail(err)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.sampler}_s{args.seed}_{stamp}")
     if rank == 0:
@@ -534,17 +572,8 @@ def main(argv=None) -> int:
             # flags left out keep the TrainSettings defaults
             **{k: getattr(args, k) for k in ("encoder", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
-    if args.train_map is not None:  # before anything is written: a bad map is a message, not a half-made run
-        from .cli import map_file_options
-        from .evaluate import EvaluateError, check_task_fits
-        from .terrain import MapFile
-
-        try:
-            record, train_map = MapFile.open(args.train_map, **map_file_options(args))
-            check_task_fits(settings.task(), train_map)
-        except (ValueError, EvaluateError) as e:
-            return _fail(f"--train-map: {e}")
-        settings.train_map = record.to_dict()
+    if map_record is not None:
+        settings.train_map = map_record.to_dict()
     elif settings.train_map is not None:  # a resumed run on a map file: the same file, unchanged
         from .terrain import MapFile
 
@@ -555,7 +584,7 @@ def main(argv=None) -> int:
     if args.env_steps:
         settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
     settings.max_minutes = budget_minutes(args, on_gpu)
-    if settings.encoder is not None:  # before anything is written: a wrong file is a message, not a half-made run
+    if args.resume and settings.encoder is not None:  # a new run's was checked above; a resumed run's file may be gone
         from .encoders.swae import policy_encoder
 
         try:
@@ -773,7 +802,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal
     policy = runner.get_inference_policy(device=str(env.device))
     # 50 trials by default (the paper's count): with 20, a 55 % and a 60 % controller are indistinguishable
-    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=settings.easy_trials)
+    easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=settings.easy_trials, terrain=env.terrain)
     res_easy = easy(policy_actor(policy), "policy")
     res_easy_op = easy(straight_to_goal, "straight-to-goal")
     res_test_op = evaluator(straight_to_goal, "straight-to-goal")

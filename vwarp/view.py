@@ -92,6 +92,10 @@ def build_app(args):
             ckpt = str(ck) if ck is not None else None
             if ckpt is None:
                 print(f"note: {run} has no checkpoint yet (live mode offers the planner only)")
+    if ckpt and cfg is None:  # a checkpoint alone: its run's config.json (as evaluate finds it), which names its training terrain
+        from .evaluate import resolve_policy
+
+        cfg = resolve_policy(ckpt)[1]
     preset = args.preset
     if preset is None and cfg is not None:
         preset = cfg.get("settings", {}).get("preset")
@@ -110,6 +114,11 @@ def build_app(args):
 
         m = load_map(args.terrain, **map_file_options(args))
         check_task_fits(task_config(preset), m)
+        from .env.patch import coarse_map_warning
+
+        warning = coarse_map_warning(m, preset)
+        if warning:
+            print(f"warning: --terrain: {warning}")
         terrain = map_terrain(m, device=args.device)
         terrain_name = Path(args.terrain).name
         if level is None:
@@ -154,10 +163,6 @@ def build_app(args):
 
     if ckpt:
         try:
-            if cfg is None:  # a checkpoint alone: its run's config.json, as evaluate finds it
-                from .evaluate import resolve_policy
-
-                cfg = resolve_policy(ckpt)[1]
             encoder_file = ((cfg or {}).get("settings") or {}).get("encoder")
             if encoder_file:
                 from .encoders.swae import policy_encoder

@@ -484,3 +484,18 @@ def random_patches(terrain, num: int, size="v4w", normalisation: str = "minmax",
         res[start : start + m].copy_(view[:m])
         k += 1
     return res
+
+
+def coarse_map_warning(m, preset: str, factor: float = 4.0) -> str | None:
+    """A warning when the map ``m`` (an :class:`~vwarp.terrain.ElevationMap`) is much coarser than the policy's patch
+    pixels of ``preset`` (more than ``factor`` times their size), else None: the patch and the vehicle then see the
+    bilinear surface between far-apart vertices, smoother than the rock testbed the SWAE encoder learnt from."""
+    pixel = PATCH_SIZE[preset] / PATCH_PIXELS
+    cell = max(float(m.cell_x), float(m.cell_y))
+    if cell <= factor * pixel * (1.0 + 1e-9):  # round-off of a map built at exactly the limit
+        return None
+    return (
+        f"the map's cells ({cell:.3g} m) are {cell / pixel:.0f} times the {preset} patch pixels ({pixel:.3g} m): the vehicle and its "
+        "patches see the bilinear surface between them, smoother than the rock testbed the SWAE encoder was trained on "
+        f"(resample the map finer, or choose the preset whose scale it has)"
+    )
