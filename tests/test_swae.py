@@ -264,3 +264,29 @@ def test_command_line_refuses_bad_input_before_training(tmp_path, capsys):
     assert swae.main(["--out", str(out)]) == 2
     assert "pass --overwrite" in capsys.readouterr().err
     assert out.read_bytes() == b"mine"
+
+
+def test_encoder_trained_on_a_map_file(tmp_path, capsys):
+    """--train-map: the patches come from the map's levels (not the rock testbed), the encoder file records the map,
+    and map flags without --train-map or a map smaller than a patch are refused."""
+    from vwarp.encoders import swae
+    from vwarp.terrain import MapFile, map_terrain, plane, save_map
+
+    ramp = plane(3.0, 2.0, 151, 101, slope_x=0.2)  # a ramp: every patch is the same tilted plane, unlike the rocks
+    save_map(ramp, tmp_path / "ramp.npy")
+    record, m = MapFile.open(tmp_path / "ramp.npy", extent=(3.0, 2.0))
+    got = swae.make_patches("v4w", 32, seed=3, train_map=record.to_dict())
+    want = random_patches(map_terrain(m, device="cpu"), 32, size="v4w", seed=3)
+    assert torch.equal(got, want)
+    rocks = swae.make_patches("v4w", 32, seed=3, nx=80, ny=34)  # the named set (coarse grid for speed)
+    assert not torch.allclose(got, rocks, atol=0.1)
+    out = tmp_path / "ramp_swae.pt"
+    assert swae.main(["--preset", "v4w", "--out", str(out), "--train-map", str(tmp_path / "ramp.npy"), "--extent", "3,2", "--patches", "64",
+                      "--heldout", "16", "--epochs", "1", "--batch", "32", "--no-progress"]) == 0
+    meta = swae.load_encoder(out, "cpu").meta
+    assert meta["terrain"] == str((tmp_path / "ramp.npy").resolve()) and meta["train_map"]["sha256"] == record.sha256
+    capsys.readouterr()
+    assert swae.main(["--out", str(tmp_path / "x.pt"), "--extent", "3,2"]) == 2
+    assert "describe the map file of --train-map" in capsys.readouterr().err
+    assert swae.main(["--preset", "hmmwv", "--out", str(tmp_path / "y.pt"), "--train-map", str(tmp_path / "ramp.npy"), "--extent", "3,2"]) == 2
+    assert "smaller than one 13.44 m patch" in capsys.readouterr().err

@@ -18,7 +18,9 @@ Training data are patches cut by the Warp kernel of :mod:`vwarp.env.patch` from 
 
     python -m vwarp.encoders.swae --preset v4w --out my_swae_v4w.pt
 
-and ``python -m vwarp.train --encoder my_swae_v4w.pt`` trains a policy on it (evaluate and view load the file the
+or, beyond the paper, from the levels of your own elevation map (``--train-map FILE``, with the map-file options of
+:func:`vwarp.terrain.load_map`; levels as :func:`vwarp.terrain.map_terrain`), and
+``python -m vwarp.train --encoder my_swae_v4w.pt`` trains a policy on it (evaluate and view load the file the
 run names). The shipped weights were made so, with ``--out vwarp/encoders/weights/swae_v4w.pt --overwrite``; every
 run without ``--encoder`` loads them, and checkpoints name the encoder they were trained with.
 
@@ -284,13 +286,15 @@ def _plain(v):
         return v.item()
     if isinstance(v, (list, tuple)):
         return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
     return str(v)
 
 
 def save_encoder(encoder: SWAEEncoder, path, meta: dict | None = None) -> dict:
     """Write the encoder's parameters and BatchNorm statistics in fp16 plus metadata to ``path``.
 
-    ``meta`` (str / int / float / bool / lists of them only, so the file loads with ``weights_only=True``)
+    ``meta`` (str / int / float / bool / lists and dicts of them only, so the file loads with ``weights_only=True``)
     should carry ``preset``, ``patch_size`` (m), ``normalisation``; ``id`` (hash of the fp16 state),
     ``latent_dim``, ``channels``, ``pixels`` and ``format`` are added. Returns the stored metadata.
     """
@@ -407,6 +411,8 @@ class TrainConfig:
         device: torch device of the model (``"cpu"``, ``"cuda"``).
         warp_device: Warp device of the patch sampler; ``None`` = ``"cpu"`` for a CPU model, else ``"cuda:0"``.
         terrain: named terrain set of the training patches.
+        train_map: a :class:`vwarp.terrain.MapFile` record (``to_dict()``): the training patches come from the levels
+            of that map instead (``terrain`` is then ignored); ``None``: the named set.
         terrain_overrides: rock-testbed overrides passed to ``named_terrain`` (e.g. a coarser grid in tests).
         threads: torch CPU threads (``None`` leaves torch's default).
         channels_last: train in NHWC memory format (about 2.5x faster on CPU with oneDNN, also good on GPUs).
@@ -427,21 +433,26 @@ class TrainConfig:
     device: str = "cpu"
     warp_device: str | None = None
     terrain: str = "train"
+    train_map: dict | None = None
     terrain_overrides: dict = field(default_factory=dict)
     threads: int | None = None
     channels_last: bool = True
     progress: bool = True
 
 
-def make_patches(preset: str, num: int, seed: int, normalisation: str = "minmax", patch_size=None, terrain: str = "train", warp_device="cpu", **overrides) -> torch.Tensor:
-    """``num`` random patches ``(num, 1, 64, 64)`` float32 from the levels of ``named_terrain(terrain, preset)``."""
+def make_patches(preset: str, num: int, seed: int, normalisation: str = "minmax", patch_size=None, terrain: str = "train", warp_device="cpu", train_map: dict | None = None, **overrides) -> torch.Tensor:
+    """``num`` random patches ``(num, 1, 64, 64)`` float32 from the levels of ``named_terrain(terrain, preset)``, or of
+    the map file ``train_map`` (a :class:`vwarp.terrain.MapFile` record; :func:`vwarp.terrain.map_terrain`)."""
     import warp as wp
 
     from vwarp.env.patch import PATCH_SIZE, random_patches
-    from vwarp.terrain import named_terrain
+    from vwarp.terrain import MapFile, map_terrain, named_terrain
 
     wp.init()
-    ts = named_terrain(terrain, preset, device=warp_device, **overrides)
+    if train_map is not None:
+        ts = map_terrain(MapFile.from_dict(train_map).load(), device=warp_device)
+    else:
+        ts = named_terrain(terrain, preset, device=warp_device, **overrides)
     size = PATCH_SIZE[preset] if patch_size is None else float(patch_size)
     return random_patches(ts, int(num), size=size, normalisation=normalisation, seed=int(seed))
 
@@ -501,9 +512,9 @@ def train_swae(cfg: TrainConfig, train_patches: torch.Tensor | None = None, held
     dev = torch.device(cfg.device)
     wdev = cfg.warp_device or ("cpu" if dev.type == "cpu" else f"cuda:{dev.index or 0}")
     if train_patches is None:
-        train_patches = make_patches(cfg.preset, cfg.patches, 2 * cfg.seed, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, **cfg.terrain_overrides)
+        train_patches = make_patches(cfg.preset, cfg.patches, 2 * cfg.seed, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, cfg.train_map, **cfg.terrain_overrides)
     if heldout_patches is None:
-        heldout_patches = make_patches(cfg.preset, cfg.heldout, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, **cfg.terrain_overrides)
+        heldout_patches = make_patches(cfg.preset, cfg.heldout, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, cfg.train_map, **cfg.terrain_overrides)
     fmt = torch.channels_last if cfg.channels_last else torch.contiguous_format
     train_patches = train_patches.to(dev).contiguous(memory_format=fmt)
     heldout_patches = heldout_patches.to(dev).contiguous(memory_format=fmt)
@@ -619,6 +630,10 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--seed", type=int, default=d.seed, help="seed of the patch poses, the initial weights and the batches")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from ..cli import add_map_file_args
+
+    ap.add_argument("--train-map", default=None, metavar="PATH", help="beyond the paper: cut the patches from the levels of this elevation-map file (flat ground to the map) instead of the rock testbed")
+    add_map_file_args(ap, "--train-map")
     a = ap.parse_args(argv)
     from vwarp.env.patch import PATCH_SIZE
 
@@ -654,10 +669,31 @@ def main(argv=None) -> int:
     import warp as wp
 
     wp.config.quiet = True
+    train_map = None
+    map_flags = [f"--{k.replace('_', '-')}" for k in ("extent", "z_range", "map_layout", "nodata_fill") if getattr(a, k) is not None]
+    if map_flags and a.train_map is None:
+        return fail(f"{', '.join(map_flags)} describe the map file of --train-map, which is not given")
+    if a.train_map is not None:
+        from vwarp.env.patch import coarse_map_warning
+        from vwarp.terrain import MapFile
+
+        from ..cli import map_file_options
+
+        try:
+            record, m = MapFile.open(a.train_map, **map_file_options(a))
+        except ValueError as e:
+            return fail(f"--train-map: {e}")
+        size = a.patch_size if a.patch_size is not None else PATCH_SIZE[a.preset]
+        if min(m.size_x, m.size_y) < size:
+            return fail(f"--train-map: the map ({m.size_x:g} x {m.size_y:g} m) is smaller than one {size:g} m patch")
+        warning = coarse_map_warning(m, a.preset)
+        if warning:
+            print(f"warning: --train-map: {warning}", file=sys.stderr)
+        train_map = record.to_dict()
     cfg = TrainConfig(
         preset=a.preset, patches=a.patches, heldout=a.heldout, epochs=a.epochs, batch=a.batch, lr=a.lr, lam=a.lam,
         num_projections=a.projections, normalisation=a.normalisation, patch_size=a.patch_size, seed=a.seed,
-        device=a.device, warp_device=a.warp_device, threads=a.threads, progress=not a.no_progress,
+        device=a.device, warp_device=a.warp_device, threads=a.threads, progress=not a.no_progress, train_map=train_map,
     )
     model, hist = train_swae(cfg)
     # Generalisation: the same metrics on the unseen, more uneven test terrain.
@@ -667,7 +703,8 @@ def main(argv=None) -> int:
     fin, base = hist["final"], hist["baselines"]
     size = cfg.patch_size if cfg.patch_size is not None else PATCH_SIZE[cfg.preset]
     meta = {
-        "preset": cfg.preset, "patch_size": float(size), "normalisation": cfg.normalisation, "terrain": cfg.terrain,
+        "preset": cfg.preset, "patch_size": float(size), "normalisation": cfg.normalisation,
+        "terrain": cfg.terrain if cfg.train_map is None else cfg.train_map["path"], **({"train_map": cfg.train_map} if cfg.train_map else {}),
         "patches": cfg.patches, "epochs": cfg.epochs, "batch": cfg.batch, "lr": cfg.lr, "lam": cfg.lam, "seed": cfg.seed,
         "heldout_recon": float(fin["heldout_recon"]), "heldout_mse": float(fin["heldout_mse"]), "heldout_swd": float(fin["heldout_swd"]),
         "test_terrain_recon": float(hist["test_terrain"]["recon"]), "baseline_pixel_mean_recon": float(base["pixel_mean"]),
@@ -675,11 +712,11 @@ def main(argv=None) -> int:
     }
     out = Path(a.out)
     meta = save_encoder(model.encoder, out, meta)
-    held = make_patches(cfg.preset, 8, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev)
+    held = make_patches(cfg.preset, 8, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, cfg.train_map)
     png = plot_reconstructions(model, held, out.with_suffix(".png"), title=f"SWAE {cfg.preset} ({size:g} m patches): held-out inputs (top), reconstructions (bottom); held-out recon {fin['heldout_recon']:.4f}")
     # fp16 round trip check on the held-out patches.
     enc16 = load_encoder(out, cfg.device)
-    ho = make_patches(cfg.preset, 256, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev).to(cfg.device)
+    ho = make_patches(cfg.preset, 256, 2 * cfg.seed + 1, cfg.normalisation, cfg.patch_size, cfg.terrain, wdev, cfg.train_map).to(cfg.device)
     model.encoder.eval()
     z32, z16 = encode(model.encoder, ho), encode(enc16, ho)
     dz = (z32 - z16).abs().max().item()
