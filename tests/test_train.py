@@ -131,6 +131,13 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["samplers"]["vs"]["seeds"]) == ["0", "1"] and summary["stopped"] == ["hmmwv_vs_s1"]
     assert summary["concurrent_runs"] == 9 and summary["iterations"] == [3]
+    elsewhere = root / "hmmwv_vs_s2"  # a run evaluated on other ground than the test terrain is refused
+    shutil.copytree(vs_run, elsewhere)
+    cfg["settings"].update(seed=2, eval_terrain="train")
+    (elsewhere / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(SystemExit, match="evaluated on 'train'"):
+        train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
+    shutil.rmtree(elsewhere)
     shutil.copytree(vs_run, root / "copy")
     with pytest.raises(SystemExit, match="both sampler 'vs' seed 0"):
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
@@ -316,7 +323,9 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "needs --warm-start-steps" in capsys.readouterr().err
     assert train.main(["--distributed", "--max-minutes", "5"]) == 2
     assert "cannot be combined with --distributed" in capsys.readouterr().err
-    for flag, value, says in (("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive")):
+    for flag, value, says in (("--eval-terrain", "rocks", "unknown evaluation terrain 'rocks'"), ("--eval-terrain", "test:10", "level 10 outside [0, 9]"),
+                              ("--eval-terrain", "train:x", "must be an integer"), ("--easy-level", "100", "in [0, 99], got 100"), ("--easy-level", "-1", "got -1"),
+                              ("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive")):
         assert train.main([flag, value]) == 2
         assert says in capsys.readouterr().err
     # an existing run is never overwritten without --overwrite
@@ -339,6 +348,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "--sampler uniform (the run's: vs)" in capsys.readouterr().err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--relief-obs"]) == 2
     assert "--relief-obs True (the run's: False)" in capsys.readouterr().err
+    assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--eval-terrain", "train"]) == 2
+    assert "--eval-terrain train (the run's: test)" in capsys.readouterr().err
     assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
     assert "not both" in capsys.readouterr().err
     assert train.main(TINY + ["--sampler", "uniform", "--vs-alpha", "0.5"]) == 2
@@ -597,7 +608,7 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
     loads = []
     real_load = MapFile.load
     monkeypatch.setattr(MapFile, "load", lambda self: loads.append(self.path) or real_load(self))
-    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(run), "--train-map", str(dem)]) == 0
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(run), "--train-map", str(dem), "--easy-level", "12"]) == 0
     assert loads == [str(dem.resolve())]  # read once, by the training env: the final evaluation uses the env's own levels
     rec = json.loads((run / "config.json").read_text())["settings"]["train_map"]
     assert rec["path"] == str(dem.resolve()) and rec["extent"] == pytest.approx([rock.size_x, rock.size_y], rel=1e-12)
@@ -612,8 +623,11 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
     np.testing.assert_allclose(ts.level_map(30).heights, 30 / 99 * expected, atol=1e-5)  # Eq. 1 with a flat I_0 at 0
     assert float(ts.rugged_map.heights.min()) == 0.0
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["easy"]["terrain"] == str(dem.resolve()) and summary["easy"]["policy"]["trials"] == 4
-    assert f"Easy training level 30 of {dem.resolve()}" in capsys.readouterr().out
+    assert summary["easy"]["terrain"] == str(dem.resolve()) and summary["easy"]["policy"]["trials"] == 4 and summary["easy"]["level"] == 12
+    out = capsys.readouterr().out
+    assert f"Easy training level 12 of {dem.resolve()}" in out and f"Evaluation terrain {dem.resolve()}, level 99" in out
+    # the periodic evaluation drove on the map at full relief (level 99), not on the rock test terrain
+    assert summary["test"]["terrain"] == str(dem.resolve()) and summary["test"]["level"] == 99
     from vwarp import view
 
     for source in (["--run", str(run)], ["--checkpoint", str(train.latest_checkpoint(run))]):
@@ -626,7 +640,14 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
 
     assert evaluate.main(["--policy", str(run), "--terrain", "train:30", "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "e.json")]) == 0
     ev = json.loads((tmp_path / "e.json").read_text())
-    assert ev["terrain"] == f"{dem.resolve()}:30" and ev["successes"] == summary["easy"]["policy"]["successes"]
+    assert ev["terrain"] == f"{dem.resolve()}:30"
+    # the same trials as the final periodic evaluation: the policy's roll and pitch statistics to the last digit
+    for spec, recorded in (("train:99", summary["test"]["policy"]), ("train:12", summary["easy"]["policy"])):
+        assert evaluate.main(["--policy", str(run), "--terrain", spec, "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "e.json")]) == 0
+        ev = json.loads((tmp_path / "e.json").read_text())
+        assert (ev["successes"], ev["roll_mean"], ev["pitch_mean"]) == (recorded["successes"], recorded["roll_mean"], recorded["pitch_mean"]), spec
+    assert evaluate.main(["--policy", str(run), "--terrain", "test", "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "e.json")]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["roll_mean"] != summary["test"]["policy"]["roll_mean"]  # the check can tell the terrains apart
     assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 0
     # refused: a changed file on resume; map flags with --resume or without --train-map; a map smaller than the course
     save_map(ElevationMap((survey + 1.0).astype(np.float32), rock.size_x, rock.size_y), dem)

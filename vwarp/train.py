@@ -11,7 +11,7 @@ Examples::
 A run directory holds: ``config.json`` (the full configuration), rsl-rl's tensorboard logs,
 ``checkpoints/model_<it>.pt`` (policy, optimiser, sampler state, SWAE id; loadable with
 ``weights_only=True``), ``metrics.csv`` (env-steps, wall time, training success, periodic success on the
-test terrain, the sampler's distribution q over levels), ``rsl_rl.log`` (rsl-rl's console output) and
+evaluation terrain (``--eval-terrain``: the test terrain, or a map run's map), the sampler's distribution q over levels), ``rsl_rl.log`` (rsl-rl's console output) and
 ``summary.json`` (the final evaluation). At the end it prints where everything is.
 """
 
@@ -52,6 +52,9 @@ class TrainSettings:
     device: str = "cpu"
     eval_every: int = 10
     eval_trials: int = 50
+    # the periodic evaluation's terrain: "test" (the paper's test terrain at its level 4), "test:<level>",
+    # "train" (the training levels at level 99: with train_map the map itself) or "train:<level>"
+    eval_terrain: str = "test"
     easy_level: int = 30
     easy_trials: int = 50
     warm_start_steps: int = 0  # >0: clone the warm-start teacher for this many control steps before PPO (vwarp.learn.warmstart)
@@ -101,7 +104,8 @@ class TrainSettings:
     max_minutes: float | None = None
     # beyond the paper: the training levels run from flat ground to this map file instead of the synthetic
     # rock testbed (vwarp.terrain.MapFile.to_dict(): path, extent, how it was read, SHA-256; levels as
-    # vwarp.terrain.map_terrain). None: the named "train" set. The periodic evaluation stays on the test terrain.
+    # vwarp.terrain.map_terrain). None: the named "train" set. A new run on a map evaluates on it ("train", level 99)
+    # unless eval_terrain says otherwise.
     train_map: dict | None = None
 
     def task(self):
@@ -156,7 +160,27 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None}
+LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test"}
+
+
+def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
+    """``(set name, level or None)`` of a periodic-evaluation terrain spec ``test``, ``test:<level>``, ``train`` or
+    ``train:<level>`` (None: the set's ``eval_level``); ``ValueError`` with what is accepted otherwise."""
+    from .terrain import NAMED_TERRAINS
+
+    name, colon, lv = str(spec).partition(":")
+    if name not in NAMED_TERRAINS:
+        raise ValueError(f"unknown evaluation terrain {spec!r}: expected test, test:<level>, train or train:<level>")
+    if not colon:
+        return name, None
+    try:
+        level = int(lv)
+    except ValueError:
+        raise ValueError(f"bad evaluation terrain {spec!r}: the level after ':' must be an integer") from None
+    n = NAMED_TERRAINS[name].num_levels
+    if not 0 <= level < n:
+        raise ValueError(f"bad evaluation terrain {spec!r}: level {level} outside [0, {n - 1}] of the {name!r} set")
+    return name, level
 
 
 def obs_groups(s: TrainSettings) -> dict:
@@ -241,10 +265,12 @@ def parse_args(argv=None):
     ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
-    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the test terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
+    ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the evaluation terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
+    ap.add_argument("--eval-terrain", default=None, metavar="SPEC", help="terrain of the periodic evaluation: test (the paper's test terrain, level 4), test:<level>, train (the training levels at level 99; with --train-map the map itself) or train:<level> (default: test; train with --train-map)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone the warm-start teacher from this many control steps of every env (0: off)")
     ap.add_argument("--warm-start-teacher", default=None, choices=list(WARM_START_TEACHERS), help="teacher of --warm-start-steps: stg (straight-to-goal, the default) or lookahead (the lookahead planner, which tries steering offsets in the simulator)")
+    ap.add_argument("--easy-level", type=int, default=None, help="the training level of the final policy vs straight-to-goal comparison (default 30 of 0-99)")
     ap.add_argument("--easy-trials", type=int, default=None, help="trials of the final policy vs straight-to-goal comparison on the easy training level (default 50)")
     ap.add_argument("--encoder-precision", default=None, choices=("auto", "fp32", "bf16"), help="SWAE encoder inference precision (default auto: bf16 on CUDA and on CPUs with AVX512-BF16/AMX, 2.7x faster there with latents within 0.3 %% RMS of fp32; else fp32)")
     ap.add_argument("--no-nan-check", action="store_true", help="skip rsl-rl's per-step NaN check of observations (saves device syncs)")
@@ -278,10 +304,10 @@ def parse_args(argv=None):
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
     "privileged_critic", "relief_obs", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
-    "desired_kl", "init_std", "encoder",
+    "desired_kl", "init_std", "encoder", "eval_terrain",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
-RESUME_FREE = ("eval_every", "eval_trials", "easy_trials", "encoder_precision")
+RESUME_FREE = ("eval_every", "eval_trials", "easy_level", "easy_trials", "encoder_precision")
 
 
 def resume_conflicts(args, settings) -> list[str]:
@@ -489,6 +515,17 @@ def main(argv=None) -> int:
         args.action_prior = None
     if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
+    if args.eval_terrain is not None:
+        try:
+            parse_eval_terrain(args.eval_terrain)
+        except ValueError as e:
+            return _fail(f"--eval-terrain: {e}")
+    if args.easy_level is not None:
+        from .terrain import NAMED_TERRAINS
+
+        n = NAMED_TERRAINS["train"].num_levels
+        if not 0 <= args.easy_level < n:
+            return _fail(f"--easy-level must be a training level in [0, {n - 1}], got {args.easy_level}")
     for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -570,7 +607,8 @@ def main(argv=None) -> int:
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
-            **{k: getattr(args, k) for k in ("encoder", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            eval_terrain=args.eval_terrain or ("train" if map_record is not None else "test"),
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
@@ -732,7 +770,10 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
 
     from .eval.trials import TABLE_HEADER, describe_paired, paired_comparison, policy_actor
 
-    evaluator = Evaluator(settings)
+    eval_name, eval_level = parse_eval_terrain(settings.eval_terrain)
+    # the training levels are the env's own (a map file is not read again)
+    evaluator = Evaluator(settings, terrain_name=eval_name, level=eval_level, terrain=env.terrain if eval_name == "train" else None)
+    eval_label = settings.train_terrain_name() if eval_name == "train" else eval_name
     metrics_path = run_dir / "metrics.csv"
     L = env.terrain.num_levels
     new_file = not metrics_path.exists()
@@ -812,7 +853,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         "env_steps": it * steps_per_iter,
         "wall_time_s": round(prior_wall + time.time() - t0, 1),
         "device_name": device_name(settings.device),
-        "test": {"terrain": "test", "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
+        "test": {"terrain": eval_label, "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
         "easy": {"terrain": settings.train_terrain_name(), "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict(), "paired": paired},
     }
     from .learn.export import export_policy
@@ -823,7 +864,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         summary["export"] = {"error": f"{type(e).__name__}: {e}"}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print()
-    print(f"Test terrain, level {evaluator.level} ({last.trials if last else 0} trials):")
+    print(f"Evaluation terrain {eval_label}, level {evaluator.level} ({last.trials if last else 0} trials):")
     print(TABLE_HEADER)
     if last:
         print(last.row())
