@@ -216,7 +216,7 @@ def contact_stats_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArray
             looks += r[1]
         wheels += any_hit
     body_hits = float(0.0)
-    for k in range(20):
+    for k in range(K.NUM_BODY_RAYS):
         a = pos + wp.quat_rotate(rot, vc.body_ray_from[k])
         b = pos + wp.quat_rotate(rot, vc.body_ray_to[k])
         seg = b - a
@@ -301,9 +301,9 @@ def flop_estimate(p, wheel_rays_hit: float, wheels_in_contact: float, body_rays_
     """FLOPs and bytes per env-step (``p.num_substeps`` substeps) from the hand counts in :data:`FLOP`.
 
     The data-dependent part comes from the arguments (per substep and env): wheel rays that hit (of
-    28), wheels in contact (of 4), body rays that hit (of 20) and height lookups made by the 48 ray casts
-    (48 when nothing touches; a hit ray also looks up its origin and marches up to 4 points, then one
-    more lookup for the normal). It is an estimate: it counts source-level operations (no
+    28), wheels in contact (of 4), body rays that hit (of 23) and height lookups made by the 51 rim and body ray casts
+    (51 when nothing touches; a hit ray also looks up its origin and marches up to 4 points, then one more lookup
+    for the normal; the 8 sidewall rays are not counted). It is an estimate: it counts source-level operations (no
     common-subexpression elimination by the compiler, no index arithmetic, no branches), good to maybe
     +-30 %.
     """

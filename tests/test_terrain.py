@@ -828,6 +828,9 @@ def test_terrain_set_errors(device):
         TerrainSet.from_maps(a, a, device=device, friction=-0.1)
     with pytest.raises(ValueError, match="restitution"):
         TerrainSet.from_maps(a, a, device=device, restitution=1.5)
+    with pytest.raises(ValueError, match="critically damped"):  # accepted but not simulated: refused, not ignored
+        TerrainSet.from_maps(a, a, device=device, restitution=0.9)
+    assert TerrainSet.from_maps(a, a, device=device, restitution=0.03).restitution == 0.03
     ts = TerrainSet.from_maps(a, a, num_levels=5, device=device)
     assert ts.level_weight(4) == 1.0
     np.testing.assert_allclose(ts.level_weight(np.arange(5)), np.arange(5) / 4)

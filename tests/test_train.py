@@ -354,6 +354,22 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "not both" in capsys.readouterr().err
     assert train.main(TINY + ["--sampler", "uniform", "--vs-alpha", "0.5"]) == 2
     assert "--sampler uniform has none" in capsys.readouterr().err
+    # a rollout too small for PPO's minibatches is refused before --overwrite touches the run
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(vs_run), "--overwrite", "--num-envs", "1", "--steps-per-env", "2"]) == 2
+    assert "cannot be cut into PPO's 4 minibatches" in capsys.readouterr().err and (vs_run / "config.json").read_text() == before
+    # a damaged run directory: a clear message on resume; a checkpoint of another name is not taken for one
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(vs_run, broken)
+    (broken / "checkpoints" / "model_final.pt").write_bytes(b"")
+    assert train.latest_checkpoint(broken).name == train.latest_checkpoint(vs_run).name
+    (broken / "config.json").write_text('{"settings": {"sampler": "vs",')
+    assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
+    assert "is not a readable vwarp run configuration (JSONDecodeError" in capsys.readouterr().err
+    (broken / "config.json").write_text(json.dumps({"settings": {"sampler": "vs", "colour": "red"}}))
+    assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
+    assert "is not a readable vwarp run configuration (TypeError" in capsys.readouterr().err
     afile = tmp_path / "afile"
     afile.write_text("mine")
     for rd in (afile, afile / "sub"):
@@ -572,6 +588,15 @@ def test_own_encoder_file_is_used_by_training_and_evaluation(tmp_path, capsys):
     # resumed without repeating --preset: the file is checked against the run's preset (v4w), not the flag's default
     no_preset = [a for a in TINY if a not in ("--preset", "v4w")]
     assert train.main(no_preset + ["--run-dir", str(run), "--resume", "--iterations", "1", "--encoder", str(path)]) == 0
+    # the file retrained or replaced since: resume refuses the checkpoint instead of going on with other latents
+    with torch.no_grad():
+        next(enc.parameters()).mul_(1.01)
+    save_encoder(enc, path, {k: v for k, v in meta.items() if k not in ("id", "format", "latent_dim", "channels", "pixels")})
+    before = sorted(p.name for p in (run / "checkpoints").iterdir())
+    capsys.readouterr()
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 2
+    assert f"trained with the SWAE encoder {meta['id']}" in capsys.readouterr().err
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == before
     # an encoder of other patches is refused before the run directory is made
     odd = tmp_path / "relative_swae.pt"
     save_encoder(enc, odd, {**{k: v for k, v in meta.items() if k not in ("id", "format", "latent_dim", "channels", "pixels")}, "normalisation": "relative"})

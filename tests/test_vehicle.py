@@ -457,3 +457,110 @@ def test_a_rock_wall_beside_the_wheels_stops_them(device):
         closest = min(closest, face - (s0.pos.numpy()[0, 1] + 0.5 * p.track))  # the car stays level: left wheel centres
     assert closest > 0.6 * 0.5 * p.wheel_width, (closest, 0.5 * p.wheel_width)
     assert np.abs(s0.vel.numpy()[0]).max() < 0.05
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_reset_on_a_slope_is_the_same_facing_up_or_down(preset, device):
+    """On a 25 deg plane the car starts at its ride height above the plane facing uphill and downhill alike: the
+    CG's height above the plane along its normal is the same both ways. (The plane's height was taken under the
+    wheels' centroid, which lies cg_x behind the CG: the hmmwv, cg_x 0.25 m, started 143 mm above the ground
+    facing downhill and 26 mm into it facing uphill.)"""
+    from vwarp.terrain import plane
+
+    p = vehicle_preset(preset)
+    L = 12 * p.wheelbase
+    slope = math.radians(25.0)
+    ts = TerrainSet.from_maps(flat(L, L, 121, 121), plane(L, L, 121, 121, slope_x=math.tan(slope)), 2, device=device)
+    model = Model(p, ts, 2, device=device)
+    model.set_levels([1, 1])
+    sim = Simulator(model)
+    st = model.state()
+    sim.reset(st, [0, 1], [[0.0, 0.0, 0.0], [0.0, 0.0, math.pi]])
+    z = st.pos.numpy()[:, 2].astype(np.float64)  # the plane passes through z = 0 at x = 0
+    above = z * math.cos(slope)
+    assert abs(above[0] - above[1]) < 1e-3, above
+
+
+def test_pulling_away_from_rest_is_differentiable_in_the_mass(device):
+    """From rest on flat ground, d(x after 0.5 s)/d(mass scale) of the tape agrees with central differences down
+    to a step of 1e-3. (The forward speed at rest is round-off of either sign, and a negative one engaged the brake
+    against the throttle for a substep: x jumped between mass scales 0.9999 and 1, and the differences grew as
+    1/h, -0.36 at h = 1e-3 against the tape's -0.013.)"""
+    p = vehicle_preset("v4w")
+
+    def run(mass_scale: float, requires_grad: bool):
+        m = flat(15.0, 15.0, 601, 9)
+        ts = TerrainSet.from_maps(m, m, 2, device=device)
+        model = Model(p, ts, 1, device=device, requires_grad=requires_grad)
+        sim = Simulator(model, differentiable=requires_grad)
+        s = model.state()
+        sim.reset(s, [0], [[-0.33, 0.0, 0.0]])
+        model.mass_scale.assign(np.array([mass_scale], np.float32))  # after the reset: the car settles as it pulls away
+        c = model.control()
+        c.speed.assign(np.array([0.4], np.float32))
+        tape = wp.Tape()
+        with tape:
+            states = [s]
+            for _ in range(5):
+                states.append(model.state())
+                sim.step(states[-2], states[-1], c)
+        if not requires_grad:
+            return float(states[-1].pos.numpy()[0, 0])
+        seed = np.zeros((1, 3), np.float32)
+        seed[0, 0] = 1.0
+        tape.backward(grads={states[-1].pos: wp.array(seed, dtype=wp.vec3, device=device)})
+        return float(model.mass_scale.grad.numpy()[0])
+
+    g = run(1.0, True)
+    for h in (1e-2, 1e-3):
+        fd = (run(1.0 + h, False) - run(1.0 - h, False)) / (2 * h)
+        assert fd == pytest.approx(g, rel=0.05), (h, fd, g)
+    assert g < -0.005
+
+
+def test_a_wheel_at_a_step_corner_gets_the_resultant_of_its_rays(device):
+    """A front wheel pressed at rest into the corner of a 2 r step (the vertical rim ray on the floor, a forward ray
+    on the face): one substep's horizontal push on the chassis and axial force on the wheel are the resultant of the
+    two ray springs, k d1 n_floor + fn2 n_face (fn2 = the load less the floor ray's). (The sum of the springs along
+    their mean normal was applied instead: up to 26 % too much, the face's push and lift over-counted.)"""
+    p0 = vehicle_preset("v4w")
+    p = p0.replace(control_dt=p0.substep, body_length=p0.wheelbase + 0.8 * p0.wheel_radius)
+    r, dt = p.wheel_radius, p.substep
+    H, L, n = 2 * r, 2.0, 2001  # 1 mm cells, the step's face between x = -1 mm and 0
+    xs = np.linspace(-L / 2, L / 2, n)
+    from vwarp.terrain import ElevationMap
+
+    h = (np.where(xs >= 0.0, H, 0.0)[:, None] * np.ones((1, 9))).astype(np.float32)
+    ts = TerrainSet.from_maps(flat(L, L, n, 9), ElevationMap(h, L, L), 2, device=device)
+    d = p.derived()
+    d1 = 0.003
+    zc = r - d1  # the vertical ray's penetration of the floor
+    face_x = -0.001 + 0.001 * zc / H
+    overlap = np.linspace(0.0005, 0.009, 35)  # below 0.134 r only the forward ray reaches the face
+    N = len(overlap)
+    model = Model(p, ts, N, device=device)
+    model.set_levels([1] * N)
+    sim = Simulator(model)
+    s0, s1, c = model.state(), model.state(), model.control()
+    sim.reset(s0, np.arange(N), np.zeros((N, 3), np.float32))
+    comp = d["static_compression"][0]
+    pos = np.zeros((N, 3), np.float32)
+    pos[:, 0] = face_x - r + overlap - d["mounts"][0, 0]
+    pos[:, 2] = zc - d["z_wheel_rest"]
+    s0.pos.assign(pos)
+    s0.rot.assign(np.tile([0.0, 0.0, 0.0, 1.0], (N, 1)).astype(np.float32))
+    s0.vel.zero_()
+    s0.omega.zero_()
+    s0.susp.assign(np.full((N, 4), comp, np.float32))
+    s0.susp_rate.zero_()
+    sim.step(s0, s1, c)
+    load = s1.load.numpy()[:, 0].astype(np.float64)
+    fx = s1.vel.numpy()[:, 0] * p.mass / dt / 2  # per front wheel
+    f_axial = p.unsprung_mass * s1.susp_rate.numpy()[:, 0] / dt + d["susp_k"][0] * (comp + d["susp_preload"][0])
+    n_face = np.array([-H / 0.001, 1.0]) / np.hypot(H / 0.001, 1.0)
+    fn1 = d["contact_k"] * d1
+    fn2 = load - fn1
+    both = fn2 > 1.0  # where both rays press (the face's ray meets it at some overlaps only: RESULTS.md, session 18)
+    assert both.sum() >= 2, fn2
+    np.testing.assert_allclose(fx[both], fn2[both] * n_face[0], rtol=0.02)
+    np.testing.assert_allclose(f_axial[both], fn1 + fn2[both] * n_face[1], rtol=0.02)

@@ -390,6 +390,26 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
     return None
 
 
+def launch_token() -> str:
+    """What the processes of one torchrun launch share and another launch does not: host, the launching agent's pid
+    (the workers' parent) and the rendezvous port."""
+    import socket
+
+    return f"{socket.gethostname()}:{os.getppid()}:{os.environ.get('MASTER_PORT', '')}"
+
+
+def _config_ready(path: Path, token: str | None) -> bool:
+    """Whether ``path`` holds a complete run configuration (of the launch ``token``, unless None)."""
+    if not path.is_file():
+        return False
+    if token is None:
+        return True
+    try:
+        return json.loads(path.read_text()).get("launch") == token
+    except (OSError, ValueError):  # being written or replaced
+        return False
+
+
 def metrics_rows(run_dir) -> list[dict]:
     """The rows of ``run_dir/metrics.csv`` as dicts of strings (one per evaluation; column names in the module docstring)."""
     with (Path(run_dir) / "metrics.csv").open(newline="") as f:
@@ -398,7 +418,8 @@ def metrics_rows(run_dir) -> list[dict]:
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
     """The checkpoint with the highest iteration in ``run_dir/checkpoints``."""
-    ck = sorted((run_dir / "checkpoints").glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    ck = [p for p in (run_dir / "checkpoints").glob("model_*.pt") if p.stem.split("_", 1)[1].isdigit()]  # not e.g. model_final.pt
+    ck.sort(key=lambda p: int(p.stem.split("_", 1)[1]))
     return ck[-1] if ck else None
 
 
@@ -434,7 +455,14 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     log_dir = str(run_dir) if run_dir is not None else None
     meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"))
     runner = VwarpRunner(env, cfg, log_dir=log_dir, device=str(env.device), meta=meta)
+    if world > 1:  # the networks are built alike; from here each rank explores with its own noise
+        torch.manual_seed(rank_seed(settings.seed, rank))
     return env, runner
+
+
+def rank_seed(seed: int, rank: int) -> int:
+    """Torch's seed for rank ``rank``'s exploration noise after the (identical) networks are built."""
+    return int(seed) + 15485863 * (int(rank) + 1)
 
 
 class Evaluator:
@@ -530,6 +558,10 @@ def main(argv=None) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
+    rollout = (args.num_envs or 1 << 30) * (args.steps_per_env or 32)
+    if not args.resume and rollout < TrainSettings.num_mini_batches:
+        return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
+                     f"PPO's {TrainSettings.num_mini_batches} minibatches; use at least {TrainSettings.num_mini_batches} env-steps per iteration")
 
     import warp as wp
 
@@ -568,19 +600,23 @@ def main(argv=None) -> int:
     elif args.resume and not (run_dir / "config.json").is_file():
         return _fail(f"--resume: {run_dir} holds no run (no config.json)")
     else:
-        # let rank 0 check (and possibly clear) the directory and write its config first
+        # let rank 0 check (and possibly clear) the directory and write its config first: a new run's config names
+        # this launch (an old run's config.json, about to be replaced under --overwrite, does not)
         deadline = time.time() + 300
-        while not (run_dir / "config.json").is_file():
+        while not _config_ready(run_dir / "config.json", None if args.resume else launch_token()):
             if time.time() > deadline:
-                return _fail(f"rank {rank}: rank 0 did not set up {run_dir} within 300 s")
+                return _fail(f"rank {rank}: rank 0 did not set up {run_dir} within 300 s (see rank 0's output)")
             time.sleep(0.2)
 
     from .encoders.swae import resolve_precision
 
     if args.resume:
-        saved = json.loads((run_dir / "config.json").read_text())
-        # runs from before the goal-bonus / privileged-critic / relief settings trained without them: keep it so
-        settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
+        try:
+            saved = json.loads((run_dir / "config.json").read_text())
+            # runs from before the goal-bonus / privileged-critic / relief settings trained without them: keep it so
+            settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
+        except (ValueError, TypeError, KeyError) as e:  # JSONDecodeError is a ValueError; unknown or missing keys
+            return _fail(f"--resume: {run_dir / 'config.json'} is not a readable vwarp run configuration ({type(e).__name__}: {e})")
         conflicts = resume_conflicts(args, settings)
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
@@ -638,6 +674,8 @@ def main(argv=None) -> int:
         from .vehicle import vehicle_preset
 
         config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": settings.task().to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
+        if world > 1:
+            config["launch"] = launch_token()
         (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
     log_name = "rsl_rl.log" if rank == 0 else f"rsl_rl_rank{rank}.log"
     with (run_dir / log_name).open("a") as log, contextlib.redirect_stdout(log):
@@ -704,7 +742,11 @@ def write_rank_digest(env, runner, run_dir: Path, rank: int) -> None:
     from .learn.distributed import state_digest
 
     q = _q(env)
-    d = dict(rank=rank, actor=state_digest(runner.alg.actor), critic=state_digest(runner.alg.critic), q=[float(x) for x in q] if q is not None else None, iteration=runner.next_iteration)
+    import torch
+
+    rng = hashlib.sha256(torch.get_rng_state().numpy().tobytes()).hexdigest()[:16]  # the ranks' exploration streams must differ
+    d = dict(rank=rank, actor=state_digest(runner.alg.actor), critic=state_digest(runner.alg.critic), q=[float(x) for x in q] if q is not None else None,
+             iteration=runner.next_iteration, torch_rng=rng)
     (run_dir / f"rank{rank}.json").write_text(json.dumps(d))
 
 
@@ -778,7 +820,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     L = env.terrain.num_levels
     new_file = not metrics_path.exists()
     fields_ = ["iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials"] + [f"q_{i:03d}" for i in range(L)]
-    steps_per_iter = settings.num_envs * settings.steps_per_env
+    steps_per_iter = settings.num_envs * settings.steps_per_env * _rank_world()[1]  # every rank's envs
     end_iter = start_iter + settings.iterations
     t0 = time.time()
     prior_wall = 0.0

@@ -284,7 +284,9 @@ def check_step_climb(p: VehicleParams, device) -> CheckResult:
 
 
 def check_high_centre(p: VehicleParams, device) -> CheckResult:
-    """A ridge higher than the ground clearance, between the axles, leaves the car stuck."""
+    """A ridge higher than the ground clearance, between the axles, leaves the car stuck on its belly: it moves less
+    than 0.1 x wheelbase in 5 s at full throttle, and the underside's middle stays within 0.1 x ground clearance of
+    the ridge top (the belly rests on it instead of sinking in while the wheels carry the car)."""
     L = 16 * p.wheelbase
     n = min(int(L / (0.1 * p.wheel_radius)) + 1, 1201)
     xs = np.linspace(-L / 2, L / 2, n)
@@ -303,7 +305,17 @@ def check_high_centre(p: VehicleParams, device) -> CheckResult:
     rig.step(_steps(p, 5.0))
     moved = float(np.linalg.norm(rig.get("pos")[0, :2] - x0[:2]))
     limit = 0.1 * p.wheelbase
-    return CheckResult("high_centre", 0.0, moved, limit, moved < limit, f"m moved in 5 s at full throttle on a {height:.3f} m ridge (clearance {p.ground_clearance} m)")
+    from .vehicle.hostmath import quat_rotate
+
+    belly = rig.get("pos")[0] + quat_rotate(rig.get("rot")[0], np.array([0.0, 0.0, p.ground_clearance - p.cg_height]))
+    sink = float(height - belly[2])
+    sink_limit = 0.1 * p.ground_clearance
+    ok = moved < limit and sink < sink_limit
+    return CheckResult(
+        "high_centre", 0.0, moved, limit, ok,
+        f"m moved in 5 s at full throttle on a {height:.3f} m ridge (clearance {p.ground_clearance} m); the underside's middle "
+        f"{1e3 * sink:.1f} mm below the ridge top (must be < {1e3 * sink_limit:.1f})",
+    )
 
 
 def check_no_nan(p: VehicleParams, device, steps: int = 10000, envs: int = 8, seed: int = 0) -> CheckResult:

@@ -120,6 +120,14 @@ class VwarpRunner(OnPolicyRunner):
         have = (blob.get("meta") or {}).get("config_id")
         if want is not None and have is not None and want != have:
             raise CheckpointError(f"{path} was written by a different run configuration ({have}) than this one ({want})")
+        from ..encoders.swae import other_encoder
+
+        swae = other_encoder(blob, getattr(self.env, "encoder", None))
+        if swae is not None:
+            raise CheckpointError(
+                f"{path} was trained with the SWAE encoder {swae[0]}, but this run's encoder file now holds {swae[1]} "
+                "(retrained or replaced since): its latents would mean something else to the policy; restore that encoder or start a new run"
+            )
         try:
             load_iteration = self.alg.load(blob, load_cfg, strict)
         except (RuntimeError, KeyError) as e:
@@ -141,6 +149,9 @@ class VwarpRunner(OnPolicyRunner):
             torch.set_rng_state(blob["torch_rng"].cpu())
         if isinstance(blob.get("torch_cuda_rng"), torch.Tensor) and str(self.device).startswith("cuda"):
             torch.cuda.set_rng_state(blob["torch_cuda_rng"].cpu(), self.device)
+        if getattr(self, "is_distributed", False) and self.gpu_global_rank > 0:
+            # the checkpoint holds rank 0's random state: the other ranks go on with streams of their own
+            torch.manual_seed(int(blob.get("iter", 0)) * 1000003 + 15485863 * (self.gpu_global_rank + 1))
         if hasattr(self.env, "reset"):
             self.env.reset()
             self._note_first_levels()

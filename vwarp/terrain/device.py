@@ -24,7 +24,8 @@ class TerrainData:
         friction: friction coefficients on their own grid over the same extent, shape (fx, fy) >= 2 x 2.
         half_x, half_y: half extents of the map in metres.
         inv_cell_x, inv_cell_y: 1 / vertex spacing of the height grid, 1/m.
-        restitution: coefficient of restitution of the terrain material (dimensionless).
+        restitution: coefficient of restitution of the terrain material (dimensionless; recorded, not read by the
+            vehicle's critically damped contacts: see :class:`vwarp.terrain.TerrainSet`).
         bound_flat, bound_rugged: (min, max) height of each base map over each block of ``block`` metres
             and its 8 neighbours (a conservative bound used to skip contact queries far above ground).
         block: side of a bound block, m.

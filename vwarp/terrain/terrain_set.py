@@ -11,6 +11,9 @@ from .elevation_map import ElevationMap
 #: Terrain material of the paper (Sec. III-A): Coulomb friction and restitution.
 DEFAULT_FRICTION = 0.9
 DEFAULT_RESTITUTION = 0.01
+#: The largest restitution a terrain accepts: the vehicle contacts are critically damped (about 0 restitution), and
+#: above this a recorded value would claim a bounce the simulator does not make.
+MAX_RESTITUTION = 0.05
 
 
 def _vertex_blocks(n: int, cell: float, block: float, nb: int) -> tuple[np.ndarray, np.ndarray]:
@@ -79,6 +82,11 @@ class TerrainSet:
             raise ValueError(f"num_levels must be an integer >= 2, got {num_levels}")
         if not (np.isfinite(restitution) and 0.0 <= restitution <= 1.0):
             raise ValueError(f"restitution must lie in [0, 1], got {restitution}")
+        if restitution > MAX_RESTITUTION:
+            raise ValueError(
+                f"restitution {restitution} is not modelled: the simulator's contacts are critically damped (a restitution of about 0, "
+                f"as the paper's {DEFAULT_RESTITUTION}); values up to {MAX_RESTITUTION} are accepted and recorded, a bouncier terrain is not simulated"
+            )
         fr = np.asarray(friction, dtype=np.float32)
         if fr.ndim == 0:
             fr = np.full((2, 2), float(fr), dtype=np.float32)
@@ -127,7 +135,9 @@ class TerrainSet:
             num_levels: N + 1 (100 training levels in the paper).
             device: Warp device (``"cpu"``, ``"cuda:0"``; ``None`` = Warp's default).
             friction: a scalar (default 0.9, the paper's) or a 2-D map of coefficients over the same extent.
-            restitution: coefficient of restitution (default 0.01, the paper's).
+            restitution: coefficient of restitution (default 0.01, the paper's), recorded with the terrain. The simulator's
+                contacts (:mod:`vwarp.vehicle.kernels`) are critically damped, a restitution of about 0 whatever this
+                value; above :data:`MAX_RESTITUTION` it is refused rather than silently ignored.
             requires_grad: allocate gradients for the base maps and the friction map (for ``wp.Tape``).
         """
         return cls(flat_map, rugged_map, num_levels, friction, restitution, device, requires_grad)

@@ -14,7 +14,7 @@ Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
-wheel plane) and to its two sidewalls (along the axle), the chassis through 20 rays to its underside, bumpers, roof and sides; compliant, critically damped
+wheel plane) and to its two sidewalls (along the axle), the chassis through 23 rays to its underside, bumpers, roof and sides; compliant, critically damped
 normal contact whose damping engages over the first quarter of the static deflection (the force is
 continuous at first touch); tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
@@ -29,7 +29,7 @@ import warp as wp
 from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad, terrain_upper_bound
 
 NUM_WHEEL_RAYS = wp.constant(7)
-NUM_BODY_RAYS = wp.constant(20)
+NUM_BODY_RAYS = wp.constant(23)
 
 
 @wp.struct
@@ -44,13 +44,14 @@ class VehicleConst:
     inertia_inv: wp.mat33  # its inverse
     mounts: wp.array(dtype=wp.vec3)  # (4,) wheel centre at full droop, chassis frame
     wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
-    body_ray_from: wp.array(dtype=wp.vec3)  # (20,) ray anchors, chassis frame
-    body_ray_to: wp.array(dtype=wp.vec3)  # (20,) ray ends, chassis frame
+    body_ray_from: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray anchors, chassis frame
+    body_ray_to: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray ends, chassis frame
     susp_k: wp.vec4
     susp_c: wp.vec4
     susp_preload: wp.vec4
     antiroll_k: wp.vec4
     drag_brake_speed: float
+    brake_speed_eps: float  # below this forward speed (m/s) the throttle drives whatever its sign (no brake on round-off)
     susp_travel: float
     stop_k: float
     stop_c: float
@@ -378,7 +379,11 @@ def make_substep(ray_cast):
                 f_len = wp.sqrt(fx * fx + fy * fy + 1.0e-20)
                 scale = wp.min(1.0, cap / f_len)
                 f_t = (t_long * fx + t_lat * fy) * scale
-                f_wheel = n * fn_total + f_t
+                # the rays' springs add up to n_sum (|n_sum| < fn_total where they meet faces of different
+                # normals, e.g. floor and face at a step: their sum along n alone over-counted the push by up to
+                # sqrt 2); each ray's contact holds up to mu times its own normal force, so the friction cap (and the
+                # reported load) stays mu * fn_total
+                f_wheel = n_sum + f_t
                 # tyre torque on the drivetrain about the axle
                 drive_torque_tyres = drive_torque_tyres + wp.dot(wp.cross(arm, f_t), axle)
                 # forces off the suspension axis go straight into the chassis, at the contact point (the part
@@ -441,7 +446,8 @@ def make_substep(ray_cast):
         spin = s.spin
         motor = float(0.0)
         brake = float(0.0)
-        if u * v_fwd >= 0.0:
+        # (a car at rest has a forward speed of round-off, either sign: below brake_speed_eps the throttle drives)
+        if u * v_fwd >= 0.0 or wp.abs(v_fwd) < vc.brake_speed_eps:
             motor = u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
         else:
             brake = wp.abs(u) * vc.brake_torque
@@ -589,7 +595,9 @@ def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, mass_scale: float,
     pitch = wp.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), vc.wheelbase)
     roll = wp.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), vc.track)
     rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
-    h_mean = 0.25 * (h[0] + h[1] + h[2] + h[3])
+    # the plane's height under the CG, which lies cg_x ahead of the wheels' centroid (mounts at x = +-L/2 - cg_x)
+    cg_x = -0.25 * (vc.mounts[0][0] + vc.mounts[1][0] + vc.mounts[2][0] + vc.mounts[3][0])
+    h_mean = 0.25 * (h[0] + h[1] + h[2] + h[3]) + cg_x * (0.5 * (h[0] + h[1]) - 0.5 * (h[2] + h[3])) / vc.wheelbase
     # static compression for the normal load on this tilt: F_i * cos(tilt) / k_i - preload_i
     cos_tilt = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))[2]
     comp = wp.vec4(0.0, 0.0, 0.0, 0.0)
