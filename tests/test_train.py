@@ -673,6 +673,12 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
         assert (ev["successes"], ev["roll_mean"], ev["pitch_mean"]) == (recorded["successes"], recorded["roll_mean"], recorded["pitch_mean"]), spec
     assert evaluate.main(["--policy", str(run), "--terrain", "test", "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "e.json")]) == 0
     assert json.loads((tmp_path / "e.json").read_text())["roll_mean"] != summary["test"]["policy"]["roll_mean"]  # the check can tell the terrains apart
+    # no --terrain: the run's own evaluation terrain (its map at level 99), and --compare's planner drives the same map
+    assert evaluate.main(["--policy", str(run), "--trials", "4", "--device", "cpu", "--compare", "op", "--json", str(tmp_path / "e.json")]) == 0
+    ev = json.loads((tmp_path / "e.json").read_text())
+    assert ev["terrain"] == ev["compare"]["terrain"] == f"{dem.resolve()}:99" and ev["roll_mean"] == summary["test"]["policy"]["roll_mean"]
+    assert evaluate.main(["--planner", "op", "--terrain", str(dem), "--preset", "v4w", "--trials", "4", "--device", "cpu", "--json", str(tmp_path / "op.json")]) == 0
+    assert ev["compare"]["roll_mean"] == json.loads((tmp_path / "op.json").read_text())["roll_mean"]  # OP on the map file itself
     assert train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "1"]) == 0
     # refused: a changed file on resume; map flags with --resume or without --train-map; a map smaller than the course
     save_map(ElevationMap((survey + 1.0).astype(np.float32), rock.size_x, rock.size_y), dem)

@@ -10,7 +10,8 @@ Examples::
     python -m vwarp.evaluate --planner lookahead --terrain dem.tif --nodata-fill 0
     python -m vwarp.evaluate --policy runs/hmmwv_vs_s0 --backend newton --trials 10 --device cpu
 
-``--terrain``: ``test`` (the named test set at its evaluation level, as the paper), ``test:<level>``,
+``--terrain``: ``test`` (the named test set at its evaluation level, as the paper; the default, except that a
+policy evaluates on its run's own evaluation terrain, ``python -m vwarp.train --eval-terrain``), ``test:<level>``,
 ``train`` / ``train:<level>`` (default level: the set's ``eval_level``; for a policy trained with ``--train-map``, the
 levels of its map), or an elevation-map file
 (``.npy`` or (Geo)TIFF heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
@@ -251,7 +252,7 @@ def _outcome_line(res) -> str:
 def run_evaluation(
     planner: str | None = None,
     policy: str | None = None,
-    terrain: str = "test",
+    terrain: str | None = None,
     trials: int = 50,
     seed: int = DEFAULT_SEED,
     device: str | None = None,
@@ -264,12 +265,16 @@ def run_evaluation(
     planner_options: dict | None = None,
     method: str | None = None,
     backend: str = "vwarp",
+    train_map: dict | None = None,
 ) -> dict:
     """Evaluate one planner (by name) or one policy (run directory or checkpoint); the Python side of the CLI.
 
     Returns a dict: ``result`` (:class:`~vwarp.eval.trials.TrialResult`), ``preset``, ``terrain``
-    (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, and ``planner`` (the planner
-    object) or ``checkpoint``. ``extent`` (m), ``z_range`` (m), ``map_layout`` and ``nodata_fill`` (m) describe a map
+    (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, ``terrain_spec`` and ``train_map`` (what
+    to pass on to evaluate another controller on the same ground), and ``planner`` (the planner object) or
+    ``checkpoint``. ``terrain`` None: the policy's own evaluation terrain (``python -m vwarp.train --eval-terrain``; a
+    run on a map file evaluates on its map), else ``"test"``. ``train_map``: a :class:`vwarp.terrain.MapFile` record that
+    ``train`` / ``train:<level>`` name for a planner (a policy trained on a map file brings its own). ``extent`` (m), ``z_range`` (m), ``map_layout`` and ``nodata_fill`` (m) describe a map
     file given as ``terrain`` (:func:`vwarp.terrain.load_map`). ``backend``: ``"vwarp"`` or ``"newton"`` (the vehicle physics of the env, see
     :class:`~vwarp.env.nav_env.TerrainNavEnv`). Raises :class:`EvaluateError` for bad input.
     """
@@ -335,7 +340,12 @@ def run_evaluation(
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)
-    train_map = getattr(settings, "train_map", None) if policy is not None else None
+    if policy is not None:
+        if train_map is not None:
+            raise EvaluateError("train_map names a planner's training map; a policy brings its own")
+        train_map = getattr(settings, "train_map", None)
+    if terrain is None:
+        terrain = (getattr(settings, "eval_terrain", None) if policy is not None else None) or "test"
     terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill, train_map=train_map)
     from .env.task import task_config
 
@@ -362,7 +372,7 @@ def run_evaluation(
     wall = time.time() - t0
     if rec is not None:
         info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
-    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall)
+    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall, terrain_spec=str(terrain), train_map=train_map)
     return info
 
 
@@ -385,7 +395,7 @@ def parse_args(argv=None):
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
     g.add_argument("--planner", help="op, np, wmvct, mppi or lookahead")
-    ap.add_argument("--terrain", default="test", help="test | test:<level> | train | train:<level> | an elevation-map file")
+    ap.add_argument("--terrain", default=None, help="test | test:<level> | train | train:<level> | an elevation-map file (default: test; for --policy the run's evaluation terrain, e.g. the map of a run trained with --train-map)")
     ap.add_argument("--trials", type=int, default=50, help="episodes (start/goal pairs), all run at once")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
     ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")
@@ -447,7 +457,7 @@ def main(argv=None) -> int:
         if args.compare:
             # the same terrain, level, trials and start/goal seed: trial i of both starts from the same pose
             base = run_evaluation(
-                planner=args.compare, terrain=args.terrain, trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
+                planner=args.compare, terrain=info["terrain_spec"], train_map=info["train_map"], trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
                 extent=extent, z_range=z_range, map_layout=args.map_layout, nodata_fill=args.nodata_fill, backend=args.backend,
             )
     except (EvaluateError, CheckpointError) as e:
