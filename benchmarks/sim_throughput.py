@@ -69,6 +69,8 @@ from vwarp.terrain import ElevationMap, TerrainData, named_terrain, terrain_heig
 from vwarp.vehicle import Model, Simulator, vehicle_preset  # noqa: E402
 from vwarp.vehicle import kernels as K  # noqa: E402
 
+NB = int(K.NUM_BODY_RAYS)  # chassis rays per vehicle
+
 
 def log(*a) -> None:
     print(*a, file=sys.stderr, flush=True)
@@ -278,7 +280,7 @@ def _flops_per_substep(wheel_rays_hit: float, wheels_in_contact: float, body_ray
     """Hand-counted FLOPs of one substep of one vehicle (see :data:`FLOP`)."""
     F = FLOP
     q = F["quat_rotate"]
-    nrays = 4 * 7 + 20
+    nrays = 4 * 7 + NB
     hits = wheel_rays_hit + body_rays_hit
     return (
         F["control"] + 2 * q
@@ -286,7 +288,7 @@ def _flops_per_substep(wheel_rays_hit: float, wheels_in_contact: float, body_ray
         + F["rigid_body"] + 3 * q
         + 4 * (F["wheel_fixed"] + 3 * q + F["suspension"] + q)
         + 4 * 7 * F["wheel_ray_dir"]
-        + 20 * (F["body_ray_fixed"] + 2 * q)
+        + NB * (F["body_ray_fixed"] + 2 * q)
         + nrays * F["ray_setup"]
         + ray_lookups * F["lookup"]
         + (ray_lookups - nrays - hits) * F["ray_march_iter"]  # lookups beyond each ray's end point and origin
@@ -301,8 +303,8 @@ def flop_estimate(p, wheel_rays_hit: float, wheels_in_contact: float, body_rays_
     """FLOPs and bytes per env-step (``p.num_substeps`` substeps) from the hand counts in :data:`FLOP`.
 
     The data-dependent part comes from the arguments (per substep and env): wheel rays that hit (of
-    28), wheels in contact (of 4), body rays that hit (of 23) and height lookups made by the 51 rim and body ray casts
-    (51 when nothing touches; a hit ray also looks up its origin and marches up to 4 points, then one more lookup
+    28), wheels in contact (of 4), body rays that hit (of ``NB``, 33) and height lookups made by the 61 rim and body ray
+    casts (61 when nothing touches; a hit ray also looks up its origin and marches up to 4 points, then one more lookup
     for the normal; the 8 sidewall rays are not counted). It is an estimate: it counts source-level operations (no
     common-subexpression elimination by the compiler, no index arithmetic, no branches), good to maybe
     +-30 %.
@@ -312,7 +314,7 @@ def flop_estimate(p, wheel_rays_hit: float, wheels_in_contact: float, body_rays_
     lookups = ray_lookups + hits  # + one normal lookup per hit
     height_bytes = lookups * 8 * 4  # each bilinear lookup of a level reads 4 vertices of both base maps
     # constant arrays read per substep: wheel ray (cos, sin), body ray ends, mounts (twice); friction 2 x 2 grid per use
-    const_bytes = 4 * 7 * 8 + 20 * 24 + 4 * 12 * 2 + (wheels_in_contact + body_rays_hit) * 16
+    const_bytes = 4 * 7 * 8 + NB * 24 + 4 * 12 * 2 + (wheels_in_contact + body_rays_hit) * 16
     n = p.num_substeps
     return dict(
         note="estimate: hand count of source-level float operations (div/sqrt/exp/trig = 1 FLOP each), +-30 %",
@@ -325,10 +327,10 @@ def flop_estimate(p, wheel_rays_hit: float, wheels_in_contact: float, body_rays_
         contact_stats_per_substep=dict(wheel_rays_hit=round(wheel_rays_hit, 2), wheels_in_contact=round(wheels_in_contact, 2),
                                        body_rays_hit=round(body_rays_hit, 2), ray_lookups=round(ray_lookups, 2)),
         bounds=dict(
-            no_contact_flops_per_env_step=round(_flops_per_substep(0, 0, 0, 48) * n),
-            no_contact_height_lookups_per_env_step=48 * n,
-            all_rays_hit_flops_per_env_step=round(_flops_per_substep(28, 4, 20, 48 * 6) * n),
-            all_rays_hit_height_lookups_per_env_step=48 * 7 * n,
+            no_contact_flops_per_env_step=round(_flops_per_substep(0, 0, 0, 28 + NB) * n),
+            no_contact_height_lookups_per_env_step=(28 + NB) * n,
+            all_rays_hit_flops_per_env_step=round(_flops_per_substep(28, 4, NB, (28 + NB) * 6) * n),
+            all_rays_hit_height_lookups_per_env_step=(28 + NB) * 7 * n,
         ),
     )
 
@@ -348,7 +350,7 @@ def lookup_walk_kernel(t: TerrainData, w: wp.array(dtype=float), x0: wp.array(dt
 
 @wp.kernel(enable_backward=False)
 def ray_cost_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArrays, st: K.StateArrays, reps: int, out: wp.array(dtype=float)):
-    """The 48 ray casts of one substep (``kernels.ray_cast_terrain`` + ``surface_normal`` on hits, with the ray
+    """The 28 + ``NB`` rim and chassis ray casts of one substep (``kernels.ray_cast_terrain`` + ``surface_normal`` on hits, with the ray
     geometry), ``reps`` times per env at its current state: the contact-query part of a substep in isolation."""
     e = wp.tid()
     w = model.level_weight[e]
@@ -367,7 +369,7 @@ def ray_cost_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArrays, st
                 hit = K.ray_cast_terrain(t, w, centre, dirv, vc.wheel_radius)
                 if hit[0] > 0.0:
                     acc += wp.dot(K.surface_normal(t, w, hit[1], hit[2]), dirv) * hit[0]
-        for k in range(20):
+        for k in range(K.NUM_BODY_RAYS):
             a = pos + wp.quat_rotate(rot, vc.body_ray_from[k])
             b = pos + wp.quat_rotate(rot, vc.body_ray_to[k])
             seg = b - a

@@ -74,9 +74,12 @@ def find_runs(root: Path) -> tuple[dict, dict]:
         if not ((d / "config.json").is_file() and ((d / "summary.json").is_file() or (d / "metrics.csv").is_file())):
             continue
         st = json.loads((d / "config.json").read_text())["settings"]
-        if st.get("eval_terrain", "test") != "test" or st.get("train_map"):
-            raise SystemExit(f"error: {d} evaluated on {st.get('eval_terrain')!r}{' of its own map' if st.get('train_map') else ''}, "
-                             "not the paper's test terrain: its curve does not compare with the paper's 32/50")
+        if st.get("train_map"):
+            raise SystemExit(f"error: {d} trained on the map file {st['train_map'].get('path')}, not the paper's training set: its curve does not "
+                             "compare with the paper's")
+        if (st.get("eval_terrain") or "test") not in ("test", "test:4"):
+            raise SystemExit(f"error: {d} evaluated on {st['eval_terrain']!r}, not the paper's test terrain (level 4): its curve does not compare "
+                             "with the paper's 32/50")
         key = (st["sampler"], int(st["seed"]))
         if key in runs:
             raise SystemExit(f"error: {runs[key]} and {d} are both sampler {key[0]!r} seed {key[1]}; keep one")

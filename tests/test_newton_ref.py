@@ -362,3 +362,30 @@ def test_vwarp_backend_does_not_import_newton():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+@pytest.mark.parametrize("preset", ["v4w", "hmmwv"])
+def test_both_backends_start_a_car_alike_on_a_slope(preset):
+    """On a plane sloping 20 deg along x and 15 deg along y, facing up, down and across it, Newton's rest pose (host
+    code) is vwarp's reset: the plane's height under the CG (cg_x ahead of the wheels' centroid: the hmmwv's was
+    0.13 m lower facing uphill than downhill) and the roll in the pitched frame."""
+    from types import SimpleNamespace
+
+    from vwarp.newton_ref.vehicle import vehicle_geometry
+    from vwarp.terrain import TerrainSet, plane
+    from vwarp.vehicle import Model, Simulator
+
+    p = vehicle_preset(preset)
+    L = 12 * p.wheelbase
+    m = plane(L, L, 121, 121, slope_x=math.tan(math.radians(20.0)), slope_y=math.tan(math.radians(15.0)))
+    poses = [[0.0, 0.0, 0.0], [0.0, 0.0, math.pi], [0.0, 0.0, 0.5 * math.pi]]
+    model = Model(p, TerrainSet.from_maps(m, m, 2, device="cpu"), len(poses), device="cpu")
+    s = model.state()
+    Simulator(model).reset(s, np.arange(len(poses)), poses)
+    host = SimpleNamespace(params=p, geom=vehicle_geometry(p), hmaps=[m])
+    for k, pose in enumerate(poses):
+        pos, quat, _ = NewtonVehicleSim.rest_pose(host, 0, *pose)
+        # (to 1 % of the wheel radius: on a tilt the two models' static compressions differ a little, Newton's
+        # springs carrying the sprung weight only: 0.6 mm for the v4w, 2 mm for the hmmwv)
+        np.testing.assert_allclose(pos, s.pos.numpy()[k], atol=0.01 * p.wheel_radius)
+        assert abs(abs(float(np.dot(quat, s.rot.numpy()[k]))) - 1.0) < 1e-6

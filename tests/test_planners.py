@@ -236,7 +236,8 @@ def test_a_trial_does_not_depend_on_the_others_in_its_batch(name, opts):
     lvl = NAMED_TERRAINS["test"].eval_level
     actions = {}
     for n in (3, 8):
-        env = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
+        # (seed 2024: another trial ends 15 steps in, long before the first three do)
+        env = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=2024)
         planner, seen, restarts = make_planner(name, **opts), [], []
 
         def act(obs, env, planner=planner, seen=seen, restarts=restarts):

@@ -367,6 +367,11 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     (broken / "config.json").write_text('{"settings": {"sampler": "vs",')
     assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
     assert "is not a readable vwarp run configuration (JSONDecodeError" in capsys.readouterr().err
+    cfg = json.loads((vs_run / "config.json").read_text())
+    cfg["settings"]["world_size"] = 2  # a run of two processes resumed by one: its env-steps would go backwards
+    (broken / "config.json").write_text(json.dumps(cfg))
+    assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
+    assert "1 process(es) (the run's: 2" in capsys.readouterr().err
     (broken / "config.json").write_text(json.dumps({"settings": {"sampler": "vs", "colour": "red"}}))
     assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
     assert "is not a readable vwarp run configuration (TypeError" in capsys.readouterr().err
@@ -653,6 +658,9 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
     assert f"Easy training level 12 of {dem.resolve()}" in out and f"Evaluation terrain {dem.resolve()}, level 99" in out
     # the periodic evaluation drove on the map at full relief (level 99), not on the rock test terrain
     assert summary["test"]["terrain"] == str(dem.resolve()) and summary["test"]["level"] == 99
+    from vwarp.viewer.plots import read_metrics
+
+    assert read_metrics(run)["eval_terrain"] == "site.tif:99"  # what the viewer's curve is labelled with
     from vwarp import view
 
     for source in (["--run", str(run)], ["--checkpoint", str(train.latest_checkpoint(run))]):

@@ -564,3 +564,56 @@ def test_a_wheel_at_a_step_corner_gets_the_resultant_of_its_rays(device):
     assert both.sum() >= 2, fn2
     np.testing.assert_allclose(fx[both], fn2[both] * n_face[0], rtol=0.02)
     np.testing.assert_allclose(f_axial[both], fn1 + fn2[both] * n_face[1], rtol=0.02)
+
+
+@pytest.mark.parametrize("preset, x_over_length", [("v4w", 0.15), ("v4w", -0.35), ("hmmwv", 0.15), ("hmmwv", -0.15)])
+def test_a_rock_under_the_belly_holds_the_body(preset, x_over_length, device):
+    """A square rock (side 0.15 x body length, as high as clearance + travel) between the wheels, off the car's middle:
+    lowered onto it, the car rests on its belly over the rock (within 0.1 x clearance of the rock's top) instead of
+    the rock passing into the body between the chassis probes (the 4 x 2 grid let it sink 40 mm into the v4w, 250 mm
+    into the hmmwv, the wheels carrying the car). Rocks narrower than the probes' spacing still pass between them."""
+    from vwarp.terrain import ElevationMap
+    from vwarp.vehicle.hostmath import quat_rotate
+
+    p = vehicle_preset(preset)
+    L = 16 * p.wheelbase
+    n = min(int(L / (0.1 * p.wheel_radius)) + 1, 1201)
+    g = np.linspace(-L / 2, L / 2, n)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    xr, side = x_over_length * p.body_length, 0.15 * p.body_length
+    height = p.ground_clearance + p.susp_travel
+    rock = np.where((np.abs(gx - xr) <= side / 2) & (np.abs(gy) <= side / 2), height, 0.0).astype(np.float32)
+    model = Model(p, TerrainSet.from_maps(flat(L, L, n, n), ElevationMap(rock, L, L), 2, device=device), 1, device=device)
+    model.set_levels([1])
+    sim = Simulator(model)
+    a, b = model.state(), model.state()
+    sim.reset(a, [0], [[0.0, 0.0, 0.0]])
+    pos = a.pos.numpy()
+    pos[0, 2] = height + (p.cg_height - p.ground_clearance) + 0.01 * p.wheel_radius  # belly just above the rock's top
+    a.pos.assign(pos)
+    for _ in range(30):
+        sim.step(a, b, model.control())
+        a, b = b, a
+    belly = a.pos.numpy()[0] + quat_rotate(a.rot.numpy()[0], np.array([xr, 0.0, p.ground_clearance - p.cg_height]))
+    assert height - belly[2] < 0.1 * p.ground_clearance, (height - belly[2], 0.1 * p.ground_clearance)
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 45.0, 120.0])
+def test_reset_on_ground_tilted_both_ways_lies_in_the_plane(yaw_deg, device):
+    """On a plane sloping 20 deg along x and 15 deg along y the reset's body z axis is the plane's normal (within 0.05
+    deg) at any heading: the roll is the cross slope in the pitched frame (atan of the cross slope itself left it
+    0.3-0.9 deg off, the tyres unevenly loaded)."""
+    from vwarp.terrain import plane
+    from vwarp.vehicle.hostmath import quat_rotate
+
+    p = vehicle_preset("hmmwv")
+    L = 12 * p.wheelbase
+    sx, sy = math.tan(math.radians(20.0)), math.tan(math.radians(15.0))
+    ts = TerrainSet.from_maps(flat(L, L, 121, 121), plane(L, L, 121, 121, slope_x=sx, slope_y=sy), 2, device=device)
+    model = Model(p, ts, 1, device=device)
+    model.set_levels([1])
+    st = model.state()
+    Simulator(model).reset(st, [0], [[0.0, 0.0, math.radians(yaw_deg)]])
+    ez = quat_rotate(st.rot.numpy()[0].astype(np.float64), [0.0, 0.0, 1.0])
+    normal = np.array([-sx, -sy, 1.0]) / math.sqrt(1.0 + sx * sx + sy * sy)
+    assert math.degrees(math.acos(min(1.0, float(ez @ normal)))) < 0.05

@@ -91,6 +91,9 @@ class TrainSettings:
     # beyond the paper: "goal" makes the actor residual over straight-to-goal (vwarp.learn.policy.GoalPriorNet):
     # its action mean is the network's output plus steering 3 x heading error at full speed. None: the paper's.
     action_prior: str | None = None
+    # the number of processes of a distributed run (their envs all count in env-steps); None: a run from before it
+    # was recorded
+    world_size: int | None = 1
     # the SWAE encoder file the policy sees the terrain through (python -m vwarp.encoders.swae --out PATH);
     # None: the preset's shipped one. Stored as an absolute path; evaluate and view load the same file.
     encoder: str | None = None
@@ -160,7 +163,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test"}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test"}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -391,11 +394,14 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
 
 
 def launch_token() -> str:
-    """What the processes of one torchrun launch share and another launch does not: host, the launching agent's pid
-    (the workers' parent) and the rendezvous port."""
+    """What the processes of one attempt of one torchrun launch share and no other attempt or launch does: torchrun's
+    run id and restart count (an elastic restart is a new attempt), the rendezvous address and port, the host and the
+    launching agent's pid (the workers' parent; one host only, as ``--distributed`` supports)."""
     import socket
 
-    return f"{socket.gethostname()}:{os.getppid()}:{os.environ.get('MASTER_PORT', '')}"
+    e = os.environ
+    parts = (e.get("TORCHELASTIC_RUN_ID", ""), e.get("TORCHELASTIC_RESTART_COUNT", ""), e.get("MASTER_ADDR", ""), e.get("MASTER_PORT", ""))
+    return ":".join(parts + (socket.gethostname(), str(os.getppid())))
 
 
 def _config_ready(path: Path, token: str | None) -> bool:
@@ -453,7 +459,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
-    meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"))
+    meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"), seed=int(settings.seed))
     runner = VwarpRunner(env, cfg, log_dir=log_dir, device=str(env.device), meta=meta)
     if world > 1:  # the networks are built alike; from here each rank explores with its own noise
         torch.manual_seed(rank_seed(settings.seed, rank))
@@ -618,6 +624,8 @@ def main(argv=None) -> int:
         except (ValueError, TypeError, KeyError) as e:  # JSONDecodeError is a ValueError; unknown or missing keys
             return _fail(f"--resume: {run_dir / 'config.json'} is not a readable vwarp run configuration ({type(e).__name__}: {e})")
         conflicts = resume_conflicts(args, settings)
+        if settings.world_size is not None and settings.world_size != world:
+            conflicts.append(f"{world} process(es) (the run's: {settings.world_size}; its env-steps count every process's envs)")
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
         settings.device = device
@@ -644,6 +652,7 @@ def main(argv=None) -> int:
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
             eval_terrain=args.eval_terrain or ("train" if map_record is not None else "test"),
+            world_size=world,
             **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
@@ -655,8 +664,8 @@ def main(argv=None) -> int:
             MapFile.from_dict(settings.train_map).load()
         except ValueError as e:
             return _fail(f"the run's training map: {e}")
-    if args.env_steps:
-        settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env)))
+    if args.env_steps:  # env-steps of all ranks, as the metrics count them
+        settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env * world)))
     settings.max_minutes = budget_minutes(args, on_gpu)
     if args.resume and settings.encoder is not None:  # a new run's was checked above; a resumed run's file may be gone
         from .encoders.swae import policy_encoder
@@ -873,7 +882,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             writer.writerow(row)
             mf.flush()
             bar.update(chunk)
-            bar.set_postfix(test=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
+            bar.set_postfix(eval=f"{res.successes}/{res.trials}", train=f"{row['train_success_rate']:.2f}")
             last = res
     bar.close()
     # next_iteration is it: the checkpoint's "iter" is it - 1, its last completed iteration

@@ -721,13 +721,14 @@ class NewtonVehicleSim:
         wy = y + sy * mounts[:, 0] + cy * mounts[:, 1]
         h = _ground_height(m, wx, wy)
         pitch = math.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), p.wheelbase)
-        roll = math.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), p.track)
+        roll = math.atan2((0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3])) * math.cos(pitch), p.track)
         q = quat_mul(quat_mul(quat_axis_angle([0, 0, 1], yaw), quat_axis_angle([0, 1, 0], pitch)), quat_axis_angle([1, 0, 0], roll))
         cos_tilt = quat_rotate(q, [0, 0, 1])[2]
         rest = float(d["static_compression"].mean())
         pre = self.geom.susp_preload  # this model's springs (they carry the sprung weight only)
         comp = np.clip((rest + pre) * cos_tilt - pre, 0.0, p.susp_travel)
-        pos = np.array([x, y, float(h.mean()) + (p.cg_height + rest - comp.mean()) / max(cos_tilt, 0.1)])
+        h_cg = float(h.mean()) + p.cg_x * (0.5 * (h[0] + h[1]) - 0.5 * (h[2] + h[3])) / p.wheelbase  # the plane under the CG
+        pos = np.array([x, y, h_cg + (p.cg_height + rest - comp.mean()) / max(cos_tilt, 0.1)])
         lift = 0.0
         for i in range(4):
             c = pos + quat_rotate(q, mounts[i] + np.array([0.0, 0.0, comp[i]]))

@@ -4,7 +4,7 @@ A 6-DoF chassis carrying the whole mass; four wheels on spring-damper suspension
 z axis (with unsprung mass, travel stops and preload); wheel-terrain contact by rays from the wheel
 centre to the rim in the wheel plane (so a rock face ahead pushes back and can be climbed) and to
 both sidewalls along the axle (so a rock wall beside a wheel stops it);
-chassis-terrain contact by 23 rays to the underside, bumpers, roof and sides (so the car can
+chassis-terrain contact by 33 rays to the underside, bumpers, roof and sides (so the car can
 high-centre, and rests on its body when it rolls over);
 compliant, critically damped normal contact (restitution ~0; the damping ramps in over the first
 quarter of the static deflection, so the force is continuous at first touch); tyres with a tangential deflection

@@ -1,7 +1,7 @@
 """The differentiable path: one substep from one state buffer into another, with its adjoint.
 
 A module of its own, compiled only when a :class:`vwarp.vehicle.Simulator` with ``differentiable=True``
-steps: the adjoint of the unrolled substep (4 wheels x (7 rim + 2 sidewall rays), 20 chassis rays) is a very large
+steps: the adjoint of the unrolled substep (4 wheels x (7 rim + 2 sidewall rays), 33 chassis rays) is a very large
 function, and on a machine without Warp's kernel cache NVRTC took more than 6 minutes to build the CUDA
 module that held it (GPU lease 2, an H200) — while the env's reset kernels, in the same module then,
 waited for it. The forward-only kernels live in :mod:`vwarp.vehicle.kernels` and

@@ -14,7 +14,7 @@ Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
-wheel plane) and to its two sidewalls (along the axle), the chassis through 23 rays to its underside, bumpers, roof and sides; compliant, critically damped
+wheel plane) and to its two sidewalls (along the axle), the chassis through 33 rays to its underside, bumpers, roof and sides; compliant, critically damped
 normal contact whose damping engages over the first quarter of the static deflection (the force is
 continuous at first touch); tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
@@ -29,7 +29,7 @@ import warp as wp
 from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad, terrain_upper_bound
 
 NUM_WHEEL_RAYS = wp.constant(7)
-NUM_BODY_RAYS = wp.constant(23)
+NUM_BODY_RAYS = wp.constant(33)
 
 
 @wp.struct
@@ -444,13 +444,11 @@ def make_substep(ray_cast):
         # at a zero speed command the ESC's drag brake holds the wheels (the car parks).
         free = vc.motor_free_speed
         spin = s.spin
-        motor = float(0.0)
-        brake = float(0.0)
-        # (a car at rest has a forward speed of round-off, either sign: below brake_speed_eps the throttle drives)
-        if u * v_fwd >= 0.0 or wp.abs(v_fwd) < vc.brake_speed_eps:
-            motor = u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
-        else:
-            brake = wp.abs(u) * vc.brake_torque
+        # the brake takes over from the motor as the speed against the throttle grows from 0 to brake_speed_eps (a
+        # car at rest has a forward speed of round-off, either sign: a switch on its sign braked on noise)
+        braking = wp.clamp(-wp.sign(u) * v_fwd / vc.brake_speed_eps, 0.0, 1.0)
+        motor = (1.0 - braking) * u * vc.motor_torque * motor_scale * wp.max(1.0 - wp.abs(spin) / free, 0.0)
+        brake = braking * wp.abs(u) * vc.brake_torque
         drag = wp.clamp(1.0 - wp.abs(v_target) / vc.drag_brake_speed, 0.0, 1.0)
         motor = motor * (1.0 - drag)
         brake = wp.max(brake, drag * vc.brake_torque)
@@ -593,7 +591,8 @@ def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, mass_scale: float,
         q = wp.quat_rotate(q_yaw, wp.vec3(m[0], m[1], 0.0))
         h = vec4_set(h, i, terrain_height_grad(t, w, pose[0] + q[0], pose[1] + q[1])[0])
     pitch = wp.atan2(0.5 * (h[2] + h[3]) - 0.5 * (h[0] + h[1]), vc.wheelbase)
-    roll = wp.atan2(0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3]), vc.track)
+    # the side slope in the pitched frame (the plane's cross slope times cos pitch): the body then lies in the plane
+    roll = wp.atan2((0.5 * (h[0] + h[2]) - 0.5 * (h[1] + h[3])) * wp.cos(pitch), vc.track)
     rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
     # the plane's height under the CG, which lies cg_x ahead of the wheels' centroid (mounts at x = +-L/2 - cg_x)
     cg_x = -0.25 * (vc.mounts[0][0] + vc.mounts[1][0] + vc.mounts[2][0] + vc.mounts[3][0])

@@ -155,7 +155,7 @@ class VehicleParams:
         ``contact_k``/``contact_c`` tyre radial stiffness/damping (``contact_c_depth``: the penetration, m, over which
         the damping ramps in), ``stop_k``/``stop_c`` bump and rebound
         stops, ``tyre_k``/``tyre_c`` tangential tyre stiffness/damping, ``body_k``/``body_c``/``body_c_depth`` chassis
-        contact, ``body_probes`` (23, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
+        contact, ``body_probes`` (33, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
         ``static_compression`` (4,) suspension compression at rest, ``wheel_loads`` (4,) N.
         """
         m = self.mass
@@ -215,15 +215,16 @@ class VehicleParams:
         inertia = np.diag(m_body / 12.0 * np.array([W**2 + H**2, L**2 + H**2, L**2 + W**2]))
         for mi, r in points:
             inertia += point_inertia(mi, r - centroid)
-        # Chassis contact rays: from inside the body down to its underside (a 4 x 2 grid, and three across the
-        # middle, so that a ridge or rock between the axles meets the belly: with the grid alone a ridge 0.26 m
-        # wide passed between its rows and sank 40 mm into the v4w's body) and forward/backward to the bumpers'
+        # Chassis contact rays: from inside the body down to its underside (a 7 x 3 grid, 0.15 L and 0.4 W apart:
+        # rocks between the wheels meet the belly; a 4 x 2 grid let a ridge or rock narrower than 0.8 W between its
+        # rows sink 40 mm into the v4w's body, the wheels carrying the car) and forward/backward to the bumpers'
         # lower edges, so that the body can rest on a rock.
         zb = self.ground_clearance - self.cg_height  # underside, relative to CG
         za = zb + 0.6 * H
         probes = []
-        for fx, fy in [(fx, fy) for fx in (-0.45, -0.15, 0.15, 0.45) for fy in (-0.4, 0.4)] + [(0.0, -0.4), (0.0, 0.0), (0.0, 0.4)]:
-            probes.append([[fx * L, fy * W, za], [fx * L, fy * W, zb]])
+        for fx in (-0.45, -0.3, -0.15, 0.0, 0.15, 0.3, 0.45):
+            for fy in (-0.4, 0.0, 0.4):
+                probes.append([[fx * L, fy * W, za], [fx * L, fy * W, zb]])
         for sx in (1.0, -1.0):
             for fy in (-0.4, 0.4):
                 probes.append([[sx * 0.3 * L, fy * W, zb + 0.3 * H], [sx * 0.5 * L, fy * W, zb + 0.15 * H]])

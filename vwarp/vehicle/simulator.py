@@ -44,7 +44,7 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.susp_preload = wp.vec4(*d["susp_preload"])
     vc.antiroll_k = wp.vec4(*d["antiroll_k"])
     vc.drag_brake_speed = 0.02 * p.max_speed
-    vc.brake_speed_eps = 1.0e-3 * p.max_speed
+    vc.brake_speed_eps = 1.0e-5 * p.max_speed
     vc.susp_travel = p.susp_travel
     vc.stop_k = d["stop_k"]
     vc.stop_c = d["stop_c"]

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import threading
 from pathlib import Path
 
@@ -62,7 +63,8 @@ def episode_plot(rollout, episodes=None, frame: int | None = None, width_px: int
 
 def read_metrics(path) -> dict:
     """Columns of a run's ``metrics.csv``: ``iteration``, ``env_steps``, ``test_successes``, ``test_trials``,
-    ``train_success_rate`` (arrays over evaluations) and ``q`` (evaluations x levels; NaN where empty)."""
+    ``train_success_rate`` (arrays over evaluations) and ``q`` (evaluations x levels; NaN where empty), and
+    ``eval_terrain``: what the periodic evaluation drove on, from the run's ``config.json`` ("test" without one)."""
     path = Path(path)
     if path.is_dir():
         path = path / "metrics.csv"
@@ -87,8 +89,17 @@ def read_metrics(path) -> dict:
         return np.asarray(out, dtype=np.float64)
 
     q = np.array([[float(r[k]) if r.get(k) not in (None, "") else np.nan for k in qcols] for r in rows], dtype=np.float64)
+    eval_terrain = "test"  # what the periodic evaluation drove on (python -m vwarp.train --eval-terrain)
+    try:
+        settings = json.loads((path.parent / "config.json").read_text())["settings"]
+        eval_terrain = settings.get("eval_terrain") or "test"
+        if eval_terrain.startswith("train") and settings.get("train_map"):
+            eval_terrain = f"{Path(settings['train_map']['path']).name}{eval_terrain[5:] or ':99'}"
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
     return {
         "path": str(path),
+        "eval_terrain": eval_terrain,
         "iteration": col("iteration"),
         "env_steps": col("env_steps"),
         "train_success_rate": col("train_success_rate"),
@@ -129,7 +140,7 @@ def curriculum_plot(metrics: dict, width_px: int = 480, height_px: int = 560) ->
         ax2.tick_params(labelsize=7)
         ax3 = fig.add_subplot(gs[2])
         trials = np.where(metrics["test_trials"] > 0, metrics["test_trials"], np.nan)
-        ax3.plot(steps, metrics["test_successes"] / trials, "o-", ms=3, color="tab:green", label="test success")
+        ax3.plot(steps, metrics["test_successes"] / trials, "o-", ms=3, color="tab:green", label=f"eval success ({metrics.get('eval_terrain', 'test')})")
         ax3.plot(steps, metrics["train_success_rate"], "-", color="tab:blue", label="train success")
         ax3.set_ylim(-0.05, 1.05)
         ax3.set_xlabel("env steps", fontsize=8)
