@@ -372,6 +372,14 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     (broken / "config.json").write_text(json.dumps(cfg))
     assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
     assert "1 process(es) (the run's: 2" in capsys.readouterr().err
+    del cfg["settings"]["world_size"]  # a run from before it was recorded: its metrics tell what they counted
+    (broken / "config.json").write_text(json.dumps(cfg))
+    rows = (broken / "metrics.csv").read_text().splitlines()
+    head, last = rows[0].split(","), rows[-1].split(",")
+    last[head.index("env_steps")] = str(2 * int(last[head.index("env_steps")]))
+    (broken / "metrics.csv").write_text("\n".join(rows[:-1] + [",".join(last)]) + "\n")
+    assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
+    assert "1 process(es) (the run's: 2" in capsys.readouterr().err
     (broken / "config.json").write_text(json.dumps({"settings": {"sampler": "vs", "colour": "red"}}))
     assert train.main(TINY + ["--run-dir", str(broken), "--resume"]) == 2
     assert "is not a readable vwarp run configuration (TypeError" in capsys.readouterr().err

@@ -260,7 +260,7 @@ def parse_args(argv=None):
     ap.add_argument("--preset", default=None, help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)} (default: hmmwv)")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
     ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~12 min in fp32 on a 2-core 2.0 GHz Xeon)")
-    ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations (with --resume: this many more, as --iterations)")
+    ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations (with --resume: this many more, as --iterations; under --distributed the env-steps of all processes)")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
     ap.add_argument("--seed", type=int, default=None, help="seed of the network, the sampler and the episodes (default: 0)")
@@ -391,6 +391,16 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
             return f"{run_dir} holds files that are not a vwarp run; refusing to delete them (choose another --run-dir)"
         shutil.rmtree(run_dir)
     return None
+
+
+def _counted_world_size(run_dir: Path, settings: TrainSettings, default: int) -> int:
+    """The process count whose envs a run's ``metrics.csv`` counts (its last row's env-steps per iteration over one
+    process's), or ``default`` when there is no row to tell. Runs written before session 18 counted one process."""
+    try:
+        row = metrics_rows(run_dir)[-1]
+        return max(1, round(int(row["env_steps"]) / (int(row["iteration"]) * settings.num_envs * settings.steps_per_env)))
+    except (OSError, IndexError, KeyError, ValueError, ZeroDivisionError):
+        return default
 
 
 def launch_token() -> str:
@@ -624,7 +634,9 @@ def main(argv=None) -> int:
         except (ValueError, TypeError, KeyError) as e:  # JSONDecodeError is a ValueError; unknown or missing keys
             return _fail(f"--resume: {run_dir / 'config.json'} is not a readable vwarp run configuration ({type(e).__name__}: {e})")
         conflicts = resume_conflicts(args, settings)
-        if settings.world_size is not None and settings.world_size != world:
+        if settings.world_size is None:  # a run from before it was recorded: what its metrics counted
+            settings.world_size = _counted_world_size(run_dir, settings, world)
+        if settings.world_size != world:
             conflicts.append(f"{world} process(es) (the run's: {settings.world_size}; its env-steps count every process's envs)")
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")

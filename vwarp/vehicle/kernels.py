@@ -51,7 +51,7 @@ class VehicleConst:
     susp_preload: wp.vec4
     antiroll_k: wp.vec4
     drag_brake_speed: float
-    brake_speed_eps: float  # below this forward speed (m/s) the throttle drives whatever its sign (no brake on round-off)
+    brake_speed_eps: float  # speed against the throttle (m/s) over which the brake blends in (0: motor, eps and more: brake)
     susp_travel: float
     stop_k: float
     stop_c: float
