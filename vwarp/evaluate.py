@@ -101,10 +101,10 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
                 f"--extent, --z-range, --map-layout and --nodata-fill describe an elevation-map file; the named terrain {name!r} has its own"
             )
         if name == "train" and train_map is not None:
-            from .terrain import MapFile
+            from .terrain import recorded_map_terrain
 
             try:
-                terrain = map_terrain(MapFile.from_dict(train_map).load(), device=device)
+                terrain = recorded_map_terrain(train_map, device=device)
             except ValueError as e:
                 raise EvaluateError(f"the policy's training map: {e}") from None
             label = train_map["path"]

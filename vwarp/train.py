@@ -126,11 +126,25 @@ class TrainSettings:
     def train_terrain(self, device):
         """The training level set on ``device``: the named ``"train"`` set, or the levels of ``train_map``
         (``ValueError`` if that file is gone or changed since the run started)."""
-        from .terrain import MapFile, map_terrain, named_terrain
+        from .terrain import named_terrain, recorded_map_terrain
 
         if self.train_map is None:
             return named_terrain("train", self.preset, device=device)
-        return map_terrain(MapFile.from_dict(self.train_map).load(), device=device)
+        return recorded_map_terrain(self.train_map, device=device)
+
+    def env_steps_per_iteration(self) -> int:
+        """Env-steps of one PPO iteration over all processes (as ``metrics.csv`` counts them)."""
+        return self.num_envs * self.steps_per_env * (self.world_size or 1)
+
+    def eval_terrain_label(self) -> str:
+        """How records name the periodic evaluation's terrain: ``"test"`` or ``"test:<level>"``, the training set's
+        name (``"train"`` or the map file's path) with its level, e.g. ``"site.tif:99"``."""
+        name, level = parse_eval_terrain(self.eval_terrain)
+        if name != "train":
+            return self.eval_terrain
+        from .terrain import NAMED_TERRAINS
+
+        return f"{self.train_terrain_name()}:{NAMED_TERRAINS['train'].eval_level if level is None else level}"
 
     def train_terrain_name(self) -> str:
         """How records name the training terrain: ``"train"`` or the map file's path."""
@@ -398,7 +412,7 @@ def _counted_world_size(run_dir: Path, settings: TrainSettings, default: int) ->
     process's), or ``default`` when there is no row to tell. Runs written before session 18 counted one process."""
     try:
         row = metrics_rows(run_dir)[-1]
-        return max(1, round(int(row["env_steps"]) / (int(row["iteration"]) * settings.num_envs * settings.steps_per_env)))
+        return max(1, round(int(row["env_steps"]) / (int(row["iteration"]) * replace(settings, world_size=1).env_steps_per_iteration())))
     except (OSError, IndexError, KeyError, ValueError, ZeroDivisionError):
         return default
 
@@ -472,13 +486,10 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"), seed=int(settings.seed))
     runner = VwarpRunner(env, cfg, log_dir=log_dir, device=str(env.device), meta=meta)
     if world > 1:  # the networks are built alike; from here each rank explores with its own noise
+        from .learn.distributed import rank_seed
+
         torch.manual_seed(rank_seed(settings.seed, rank))
     return env, runner
-
-
-def rank_seed(seed: int, rank: int) -> int:
-    """Torch's seed for rank ``rank``'s exploration noise after the (identical) networks are built."""
-    return int(seed) + 15485863 * (int(rank) + 1)
 
 
 class Evaluator:
@@ -574,7 +585,7 @@ def main(argv=None) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
-    rollout = (args.num_envs or 1 << 30) * (args.steps_per_env or 32)
+    rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
     if not args.resume and rollout < TrainSettings.num_mini_batches:
         return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
                      f"PPO's {TrainSettings.num_mini_batches} minibatches; use at least {TrainSettings.num_mini_batches} env-steps per iteration")
@@ -677,7 +688,7 @@ def main(argv=None) -> int:
         except ValueError as e:
             return _fail(f"the run's training map: {e}")
     if args.env_steps:  # env-steps of all ranks, as the metrics count them
-        settings.iterations = max(1, math.ceil(args.env_steps / (settings.num_envs * settings.steps_per_env * world)))
+        settings.iterations = max(1, math.ceil(args.env_steps / settings.env_steps_per_iteration()))
     settings.max_minutes = budget_minutes(args, on_gpu)
     if args.resume and settings.encoder is not None:  # a new run's was checked above; a resumed run's file may be gone
         from .encoders.swae import policy_encoder
@@ -841,7 +852,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     L = env.terrain.num_levels
     new_file = not metrics_path.exists()
     fields_ = ["iteration", "env_steps", "wall_time_s", "train_success_rate", "test_successes", "test_trials"] + [f"q_{i:03d}" for i in range(L)]
-    steps_per_iter = settings.num_envs * settings.steps_per_env * _rank_world()[1]  # every rank's envs
+    steps_per_iter = settings.env_steps_per_iteration()
     end_iter = start_iter + settings.iterations
     t0 = time.time()
     prior_wall = 0.0

@@ -131,9 +131,9 @@ def build_app(args):
     elif args.run or ckpt:
         train_map = (cfg or {}).get("settings", {}).get("train_map")
         if args.terrain == "train" and train_map is not None:  # the run trained on a map file (train --train-map)
-            from .terrain import MapFile, map_terrain
+            from .terrain import recorded_map_terrain
 
-            terrain = map_terrain(MapFile.from_dict(train_map).load(), device=args.device)
+            terrain = recorded_map_terrain(train_map, device=args.device)
         else:
             terrain = named_terrain(args.terrain, preset, device=args.device)
         terrain_name = args.terrain

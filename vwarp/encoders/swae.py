@@ -446,11 +446,11 @@ def make_patches(preset: str, num: int, seed: int, normalisation: str = "minmax"
     import warp as wp
 
     from vwarp.env.patch import PATCH_SIZE, random_patches
-    from vwarp.terrain import MapFile, map_terrain, named_terrain
+    from vwarp.terrain import named_terrain, recorded_map_terrain
 
     wp.init()
     if train_map is not None:
-        ts = map_terrain(MapFile.from_dict(train_map).load(), device=warp_device)
+        ts = recorded_map_terrain(train_map, device=warp_device)
     else:
         ts = named_terrain(terrain, preset, device=warp_device, **overrides)
     size = PATCH_SIZE[preset] if patch_size is None else float(patch_size)

@@ -18,6 +18,12 @@ import torch
 import torch.distributed as dist
 
 
+def rank_seed(seed: int, rank: int, iteration: int = 0) -> int:
+    """Torch's seed of rank ``rank``'s exploration noise: after the (identical) networks are built (``iteration`` 0)
+    and after a resume at ``iteration`` (the checkpoint holds rank 0's random state)."""
+    return int(seed) + 1000003 * int(iteration) + 15485863 * (int(rank) + 1)
+
+
 def is_distributed() -> bool:
     """True inside an initialised torch.distributed process group of more than one process."""
     return dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1

@@ -151,7 +151,9 @@ class VwarpRunner(OnPolicyRunner):
             torch.cuda.set_rng_state(blob["torch_cuda_rng"].cpu(), self.device)
         if getattr(self, "is_distributed", False) and self.gpu_global_rank > 0:
             # the checkpoint holds rank 0's random state: the other ranks go on with streams of their own
-            torch.manual_seed(int(self.meta.get("seed", 0)) + int(blob.get("iter", 0)) * 1000003 + 15485863 * (self.gpu_global_rank + 1))
+            from .distributed import rank_seed
+
+            torch.manual_seed(rank_seed(self.meta.get("seed", 0), self.gpu_global_rank, blob.get("iter", 0)))
         if hasattr(self.env, "reset"):
             self.env.reset()
             self._note_first_levels()

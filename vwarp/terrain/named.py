@@ -75,3 +75,12 @@ def map_terrain(rugged: ElevationMap, num_levels: int = NAMED_TERRAINS["train"].
     h = rugged.heights
     base = ElevationMap(h - h.min(), rugged.size_x, rugged.size_y) if h.min() != 0.0 else rugged
     return TerrainSet.from_maps(flat_like(base), base, num_levels=num_levels, device=device)
+
+
+def recorded_map_terrain(record: dict, device=None) -> TerrainSet:
+    """The training levels of a run on a map file (``python -m vwarp.train --train-map``): :func:`map_terrain` of the
+    file its :class:`vwarp.terrain.MapFile` ``record`` (``to_dict()``) names, read as recorded; ``ValueError`` if the
+    record is malformed or the file gone or changed."""
+    from .io import MapFile
+
+    return map_terrain(MapFile.from_dict(record).load(), device=device)

@@ -596,7 +596,7 @@ def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, mass_scale: float,
     rot = q_yaw * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
     # the plane's height under the CG, which lies cg_x ahead of the wheels' centroid (mounts at x = +-L/2 - cg_x)
     cg_x = -0.25 * (vc.mounts[0][0] + vc.mounts[1][0] + vc.mounts[2][0] + vc.mounts[3][0])
-    h_mean = 0.25 * (h[0] + h[1] + h[2] + h[3]) + cg_x * (0.5 * (h[0] + h[1]) - 0.5 * (h[2] + h[3])) / vc.wheelbase
+    h_cg = 0.25 * (h[0] + h[1] + h[2] + h[3]) + cg_x * (0.5 * (h[0] + h[1]) - 0.5 * (h[2] + h[3])) / vc.wheelbase
     # static compression for the normal load on this tilt: F_i * cos(tilt) / k_i - preload_i
     cos_tilt = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))[2]
     comp = wp.vec4(0.0, 0.0, 0.0, 0.0)
@@ -605,7 +605,7 @@ def place_vehicle(vc: VehicleConst, t: TerrainData, w: float, mass_scale: float,
         comp = vec4_set(comp, i, wp.clamp(f_rest * cos_tilt / vc.susp_k[i] - vc.susp_preload[i], 0.0, vc.susp_travel))
     mean_comp = 0.25 * (comp[0] + comp[1] + comp[2] + comp[3])
     # the CG sits above (x, y), at the ride height measured along the plane's normal
-    pos = wp.vec3(pose[0], pose[1], h_mean + (vc.rest_height + vc.rest_compression - mean_comp) / wp.max(cos_tilt, 0.1))
+    pos = wp.vec3(pose[0], pose[1], h_cg + (vc.rest_height + vc.rest_compression - mean_comp) / wp.max(cos_tilt, 0.1))
     # lift so that the bottom of every wheel clears the ground under it
     lift = float(0.0)
     for i in range(4):

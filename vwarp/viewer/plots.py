@@ -61,6 +61,21 @@ def episode_plot(rollout, episodes=None, frame: int | None = None, width_px: int
         return _to_image(fig)
 
 
+def _eval_terrain_label(config_path: Path) -> str:
+    """What a run's periodic evaluation drove on (``python -m vwarp.train --eval-terrain``), a map by its file name:
+    ``"test"`` without a ``config.json`` (metrics of runs from before the setting), ``"unknown"`` if it cannot be read."""
+    if not config_path.is_file():
+        return "test"
+    from ..train import LEGACY_SETTINGS, TrainSettings
+
+    try:
+        settings = TrainSettings(**{**LEGACY_SETTINGS, **json.loads(config_path.read_text())["settings"]})
+        label = settings.eval_terrain_label()
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        return f"unknown ({config_path.name}: {type(e).__name__})"
+    return Path(label).name if settings.train_map is not None and label.startswith(settings.train_map["path"]) else label
+
+
 def read_metrics(path) -> dict:
     """Columns of a run's ``metrics.csv``: ``iteration``, ``env_steps``, ``test_successes``, ``test_trials``,
     ``train_success_rate`` (arrays over evaluations) and ``q`` (evaluations x levels; NaN where empty), and
@@ -89,17 +104,9 @@ def read_metrics(path) -> dict:
         return np.asarray(out, dtype=np.float64)
 
     q = np.array([[float(r[k]) if r.get(k) not in (None, "") else np.nan for k in qcols] for r in rows], dtype=np.float64)
-    eval_terrain = "test"  # what the periodic evaluation drove on (python -m vwarp.train --eval-terrain)
-    try:
-        settings = json.loads((path.parent / "config.json").read_text())["settings"]
-        eval_terrain = settings.get("eval_terrain") or "test"
-        if eval_terrain.startswith("train") and settings.get("train_map"):
-            eval_terrain = f"{Path(settings['train_map']['path']).name}{eval_terrain[5:] or ':99'}"
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        pass
     return {
         "path": str(path),
-        "eval_terrain": eval_terrain,
+        "eval_terrain": _eval_terrain_label(path.parent / "config.json"),
         "iteration": col("iteration"),
         "env_steps": col("env_steps"),
         "train_success_rate": col("train_success_rate"),
