@@ -930,3 +930,90 @@ def test_a_nan_point_reads_inside_the_grid(device):
     h_edge, _, _ = sample(ts, 1.0, [0.3], [-0.5 * m.size_y])
     assert np.all(np.isfinite(h)) and np.all(np.isfinite(n)) and np.all(np.isfinite(mu))
     assert h[0] == h[1] and h[2] == h_edge[0]
+
+
+def _tifffile_geotiff(path, raster, nodata=None, **kwargs):
+    """``raster`` (rows north to south) as a metric GeoTIFF (0.5 x 0.25 m pixels) written by tifffile with ``kwargs``."""
+    import tifffile
+
+    keys = (1, 1, 0, 2, 1024, 0, 1, 1, 3076, 0, 1, 9001)
+    tags = [(33550, 12, 3, (0.5, 0.25, 0.0), True), (34735, 3, len(keys), keys, True)]
+    if nodata is not None:
+        tags.append((42113, 2, 0, str(nodata), True))
+    tifffile.imwrite(path, raster, metadata=None, extratags=tags, **kwargs)
+    return path
+
+
+@pytest.mark.parametrize(
+    "dtype,kwargs",
+    [
+        (np.float64, {}),  # GDAL's Float64
+        (np.float16, {}),
+        (np.float32, {"compression": "lzw", "rowsperstrip": 3}),
+        (np.float32, {"compression": "zstd", "tile": (16, 16)}),
+        (np.float32, {"compression": "lerc"}),  # the imagecodecs extra
+        (np.int32, {"compression": "zlib", "predictor": True, "bigtiff": True}),
+        (np.float32, {"compression": "packbits", "byteorder": ">"}),
+    ],
+)
+def test_geotiff_sample_types_and_compressions(tmp_path, dtype, kwargs):
+    """tifffile reads what GIS tools write beyond Pillow's float32: float64/float16, LZW, ZSTD, LERC, predictors,
+    tiles, BigTIFF, big-endian; every cell as written (float16 to its own precision)."""
+    rng = np.random.default_rng(3)
+    raster = (rng.uniform(-50.0, 900.0, (20, 37))).astype(dtype)
+    m = load_map(_tifffile_geotiff(tmp_path / "dem.tif", raster, **kwargs))
+    assert m.shape == (37, 20) and (m.size_x, m.size_y) == (18.0, 4.75)
+    np.testing.assert_array_equal(m.heights, raster[::-1, :].T.astype(np.float32))
+
+
+def test_geotiff_float64_beyond_float32_refused(tmp_path):
+    raster = np.zeros((3, 3), np.float64)
+    raster[1, 2] = 1e300
+    with pytest.raises(ValueError, match="beyond float32 range"):
+        load_map(_tifffile_geotiff(tmp_path / "big.tif", raster))
+
+
+def test_tiff_bands_palettes_and_sparse_tiles_refused(tmp_path):
+    import tifffile
+
+    with pytest.raises(ValueError, match="3 samples per pixel.*take one band"):
+        load_map(_tifffile_geotiff(tmp_path / "rgb.tif", np.zeros((4, 5, 3), np.float32), photometric="rgb"))
+    with pytest.raises(ValueError, match="2 samples per pixel"):
+        load_map(_tifffile_geotiff(tmp_path / "two.tif", np.zeros((2, 4, 5), np.int16), photometric="minisblack", planarconfig="separate"))
+    cmap = np.zeros((3, 65536), np.uint16)
+    with pytest.raises(ValueError, match="a palette of uint16"):
+        load_map(_tifffile_geotiff(tmp_path / "pal.tif", np.zeros((4, 5), np.uint16), photometric="palette", colormap=cmap))
+    # A sparse GeoTIFF: one 16 x 16 tile left out (byte count 0). Its cells are the no-data value where the file has one ...
+    raster = np.arange(32 * 32, dtype=np.float32).reshape(32, 32)
+    for name, nodata in (("sparse_nodata.tif", -9999), ("sparse.tif", None)):
+        path = _tifffile_geotiff(tmp_path / name, raster, nodata=nodata, tile=(16, 16))
+        with tifffile.TiffFile(path, mode="r+b") as tif:  # the north-east tile left out, as GDAL does: offset and byte count 0
+            counts = list(tif.pages[0].databytecounts)
+            counts[1] = 0
+            tif.pages[0].tags["TileByteCounts"].overwrite(counts)
+        with pytest.raises(ValueError, match="an offset but no bytes"):  # a byte count of 0 with an offset: corrupt
+            load_map(path)
+        with tifffile.TiffFile(path, mode="r+b") as tif:
+            offsets = list(tif.pages[0].dataoffsets)
+            offsets[1] = 0
+            tif.pages[0].tags["TileOffsets"].overwrite(offsets)
+    with pytest.raises(ValueError, match="256 of 1024 cells hold the no-data value -9999"):
+        load_map(tmp_path / "sparse_nodata.tif")
+    m = load_map(tmp_path / "sparse_nodata.tif", nodata_fill=-1.0)
+    expected = raster.copy()
+    expected[:16, 16:] = -1.0
+    np.testing.assert_array_equal(m.heights, expected[::-1, :].T)
+    # ... and refused where the file names none (they would read as zeros)
+    with pytest.raises(ValueError, match="leaves some tiles or strips out"):
+        load_map(tmp_path / "sparse.tif")
+
+
+def test_tiff_nodata_without_geotags_still_applies(tmp_path):
+    """A TIFF without geo-placement (loaded with an explicit extent) still has its GDAL no-data cells refused."""
+    import tifffile
+
+    raster = np.array([[1.0, -9999.0], [2.0, 3.0]], np.float32)
+    tifffile.imwrite(tmp_path / "plain.tif", raster, metadata=None, extratags=[(42113, 2, 0, "-9999", True)])
+    with pytest.raises(ValueError, match="1 of 4 cells hold the no-data value -9999"):
+        load_map(tmp_path / "plain.tif", (1.0, 1.0))
+    assert load_map(tmp_path / "plain.tif", (1.0, 1.0), nodata_fill=0.5).heights.max() == 3.0

@@ -25,8 +25,11 @@ the one it used. Colour, palette, alpha and 1-bit images are refused, not conver
 
 TIFF and GeoTIFF
 ----------------
-A TIFF holds heights (float32, or 16/32-bit integers; one band; overviews of a cloud-optimised GeoTIFF are
-skipped), so ``z_range`` is not used. What the file's tags say is applied, and what they leave unknown is
+A TIFF holds heights (float16/32/64, or 16/32/64-bit integers; one band; overviews and masks of a
+cloud-optimised GeoTIFF are skipped), so ``z_range`` is not used. Files are read with tifffile: uncompressed,
+deflate, LZW, PackBits, ZSTD and LZMA rasters, striped or tiled, classic or BigTIFF; LERC, JPEG-XL and the
+other codecs need the optional ``imagecodecs`` package (``pip install "vwarp[maps]"``; a file that needs it
+says so). What the file's tags say is applied, and what they leave unknown is
 refused rather than guessed:
 
 * **Units.** Heights are metres unless the file names another unit (``VerticalUnitsGeoKey``, a vertical
@@ -43,9 +46,9 @@ refused rather than guessed:
   stored.
 * **No data.** Cells equal to the GDAL no-data value (``GDAL_NODATA``; ignored, as GDAL does, where the
   raster's type cannot hold it) or NaN are refused unless ``nodata_fill`` gives the height in metres to put
-  there.
+  there. Tiles a sparse GeoTIFF leaves out count as no data; without a no-data value such a file is refused.
 
-:func:`save_map` writes float32 heights in metres; a north-up file also gets the pixel scale, a tie point
+:func:`save_map` writes float32 heights in metres (deflate-compressed); a north-up file also gets the pixel scale, a tie point
 (the world frame's origin at the map centre, PixelIsArea) and metric geo-keys, so that :func:`load_map`
 (and GIS tools) read its placement back. An ``"xy"`` TIFF has no geo-tags.
 
@@ -175,9 +178,6 @@ def _read_image(path: str, ext: str) -> tuple[np.ndarray, int]:
 
 
 # TIFF, GeoTIFF (1.1, OGC 19-008r4) and GDAL tags; GeoTIFF keys.
-_TAG_NEW_SUBFILE_TYPE = 254
-_TAG_BITS_PER_SAMPLE = 258
-_TAG_SAMPLE_FORMAT = 339
 _TAG_PIXEL_SCALE = 33550
 _TAG_TIEPOINT = 33922
 _TAG_TRANSFORMATION = 34264
@@ -201,7 +201,6 @@ _UNITTYPE_M = {"m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.
 #: Vertical CRSs (EPSG) of known unit, metres per unit: NAVD88, EGM96, EGM2008, MSL, ODN, DHHN92/2016 heights (m);
 #: NAVD88 (ftUS, ft) and NGVD29 (ftUS) heights.
 _VERTICAL_CRS_M = {5703: 1.0, 5773: 1.0, 3855: 1.0, 5714: 1.0, 5701: 1.0, 5783: 1.0, 7837: 1.0, 6360: _US_FOOT, 8228: 0.3048, 5702: _US_FOOT}
-_TIFF_MODES = {"F", "I", "I;16", "I;16L", "I;16B", "I;16N", "I;16S"}
 
 
 def _metric_projected_crs(code: int) -> bool:
@@ -324,8 +323,21 @@ class _PagesError(ValueError):
     """A TIFF with other than one full-resolution image."""
 
 
+def _sniff_format(path: str) -> str | None:
+    """The format a file's first bytes name (for a clear message when a ``.tif`` is something else), or None."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError:
+        return None
+    for magic, name in ((b"\x89PNG", "PNG"), (b"BM", "BMP"), (b"\xff\xd8\xff", "JPEG"), (b"GIF8", "GIF"), (b"\x93NUMPY", "NPY")):
+        if head.startswith(magic):
+            return name
+    return None
+
+
 def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
-    """Read a single-band TIFF: its raw array (rows, columns as stored) and what its tags say about it.
+    """Read a single-band TIFF (through tifffile): its raw array (rows, columns as stored) and what its tags say.
 
     The information dict has ``col_east`` and ``row_north`` (signed metres per column / row step towards +x
     (east) and +y (north); ``None`` without geo-placement, or when the unit is unknown: then ``extent_problem``
@@ -333,51 +345,43 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
     GDAL no-data value or ``None``), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
     the unit) and ``z_unit`` (metres per height unit).
     """
-    from PIL import Image, ImageFile
+    import tifffile
 
-    if ImageFile.LOAD_TRUNCATED_IMAGES:
-        raise ValueError("PIL.ImageFile.LOAD_TRUNCATED_IMAGES is set; refusing to read images that may be silently filled")
+    if not os.path.isfile(path):
+        raise ValueError(f"cannot read {path!r}: no such file")
     try:
-        with Image.open(path) as img:
-            fmt, n_frames = img.format, getattr(img, "n_frames", 1)
-            full = []  # full-resolution images: not overviews (NewSubfileType bit 0) or masks (bit 2)
-            for k in range(n_frames):
-                img.seek(k)
-                if not int(getattr(img, "tag_v2", {}).get(_TAG_NEW_SUBFILE_TYPE, 0)) & 0b101:
-                    full.append(k)
+        with tifffile.TiffFile(path) as tif:
+            # full-resolution images: not overviews (NewSubfileType bit 0) or masks (bit 2)
+            full = [page for page in tif.pages if not int(page.subfiletype) & 0b101]
             if len(full) != 1:
                 raise _PagesError(f"{path!r}: the TIFF holds {len(full)} full-resolution images (pages); expected one elevation raster")
-            img.seek(full[0])
-            img.load()
-            mode = img.mode
-            tags = dict(img.tag_v2) if hasattr(img, "tag_v2") else {}
-            raw = np.array(img)
-    except FileNotFoundError:
-        raise ValueError(f"cannot read {path!r}: no such file") from None
+            page = full[0]
+            tags = {tag.code: tag.value for tag in page.tags.values()}
+            samples, photometric = int(page.samplesperpixel), int(page.photometric)
+            # GDAL leaves sparse tiles out of the file; tifffile fills them with the page's no-data value
+            sparse, fill = any(int(c) == 0 for c in page.databytecounts), page.nodata
+            if any(int(c) == 0 and int(o) != 0 for o, c in zip(page.dataoffsets, page.databytecounts)):
+                raise _PagesError(f"cannot read {path!r}: a tile or strip has an offset but no bytes (corrupt TIFF)")
+            raw = page.asarray() if samples == 1 else None
     except _PagesError:
         raise
-    except Image.DecompressionBombError as e:
-        raise ValueError(f"{path!r}: {e} (raise PIL.Image.MAX_IMAGE_PIXELS to read a raster this large on purpose)") from None
-    except Exception as e:  # Pillow raises OSError / SyntaxError for corrupt, truncated or unsupported data
+    except tifffile.TiffFileError as e:
+        other = _sniff_format(path)
+        if other is not None:
+            raise ValueError(f"{path!r}: file content is {other}, but the extension says TIFF") from None
+        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated) TIFF file ({e})") from e
+    except Exception as e:  # tifffile and the codecs raise ValueError / OSError / codec errors for corrupt or truncated data
+        hint = ' (pip install "vwarp[maps]" adds the imagecodecs package, which decodes LERC, JPEG-XL and other compressions)' if "imagecodecs" in str(e) else ""
+        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e}){hint}") from e
+    dtype = np.dtype(raw.dtype) if raw is not None else None
+    ok_type = dtype is not None and (dtype.kind == "f" or (dtype.kind in "iu" and dtype.itemsize >= 2))
+    if samples != 1 or photometric == 3 or raw.ndim != 2 or not ok_type:  # 3: a palette (colour-map indices)
+        what = f"{samples} samples per pixel" if samples != 1 else f"{'a palette of ' if photometric == 3 else ''}{dtype} samples, array shape {raw.shape}"
         raise ValueError(
-            f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e}); vwarp reads single-band float32 "
-            "and 16/32-bit integer TIFFs through Pillow: convert float64, float16, multi-band or LERC-compressed rasters first "
-            "(e.g. gdal_translate -ot Float32 -b 1 -co COMPRESS=DEFLATE)"
-        ) from e
-    if fmt != "TIFF":
-        raise ValueError(f"{path!r}: file content is {fmt}, but the extension says TIFF")
-    if mode not in _TIFF_MODES or raw.ndim != 2:
-        raise ValueError(
-            f"{path!r}: TIFF mode {mode!r} (array shape {raw.shape}) is not a single band of float32 or 16/32-bit integer heights "
-            "in metres (8-bit, colour, palette and multi-band TIFFs are refused: an 8-bit grayscale picture belongs in a .png "
-            "with z_range)"
+            f"{path!r}: the TIFF ({what}) is not a single band of float or 16/32/64-bit integer heights in metres "
+            "(8-bit, colour, palette and multi-band TIFFs are refused: an 8-bit grayscale picture belongs in a .png "
+            "with z_range; take one band of a multi-band raster first, e.g. gdal_translate -b 1)"
         )
-    bits = tags.get(_TAG_BITS_PER_SAMPLE, (0,))
-    bits = bits[0] if isinstance(bits, tuple) else bits
-    fmt_code = tags.get(_TAG_SAMPLE_FORMAT, (1,))
-    fmt_code = fmt_code[0] if isinstance(fmt_code, tuple) else fmt_code
-    if raw.dtype == np.int32 and int(bits) == 32 and int(fmt_code) == 1:
-        raw = raw.view(np.uint32)  # Pillow reads unsigned 32-bit samples as int32
     keys = _geo_keys(tags)
     band = _gdal_band_metadata(tags, path)
     info = {"col_east": None, "row_north": None, "mirror_cols": False, "mirror_rows": False, "extent_problem": None, "nodata": None}
@@ -396,6 +400,18 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             "convert them to metres (or record their unit, e.g. GDAL's band unit type) first"
         )
     info["z_unit"] = 1.0 if z_unit is None else z_unit
+    # the no-data value applies with or without geo-placement
+    nodata = tags.get(_TAG_GDAL_NODATA)
+    nodata = None if nodata is None else str(nodata).strip().strip("\x00").strip()
+    if nodata:  # an empty value sets none
+        try:
+            info["nodata"] = float(nodata)
+        except ValueError:
+            raise ValueError(f"{path!r}: unreadable GDAL no-data value {nodata!r}") from None
+    if sparse and not _nodata_mask(np.asarray([fill]).astype(raw.dtype), info["nodata"]).all():
+        # the left-out cells would read as zeros (or another height) instead of as missing
+        raise ValueError(f"{path!r}: the TIFF leaves some tiles or strips out (sparse) and names no no-data value to read them as; "
+                         "write it without sparse tiles first (e.g. gdal_translate -co SPARSE_OK=FALSE)")
     # where the raster lies: a pixel scale (north-up unless its y scale is negative) or an affine transformation
     steps = None
     if _TAG_TRANSFORMATION in tags:
@@ -425,13 +441,6 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
         info["extent_problem"] = problem
     else:
         info["col_east"], info["row_north"] = col * unit, row * unit
-    nodata = tags.get(_TAG_GDAL_NODATA)
-    nodata = None if nodata is None else str(nodata).strip().strip("\x00").strip()
-    if nodata:  # an empty value sets none
-        try:
-            info["nodata"] = float(nodata)
-        except ValueError:
-            raise ValueError(f"{path!r}: unreadable GDAL no-data value {nodata!r}") from None
     return raw, info
 
 
@@ -621,21 +630,19 @@ def save_map(map: ElevationMap, path, z_range=None, bit_depth: int | None = None
 
 
 def _write_tiff(path: str, a: np.ndarray, map: ElevationMap, layout: str) -> None:
-    """Write the float32 raster ``a``; a north-up raster gets the GeoTIFF tags that place it in metres."""
-    from PIL import Image, TiffImagePlugin, TiffTags
+    """Write the float32 raster ``a`` (deflate-compressed); a north-up raster gets the GeoTIFF tags that place it in metres."""
+    import tifffile
 
-    tags = TiffImagePlugin.ImageFileDirectory_v2()
+    tags = []  # (code, TIFF type: 12 DOUBLE, 3 SHORT; count, value, write once)
     if layout == "north-up":
         dx, dy = map.cell_x, map.cell_y
-        tags[_TAG_PIXEL_SCALE] = (dx, dy, 0.0)
-        tags.tagtype[_TAG_PIXEL_SCALE] = TiffTags.DOUBLE
+        tags.append((_TAG_PIXEL_SCALE, 12, 3, (dx, dy, 0.0), True))
         # Raster point (0, 0) (the corner of the first pixel, PixelIsArea) in the world frame (origin at the map centre).
-        tags[_TAG_TIEPOINT] = (0.0, 0.0, 0.0, -0.5 * map.size_x - 0.5 * dx, 0.5 * map.size_y + 0.5 * dy, 0.0)
-        tags.tagtype[_TAG_TIEPOINT] = TiffTags.DOUBLE
+        tags.append((_TAG_TIEPOINT, 12, 6, (0.0, 0.0, 0.0, -0.5 * map.size_x - 0.5 * dx, 0.5 * map.size_y + 0.5 * dy, 0.0), True))
         keys = [(_KEY_MODEL_TYPE, _MODEL_PROJECTED), (_KEY_RASTER_TYPE, 1), (_KEY_PROJ_LINEAR_UNITS, _UNIT_METRE), (_KEY_VERTICAL_UNITS, _UNIT_METRE)]
-        tags[_TAG_GEO_KEYS] = tuple([1, 1, 0, len(keys)] + [v for key, value in keys for v in (key, 0, 1, value)])
-        tags.tagtype[_TAG_GEO_KEYS] = TiffTags.SHORT
-    Image.fromarray(a).save(path, format="TIFF", tiffinfo=tags)
+        directory = [1, 1, 0, len(keys)] + [v for key, value in keys for v in (key, 0, 1, value)]
+        tags.append((_TAG_GEO_KEYS, 3, len(directory), tuple(directory), True))
+    tifffile.imwrite(path, a, photometric="minisblack", compression="zlib", metadata=None, extratags=tags)
 
 
 def file_sha256(path) -> str:
