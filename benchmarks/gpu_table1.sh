@@ -19,6 +19,9 @@
 # Afterwards, on any machine: tar xzf table1.tgz, then
 #   python benchmarks/train_efficiency.py --from-runs pt_runs --concurrent-runs 9 --out <dir>   (the #5 curves; run it
 #   in a scratch directory: per-run minutes and throughput there are those of nine runs sharing the card)
+# VWARP_PHASES (default "train table") splits the work over device calls on one warm machine (the work folder stays):
+#   VWARP_PHASES=train ... (warm-up and the nine runs), then VWARP_PHASES=table ... (the evaluations); each call packs
+#   what the work folder holds by then. VWARP_TABLE_S (default 540) caps the table step, so that the packing runs.
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
 # five) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
@@ -30,27 +33,33 @@ work=${VWARP_WORK:-/tmp/gpu_table1}
 dev=${VWARP_DEVICE:-cuda:0}
 planners=${VWARP_PLANNERS:-op np wmvct mppi lookahead}
 train_s=${VWARP_TRAIN_S:-420}
+phases=${VWARP_PHASES:-train table}
+table_s=${VWARP_TABLE_S:-540}
 max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
 mkdir -p "$work"
 t0=$(date +%s)
-python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
-    --run-dir "$work/pt_warmup" --overwrite --quiet > "$work/warmup.log" 2>&1
-echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
-for m in VS MC VR; do
-    for s in 0 1 2; do
-        OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
-            timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
+case " $phases " in *" train "*)
+    python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
+        --run-dir "$work/pt_warmup" --overwrite --quiet > "$work/warmup.log" 2>&1
+    echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
+    for m in VS MC VR; do
+        for s in 0 1 2; do
+            OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
+                timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
+        done
     done
-done
-wait
-echo "training: done after $(( $(date +%s) - t0 )) s"
-# a process stopped by VWARP_TRAIN_S brought nothing back: collect every run's files from the runs directory
-python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('$work/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
-    || echo "collecting the runs failed"
-OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
-    python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
-echo "table: rc $? after $(( $(date +%s) - t0 )) s"
-cat "$work/pt_all/paper_table.md" 2>/dev/null || tail -n 20 "$work/pt_all.log"
+    wait
+    echo "training: done after $(( $(date +%s) - t0 )) s"
+    # a process stopped by VWARP_TRAIN_S brought nothing back: collect every run's files from the runs directory
+    python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('$work/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
+        || echo "collecting the runs failed"
+;; esac
+case " $phases " in *" table "*)
+    OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
+        timeout "$table_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
+    echo "table: rc $? after $(( $(date +%s) - t0 )) s"
+    cat "$work/pt_all/paper_table.md" 2>/dev/null || tail -n 20 "$work/pt_all.log"
+;; esac
 if [ -n "${OUT:-}" ]; then
     cp "$work/pt_all/paper_table.md" "$OUT/" 2>/dev/null
     tar czf "$OUT/table1.tgz" -C "$work" --exclude=./pt --exclude=./pt_warmup . && echo "packed: $(du -h "$OUT/table1.tgz" | cut -f1) in $OUT/table1.tgz"
