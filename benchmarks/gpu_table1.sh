@@ -21,7 +21,9 @@
 #   in a scratch directory: per-run minutes and throughput there are those of nine runs sharing the card)
 # VWARP_PHASES (default "train table") splits the work over device calls on one warm machine (the work folder stays):
 #   VWARP_PHASES=train ... (warm-up and the nine runs), then VWARP_PHASES=table ... (the evaluations); each call packs
-#   what the work folder holds by then. VWARP_TABLE_S (default 540) caps the table step, so that the packing runs.
+#   what the work folder holds by then. VWARP_TABLE_S (default 540) caps the table step, so that the packing runs;
+#   VWARP_DEADLINE_S (seconds since the script started; default none) shortens the training cap after the warm-up
+#   (whose Warp compile on a fresh machine takes minutes) so that collecting and packing still fit in the call.
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
 # five) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
@@ -35,13 +37,18 @@ planners=${VWARP_PLANNERS:-op np wmvct mppi lookahead}
 train_s=${VWARP_TRAIN_S:-420}
 phases=${VWARP_PHASES:-train table}
 table_s=${VWARP_TABLE_S:-540}
-max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
+deadline=${VWARP_DEADLINE_S:-0}
 mkdir -p "$work"
 t0=$(date +%s)
 case " $phases " in *" train "*)
     python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
         --run-dir "$work/pt_warmup" --overwrite --quiet > "$work/warmup.log" 2>&1
     echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
+    if [ "$deadline" -gt 0 ]; then  # leave 45 s of the call for collecting and packing
+        left=$(( deadline - ($(date +%s) - t0) - 45 ))
+        [ "$left" -lt "$train_s" ] && train_s=$left && echo "training capped at $train_s s by VWARP_DEADLINE_S"
+    fi
+    max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
     for m in VS MC VR; do
         for s in 0 1 2; do
             OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
