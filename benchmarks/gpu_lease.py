@@ -24,7 +24,7 @@ Sections:
              ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
     ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
              ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
-             (benchmarks/train_efficiency.py; ``VWARP_TTR_ARGS`` adds its arguments, e.g.
+             (benchmarks/train_efficiency.py; ``VWARP_TTR_ENVS`` envs, default 16,384; ``VWARP_TTR_ARGS`` adds its arguments, e.g.
              ``--train-args=--relief-obs``; ``VWARP_TTR_TAG`` suffixes the output names)
 If no shipped SWAE weights exist, a randomly initialised encoder of the same architecture is timed (same cost).
 """
@@ -322,6 +322,7 @@ def _time_to_result(sampler):
     # file count and crowd out the summary (lease 4); the files that matter are copied to $OUT below
     out = os.path.join("/tmp/vwarp_ttr", tag)
     argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),
+            "--num-envs", os.environ.get("VWARP_TTR_ENVS", "16384"),  # lease 5's 4,096 (train_efficiency's default) used a third of the card
             "--device", "cuda:0", "--out", out, "--max-minutes", minutes] + shlex.split(os.environ.get("VWARP_TTR_ARGS", ""))
     E.main(argv)
     os.makedirs(os.path.join(lease_out, tag), exist_ok=True)

@@ -24,6 +24,8 @@
 #   what the work folder holds by then. VWARP_TABLE_S (default 540) caps the table step, so that the packing runs;
 #   VWARP_DEADLINE_S (seconds since the script started; default none) shortens the training cap after the warm-up
 #   (whose Warp compile on a fresh machine takes minutes) so that collecting and packing still fit in the call.
+# VWARP_RESUME=1 continues the runs already in the work folder by ITERATIONS more (paper_table.py --resume): a table of
+#   ~100 M env-steps per run spread over several training calls (or leases, with the work folder carried back).
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
 # runs' last checkpoints) within the call; VWARP_DEVICE (default cuda:0) and VWARP_PLANNERS (default: all
 # five) allow a CPU smoke run (on 2 cores: ~12.5 min of training, ~2.5 min for the table):
@@ -38,6 +40,7 @@ train_s=${VWARP_TRAIN_S:-420}
 phases=${VWARP_PHASES:-train table}
 table_s=${VWARP_TABLE_S:-540}
 deadline=${VWARP_DEADLINE_S:-0}
+resume=""; [ "${VWARP_RESUME:-0}" = 1 ] && resume="--resume"
 mkdir -p "$work"
 t0=$(date +%s)
 case " $phases " in *" train "*)
@@ -51,7 +54,7 @@ case " $phases " in *" train "*)
     max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
     for m in VS MC VR; do
         for s in 0 1 2; do
-            OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
+            OUT="$work" VWARP_PT_ARGS="$resume --runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
                 timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
         done
     done

@@ -8,7 +8,8 @@ Steps:
 
 1. Training: for each method (VS = ``--sampler vs``, MC = ``manual``, VR = ``uniform``) and seed,
    ``vwarp.train.main`` into ``<runs-dir>/<method>_s<seed>`` (a finished run -- one with ``summary.json``
-   -- is reused unless ``--retrain``; an unfinished one is replaced). Budget: ``--iterations`` /
+   -- is reused unless ``--retrain``; an unfinished one is replaced; with ``--resume`` every run with a checkpoint
+   is continued instead). Budget: ``--iterations`` /
    ``--env-steps`` / ``--num-envs`` (defaults: vwarp.train's).
 2. Evaluation on the test terrain (``--terrain``, default ``test`` = its evaluation level), ``--trials``
    trials, start/goal seed ``--eval-seed`` (12345, the seed of the periodic evaluation during training):
@@ -74,6 +75,9 @@ def parse_args(argv=None):
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--skip-training", action="store_true", help="only evaluate runs that already exist")
     ap.add_argument("--retrain", action="store_true", help="train again even where a finished run exists")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue every run that has a checkpoint (finished or stopped) by --iterations / --env-steps more "
+                         "(vwarp.train --resume): a table's budget spread over several sessions or device calls")
     ap.add_argument("--quick", action="store_true", help="tiny budgets (CPU smoke test): 2 iterations x 8 envs, 4 trials, MPPI K=4 H=3")
     return ap.parse_args(argv)
 
@@ -95,7 +99,8 @@ def train_runs(args, log=print) -> dict:
         for seed in args.seeds:
             d = run_dir(args, key, seed)
             done = (d / "summary.json").is_file()
-            if args.skip_training or (done and not args.retrain):
+            resume = args.resume and vtrain.latest_checkpoint(d) is not None
+            if args.skip_training or (done and not args.retrain and not resume):
                 if done or vtrain.latest_checkpoint(d) is not None:
                     runs.setdefault(key, []).append(d)
                     log(f"[{key} seed {seed}] using {d}")
@@ -103,7 +108,9 @@ def train_runs(args, log=print) -> dict:
                     log(f"[{key} seed {seed}] no run in {d}; skipped")
                 continue
             argv = ["--sampler", RL_METHODS[key], "--preset", args.preset, "--seed", str(seed), "--run-dir", str(d), "--quiet"]
-            if d.exists():
+            if resume:  # the budget flags then count what is trained on top of the run's checkpoint
+                argv.append("--resume")
+            elif d.exists():
                 argv.append("--overwrite")
             for flag, v in (("--iterations", args.iterations), ("--env-steps", args.env_steps), ("--num-envs", args.num_envs), ("--device", args.device), ("--eval-every", args.eval_every), ("--eval-trials", args.trials)):
                 if v is not None:

@@ -712,3 +712,29 @@ def test_training_on_a_map_file(tmp_path, capsys, monkeypatch):
     assert "no such file" in capsys.readouterr().err and not (tmp_path / "c").exists()
     assert train.main(TINY + ["--run-dir", str(run), "--overwrite", "--train-map", str(tmp_path / "missing.npy")]) == 2
     assert "no such file" in capsys.readouterr().err and train.latest_checkpoint(run) is not None  # the run is kept
+
+
+def test_paper_table_resume_continues_runs_with_a_checkpoint(tmp_path, monkeypatch):
+    """paper_table.py --resume hands every run that has a checkpoint to vwarp.train --resume (not --overwrite), reuses
+    nothing, and trains a fresh run where none exists; without --resume a finished run is reused untouched."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import paper_table as P
+
+    from vwarp import train as vtrain
+
+    calls = []
+    monkeypatch.setattr(vtrain, "main", lambda argv: calls.append(list(argv)) or 0)
+    finished = tmp_path / "hmmwv_vs_s0"
+    (finished / "checkpoints").mkdir(parents=True)
+    (finished / "summary.json").write_text("{}")
+    monkeypatch.setattr(vtrain, "latest_checkpoint", lambda d: (d / "checkpoints" / "model_9.pt") if d == finished else None)
+    args = P.parse_args(["--methods", "VS", "--seeds", "0", "1", "--runs-dir", str(tmp_path), "--iterations", "5", "--planners"])
+    P.train_runs(args, log=lambda *_: None)
+    assert len(calls) == 1 and "--resume" not in calls[0] and "--seed" in calls[0] and calls[0][calls[0].index("--seed") + 1] == "1"
+    calls.clear()
+    P.train_runs(P.parse_args(["--methods", "VS", "--seeds", "0", "1", "--runs-dir", str(tmp_path), "--iterations", "5", "--planners", "--resume"]),
+                 log=lambda *_: None)
+    by_seed = {c[c.index("--seed") + 1]: c for c in calls}
+    assert set(by_seed) == {"0", "1"}
+    assert "--resume" in by_seed["0"] and "--overwrite" not in by_seed["0"] and by_seed["0"][by_seed["0"].index("--iterations") + 1] == "5"
+    assert "--resume" not in by_seed["1"]
