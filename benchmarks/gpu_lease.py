@@ -350,7 +350,8 @@ def _bring_back(run, dest):
             shutil.copy(os.path.join(run, name), dest)
     ck = latest_checkpoint(Path(run))
     if ck is not None:
-        os.makedirs(os.path.join(dest, "checkpoints"), exist_ok=True)
+        shutil.rmtree(os.path.join(dest, "checkpoints"), ignore_errors=True)  # only the latest (an earlier call's would pile up)
+        os.makedirs(os.path.join(dest, "checkpoints"))
         shutil.copy(ck, os.path.join(dest, "checkpoints", ck.name))
 
 

@@ -40,6 +40,9 @@ train_s=${VWARP_TRAIN_S:-420}
 phases=${VWARP_PHASES:-train table}
 table_s=${VWARP_TABLE_S:-540}
 deadline=${VWARP_DEADLINE_S:-0}
+case "$deadline$train_s$table_s" in *[!0-9]*) echo "VWARP_DEADLINE_S, VWARP_TRAIN_S and VWARP_TABLE_S are whole seconds" >&2; exit 2;; esac
+# seconds of the call left for a step that needs $2 s of it afterwards, capped at $1 (with no deadline: $1)
+cap_by_deadline() { if [ "$deadline" -gt 0 ]; then l=$(( deadline - ($(date +%s) - t0) - $2 )); [ "$l" -lt "$1" ] && { echo "$l"; return; }; fi; echo "$1"; }
 resume=""; [ "${VWARP_RESUME:-0}" = 1 ] && resume="--resume"
 mkdir -p "$work"
 t0=$(date +%s)
@@ -47,11 +50,16 @@ case " $phases " in *" train "*)
     python3 -m vwarp.train --device $dev --num-envs 64 --iterations 1 --eval-every 1 --eval-trials 2 --easy-trials 2 \
         --run-dir "$work/pt_warmup" --overwrite --quiet > "$work/warmup.log" 2>&1
     echo "warm-up: rc $? after $(( $(date +%s) - t0 )) s"
-    if [ "$deadline" -gt 0 ]; then  # leave 45 s of the call for collecting and packing
-        left=$(( deadline - ($(date +%s) - t0) - 45 ))
-        [ "$left" -lt "$train_s" ] && train_s=$left && echo "training capped at $train_s s by VWARP_DEADLINE_S"
-    fi
+    # leave 45 s of the call for collecting and packing (and, with the table in the same call, 120 s for it)
+    case " $phases " in *" table "*) after=165;; *) after=45;; esac
+    capped=$(cap_by_deadline "$train_s" "$after")
+    [ "$capped" != "$train_s" ] && echo "training capped at $capped s by VWARP_DEADLINE_S" && train_s=$capped
     max_min=$(python3 -c "print(max(1.0, ($train_s - 90) / 60.0))")
+    if [ -n "$resume" ]; then  # runs carried back in pt_runs/ (a work folder unpacked from table1.tgz) continue from there
+        mkdir -p "$work/pt"
+        for r in "$work"/pt_runs/*_s[0-9]*; do [ -d "$r" ] && [ ! -d "$work/pt/$(basename "$r")" ] && cp -r "$r" "$work/pt/" && echo "resuming $(basename "$r") from pt_runs/"; done
+    fi
+    if [ "$train_s" -lt 60 ]; then echo "training skipped: only $train_s s of VWARP_DEADLINE_S left" >&2; else
     for m in VS MC VR; do
         for s in 0 1 2; do
             OUT="$work" VWARP_PT_ARGS="$resume --runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
@@ -59,13 +67,17 @@ case " $phases " in *" train "*)
         done
     done
     wait
+    fi
     echo "training: done after $(( $(date +%s) - t0 )) s"
     # a process stopped by VWARP_TRAIN_S brought nothing back: collect every run's files from the runs directory
     python3 -c "import pathlib, sys; sys.path.insert(0, 'benchmarks'); import gpu_lease as G; [G._bring_back(str(r), '$work/pt_runs/' + r.name) for r in sorted(pathlib.Path('$work/pt').glob('*_s[0-9]*')) if r.is_dir()]" \
         || echo "collecting the runs failed"
 ;; esac
 case " $phases " in *" table "*)
-    OUT="$work" VWARP_PT_ARGS="--runs-dir $work/pt --device $dev --skip-training --planners $planners --out $work/pt_all" \
+    table_s=$(cap_by_deadline "$table_s" 30)
+    [ "$table_s" -lt 30 ] && table_s=30 && echo "the table step gets 30 s: VWARP_DEADLINE_S leaves less" >&2
+    runs="$work/pt"; [ -d "$runs" ] || runs="$work/pt_runs"  # a work folder unpacked from table1.tgz has only pt_runs/
+    OUT="$work" VWARP_PT_ARGS="--runs-dir $runs --device $dev --skip-training --planners $planners --out $work/pt_all" \
         timeout "$table_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
     echo "table: rc $? after $(( $(date +%s) - t0 )) s"
     cat "$work/pt_all/paper_table.md" 2>/dev/null || tail -n 20 "$work/pt_all.log"

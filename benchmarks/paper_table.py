@@ -74,8 +74,9 @@ def parse_args(argv=None):
     ap.add_argument("--runs-dir", default="runs/paper_table")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--skip-training", action="store_true", help="only evaluate runs that already exist")
-    ap.add_argument("--retrain", action="store_true", help="train again even where a finished run exists")
-    ap.add_argument("--resume", action="store_true",
+    again = ap.add_mutually_exclusive_group()
+    again.add_argument("--retrain", action="store_true", help="train again even where a finished run exists")
+    again.add_argument("--resume", action="store_true",
                     help="continue every run that has a checkpoint (finished or stopped) by --iterations / --env-steps more "
                          "(vwarp.train --resume): a table's budget spread over several sessions or device calls")
     ap.add_argument("--quick", action="store_true", help="tiny budgets (CPU smoke test): 2 iterations x 8 envs, 4 trials, MPPI K=4 H=3")

@@ -981,7 +981,7 @@ def test_tiff_bands_palettes_and_sparse_tiles_refused(tmp_path):
     with pytest.raises(ValueError, match="2 samples per pixel"):
         load_map(_tifffile_geotiff(tmp_path / "two.tif", np.zeros((2, 4, 5), np.int16), photometric="minisblack", planarconfig="separate"))
     cmap = np.zeros((3, 65536), np.uint16)
-    with pytest.raises(ValueError, match="a palette of uint16"):
+    with pytest.raises(ValueError, match="photometric PALETTE, uint16 samples"):
         load_map(_tifffile_geotiff(tmp_path / "pal.tif", np.zeros((4, 5), np.uint16), photometric="palette", colormap=cmap))
     # A sparse GeoTIFF: one 16 x 16 tile left out (byte count 0). Its cells are the no-data value where the file has one ...
     raster = np.arange(32 * 32, dtype=np.float32).reshape(32, 32)
@@ -1017,3 +1017,72 @@ def test_tiff_nodata_without_geotags_still_applies(tmp_path):
     with pytest.raises(ValueError, match="1 of 4 cells hold the no-data value -9999"):
         load_map(tmp_path / "plain.tif", (1.0, 1.0))
     assert load_map(tmp_path / "plain.tif", (1.0, 1.0), nodata_fill=0.5).heights.max() == 3.0
+
+
+@pytest.mark.parametrize(
+    "dtype,nodata",
+    [
+        (np.float32, "-3.40282e+38"),  # rounded to float32, as GDAL takes it
+        (np.float32, "-3.4028234663852886e+38"),  # GDAL's -FLT_MAX
+        (np.float32, "-9999.9"),  # not exactly a float32
+        (np.float16, "-9999"),
+        (np.uint64, "18446744073709551615"),  # beyond float64's exact integers
+        (np.int64, "-9223372036854775807"),
+    ],
+)
+def test_tiff_nodata_as_a_sample_of_the_rasters_type(tmp_path, dtype, nodata):
+    """The GDAL no-data value is matched as a sample of the raster's type (GDAL's rule), not only where the type holds
+    the decimal text exactly: else those cells would load as heights of -3.4e38 m."""
+    import tifffile
+
+    raster = np.array([[1, 2], [3, 4]], dtype)
+    raster[0, 1] = np.float64(nodata) if np.dtype(dtype).kind == "f" else int(nodata)
+    tifffile.imwrite(tmp_path / "nd.tif", raster, metadata=None, extratags=[(42113, 2, 0, nodata, True)])
+    with pytest.raises(ValueError, match="1 of 4 cells hold the no-data value"):
+        load_map(tmp_path / "nd.tif", (1.0, 1.0))
+    assert load_map(tmp_path / "nd.tif", (1.0, 1.0), nodata_fill=0.0).heights.max() == 4.0
+
+
+def test_tiff_masks_orientation_and_malformed_tags(tmp_path):
+    import tifffile
+
+    # a GDAL internal mask (NewSubfileType 4): its zero cells hold no data
+    raster = np.full((8, 6), 100.0, np.float32)
+    valid = np.ones((8, 6), bool)
+    valid[:3, :2] = False
+    with tifffile.TiffWriter(tmp_path / "masked.tif") as w:
+        w.write(raster, metadata=None)
+        w.write(valid, photometric=tifffile.PHOTOMETRIC.MASK, subfiletype=4, metadata=None)
+    with pytest.raises(ValueError, match="6 of 48 cells hold NaN or are masked out"):
+        load_map(tmp_path / "masked.tif", (1.0, 1.0))
+    m = load_map(tmp_path / "masked.tif", (1.0, 1.0), nodata_fill=-1.0, layout="xy")
+    np.testing.assert_array_equal(m.heights == -1.0, ~valid)
+    # a raster stored turned (Orientation 3: bottom-right first) is refused, not read mirrored
+    path = tmp_path / "turned.tif"
+    tifffile.imwrite(path, np.arange(12, dtype=np.uint16).reshape(3, 4), metadata=None, extratags=[(274, 3, 1, 3, True)])
+    with pytest.raises(ValueError, match="Orientation tag is 3"):
+        load_map(path, (1.0, 1.0))
+    # raw sensor data (CFA) is not heights
+    tifffile.imwrite(tmp_path / "cfa.tif", np.zeros((4, 4), np.uint16), photometric=32803, metadata=None)
+    with pytest.raises(ValueError, match="photometric CFA"):
+        load_map(tmp_path / "cfa.tif", (1.0, 1.0))
+    # tags of one value (tifffile gives a scalar) or of text: a clear ValueError, not a TypeError
+    for code, kind, value in ((34264, 12, 2.0), (34735, 3, 7), (33550, 2, "0.5 0.5 0")):
+        tifffile.imwrite(tmp_path / "bad.tif", np.zeros((3, 3), np.float32), metadata=None,
+                         extratags=[(code, kind, 0 if kind == 2 else 1, value, True)])
+        with pytest.raises(ValueError, match="bad.tif'.*(malformed|corrupt)"):
+            load_map(tmp_path / "bad.tif")
+
+
+def test_tiff_claiming_a_huge_raster_refused(tmp_path, monkeypatch):
+    """A few hundred bytes can declare a raster of terabytes (sparse tiles): refused before anything is allocated."""
+    import tifffile
+
+    from vwarp.terrain import io
+
+    tifffile.imwrite(tmp_path / "big.tif", np.zeros((64, 64), np.float32), metadata=None, tile=(16, 16))
+    monkeypatch.setattr(io, "MAX_TIFF_CELLS", 64 * 64 - 1)
+    with pytest.raises(ValueError, match=r"claims a raster of 64 x 64 samples, more than vwarp.terrain.io.MAX_TIFF_CELLS = 4,095"):
+        load_map(tmp_path / "big.tif", (1.0, 1.0))
+    monkeypatch.setattr(io, "MAX_TIFF_CELLS", 64 * 64)
+    assert load_map(tmp_path / "big.tif", (1.0, 1.0)).shape == (64, 64)

@@ -194,8 +194,12 @@ def test_resume_continues_the_iteration_count(vs_run, tmp_path):
 
     run = tmp_path / "resumed"
     shutil.copytree(vs_run, run)
+    before = json.loads((run / "summary.json").read_text())
     rc = train.main(TINY + ["--run-dir", str(run), "--resume", "--iterations", "3"])
     assert rc == 0
+    # the earlier summary is kept under the iteration count it describes; summary.json is the resumed run's
+    assert json.loads((run / f"summary_at_{before['iterations']}.json").read_text()) == before
+    assert json.loads((run / "summary.json").read_text())["iterations"] == before["iterations"] + 3
     assert [int(r["iteration"]) for r in _rows(run)] == [3, 6]
     assert (run / "checkpoints" / "model_5.pt").is_file()
     assert load_checkpoint(run / "checkpoints" / "model_5.pt")["iter"] == 5
@@ -325,7 +329,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "cannot be combined with --distributed" in capsys.readouterr().err
     for flag, value, says in (("--eval-terrain", "rocks", "unknown evaluation terrain 'rocks'"), ("--eval-terrain", "test:10", "level 10 outside [0, 9]"),
                               ("--eval-terrain", "train:x", "must be an integer"), ("--easy-level", "100", "in [0, 99], got 100"), ("--easy-level", "-1", "got -1"),
-                              ("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive")):
+                              ("--vs-alpha", "1.5", "must lie in [0, 1]"), ("--vs-beta", "-0.1", "non-negative"), ("--init-std", "0", "positive"), ("--learning-rate", "-0.001", "positive"), ("--desired-kl", "nan", "positive"),
+                              ("--num-mini-batches", "0", "positive integer"), ("--num-learning-epochs", "-2", "positive integer")):
         assert train.main([flag, value]) == 2
         assert says in capsys.readouterr().err
     # an existing run is never overwritten without --overwrite
@@ -348,6 +353,8 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "--sampler uniform (the run's: vs)" in capsys.readouterr().err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--relief-obs"]) == 2
     assert "--relief-obs True (the run's: False)" in capsys.readouterr().err
+    assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--num-mini-batches", "8"]) == 2
+    assert "--num-mini-batches 8 (the run's: 4)" in capsys.readouterr().err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--eval-terrain", "train"]) == 2
     assert "--eval-terrain train (the run's: test)" in capsys.readouterr().err
     assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
@@ -469,8 +476,10 @@ def test_wall_time_budget_shortens_training(tmp_path, capsys):
     ``--lr-schedule fixed``: its rate survives the updates; and a warm start from the lookahead planner.)"""
     run = tmp_path / "budget"
     assert train.main(TINY + ["--sampler", "uniform", "--iterations", "9", "--max-minutes", "0.0005", "--run-dir", str(run), "--lr-schedule", "fixed", "--learning-rate", "3e-4",
-                              "--warm-start-steps", "3", "--warm-start-teacher", "lookahead"]) == 0
+                              "--warm-start-steps", "3", "--warm-start-teacher", "lookahead", "--num-mini-batches", "2", "--num-learning-epochs", "3"]) == 0
     settings = json.loads((run / "config.json").read_text())["settings"]
+    algorithm = json.loads((run / "config.json").read_text())["rsl_rl"]["algorithm"]  # what rsl-rl's PPO was built with
+    assert (settings["num_mini_batches"], algorithm["num_mini_batches"], algorithm["num_learning_epochs"]) == (2, 2, 3)
     assert settings["warm_start_teacher"] == "lookahead" and settings["warm_start_steps"] == 3
     assert f"cloned the lookahead planner from {3 * settings['num_envs']} samples" in capsys.readouterr().err
     assert [r["iteration"] for r in _rows(run)] == ["3"]

@@ -301,6 +301,9 @@ def parse_args(argv=None):
     ap.add_argument("--learning-rate", type=float, default=None, help="PPO's (initial) learning rate (default 5e-4)")
     ap.add_argument("--lr-schedule", default=None, choices=("adaptive", "fixed"), help="adaptive (default): rsl-rl scales the rate towards --desired-kl; fixed: keep --learning-rate")
     ap.add_argument("--desired-kl", type=float, default=None, help="KL divergence the adaptive schedule aims at (default 0.01)")
+    ap.add_argument("--num-mini-batches", type=int, default=None,
+                    help="minibatches PPO cuts each rollout into (default 4); with --num-learning-epochs it sets the gradient steps per iteration")
+    ap.add_argument("--num-learning-epochs", type=int, default=None, help="passes of PPO over each rollout (default 5)")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--encoder", default=None, metavar="PATH", help="a SWAE encoder file of python -m vwarp.encoders.swae --out PATH for the policy's terrain latent (default: the preset's shipped one)")
     ap.add_argument("--train-map", default=None, metavar="PATH", help="beyond the paper: train on levels from flat ground to this elevation-map file (.npy, .png, .bmp, GeoTIFF; see vwarp.terrain.load_map) instead of the rock testbed")
@@ -321,7 +324,7 @@ def parse_args(argv=None):
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
     "privileged_critic", "relief_obs", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
-    "desired_kl", "init_std", "encoder", "eval_terrain",
+    "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
 RESUME_FREE = ("eval_every", "eval_trials", "easy_level", "easy_trials", "encoder_precision")
@@ -581,14 +584,15 @@ def main(argv=None) -> int:
         n = NAMED_TERRAINS["train"].num_levels
         if not 0 <= args.easy_level < n:
             return _fail(f"--easy-level must be a training level in [0, {n - 1}], got {args.easy_level}")
-    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials"):
+    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials", "num_mini_batches", "num_learning_epochs"):
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
     rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
-    if not args.resume and rollout < TrainSettings.num_mini_batches:
+    mini_batches = args.num_mini_batches or TrainSettings.num_mini_batches
+    if not args.resume and rollout < mini_batches:
         return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
-                     f"PPO's {TrainSettings.num_mini_batches} minibatches; use at least {TrainSettings.num_mini_batches} env-steps per iteration")
+                     f"PPO's {mini_batches} minibatches; use at least {mini_batches} env-steps per iteration (or fewer --num-mini-batches)")
 
     import warp as wp
 
@@ -676,7 +680,7 @@ def main(argv=None) -> int:
             # flags left out keep the TrainSettings defaults
             eval_terrain=args.eval_terrain or ("train" if map_record is not None else "test"),
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form", "num_mini_batches", "num_learning_epochs") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
@@ -726,6 +730,11 @@ def main(argv=None) -> int:
             return _fail(str(e))
         start_iter = runner.next_iteration
         print(f"resuming {run_dir} from {ck.name} (iteration {start_iter})")
+        summary = run_dir / "summary.json"
+        if rank == 0 and summary.is_file():
+            # the summary describes the run as it ended before; kept under the iteration count it describes, so that a
+            # resumed run stopped before its own summary is not taken for a finished one at the old count
+            summary.replace(run_dir / f"summary_at_{start_iter}.json")
 
     if settings.warm_start_steps > 0 and not args.resume:
         from .learn.warmstart import clone_teacher

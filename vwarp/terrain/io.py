@@ -26,10 +26,12 @@ the one it used. Colour, palette, alpha and 1-bit images are refused, not conver
 TIFF and GeoTIFF
 ----------------
 A TIFF holds heights (float16/32/64, or 16/32/64-bit integers; one band; overviews and masks of a
-cloud-optimised GeoTIFF are skipped), so ``z_range`` is not used. Files are read with tifffile: uncompressed,
-deflate, LZW, PackBits, ZSTD and LZMA rasters, striped or tiled, classic or BigTIFF; LERC, JPEG-XL and the
-other codecs need the optional ``imagecodecs`` package (``pip install "vwarp[maps]"``; a file that needs it
-says so). What the file's tags say is applied, and what they leave unknown is
+cloud-optimised GeoTIFF are skipped), so ``z_range`` is not used. Files are read with tifffile and its codecs
+(imagecodecs): uncompressed, deflate, LZW, PackBits, ZSTD, LZMA, LERC and the other compressions GIS tools
+write, with or without predictors, striped or tiled, classic or BigTIFF. A TIFF stored turned or mirrored
+(an Orientation tag other than 1), one that claims more than :data:`MAX_TIFF_CELLS` samples, and photometric
+interpretations other than min-is-black / min-is-white (whose samples are read as stored, as GDAL reads them)
+are refused. Lossy compressions (JPEG, lossy LERC) are read as they decode. What the file's tags say is applied, and what they leave unknown is
 refused rather than guessed:
 
 * **Units.** Heights are metres unless the file names another unit (``VerticalUnitsGeoKey``, a vertical
@@ -46,7 +48,9 @@ refused rather than guessed:
   stored.
 * **No data.** Cells equal to the GDAL no-data value (``GDAL_NODATA``; ignored, as GDAL does, where the
   raster's type cannot hold it) or NaN are refused unless ``nodata_fill`` gives the height in metres to put
-  there. Tiles a sparse GeoTIFF leaves out count as no data; without a no-data value such a file is refused.
+  there. The no-data value is taken as a sample of the raster's type (integers exactly, floats rounded to the
+  raster's float type, as GDAL does). Tiles a sparse GeoTIFF leaves out count as no data (a file whose no-data
+  value cannot stand for them is refused), and so do the cells a GDAL internal mask marks.
 
 :func:`save_map` writes float32 heights in metres (deflate-compressed); a north-up file also gets the pixel scale, a tie point
 (the world frame's origin at the map centre, PixelIsArea) and metric geo-keys, so that :func:`load_map`
@@ -184,6 +188,7 @@ _TAG_TRANSFORMATION = 34264
 _TAG_GEO_KEYS = 34735
 _TAG_GDAL_METADATA = 42112
 _TAG_GDAL_NODATA = 42113
+_TAG_ORIENTATION = 274
 _KEY_MODEL_TYPE = 1024  # 1 projected, 2 geographic, 3 geocentric
 _KEY_RASTER_TYPE = 1025  # 1 PixelIsArea, 2 PixelIsPoint
 _KEY_PROJECTED_CRS = 3072
@@ -243,14 +248,24 @@ def _heights_to_file_array(h: np.ndarray, layout: str) -> np.ndarray:
     return h if layout == "xy" else h.T[::-1, :]
 
 
-def _geo_keys(tags) -> dict[int, int]:
+def _tag_numbers(value, name: str, path: str = "") -> np.ndarray:
+    """A numeric TIFF tag's value as a 1-D float64 array (tifffile gives a scalar for a count of 1);
+    ValueError naming the tag when it is not numbers (e.g. written as text)."""
+    try:
+        a = np.atleast_1d(np.asarray(value, dtype=np.float64)).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{path!r}: malformed {name} {value!r} (not numbers)" if path else f"malformed {name} {value!r} (not numbers)") from None
+    return a
+
+
+def _geo_keys(tags, path: str = "") -> dict[int, int]:
     """The GeoKeyDirectory's short-valued keys (those stored inline) as ``{key id: value}``."""
     d = tags.get(_TAG_GEO_KEYS)
     if d is None:
         return {}
-    d = [int(v) for v in d]
+    d = [int(v) for v in _tag_numbers(d, "GeoKeyDirectoryTag", path)]
     if len(d) < 4 or len(d) < 4 + 4 * d[3]:
-        raise ValueError(f"the GeoKeyDirectory holds {len(d)} numbers, too few for its {d[3] if len(d) >= 4 else '?'} keys (corrupt GeoTIFF)")
+        raise ValueError(f"{path!r}: the GeoKeyDirectory holds {len(d)} numbers, too few for its {d[3] if len(d) >= 4 else '?'} keys (corrupt GeoTIFF)")
     keys = {}
     for k in range(d[3]):
         key, location, _count, value = d[4 + 4 * k : 8 + 4 * k]
@@ -336,21 +351,51 @@ def _sniff_format(path: str) -> str | None:
     return None
 
 
+#: The most cells :func:`load_map` reads from one TIFF (a guard against files that claim a huge raster: a
+#: few hundred bytes can declare terabytes of sparse tiles). Raise it to read a larger raster on purpose.
+MAX_TIFF_CELLS = 1 << 28
+
+
+class _TiffLog:
+    """Collects what tifffile logs (it warns, e.g. on a tag it cannot parse, instead of raising) while reading."""
+
+    def __enter__(self):
+        import logging
+
+        self.messages: list[str] = []
+        self._logger = logging.getLogger("tifffile")
+        self._handler = logging.Handler(logging.WARNING)
+        self._handler.emit = lambda record: self.messages.append(record.getMessage())
+        self._propagate = self._logger.propagate
+        self._logger.addHandler(self._handler)
+        self._logger.propagate = False  # vwarp says what matters in its own messages
+        return self
+
+    def __exit__(self, *exc):
+        self._logger.removeHandler(self._handler)
+        self._logger.propagate = self._propagate
+        return False
+
+
 def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
     """Read a single-band TIFF (through tifffile): its raw array (rows, columns as stored) and what its tags say.
 
     The information dict has ``col_east`` and ``row_north`` (signed metres per column / row step towards +x
     (east) and +y (north); ``None`` without geo-placement, or when the unit is unknown: then ``extent_problem``
     says why), ``mirror_cols`` / ``mirror_rows`` (whether columns run west / rows run north), ``nodata`` (the
-    GDAL no-data value or ``None``), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
+    GDAL no-data value as a value of the raster's type, or ``None``), ``masked`` (cells a GDAL internal mask marks
+    as without data, or ``None``), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
     the unit) and ``z_unit`` (metres per height unit).
     """
     import tifffile
 
     if not os.path.isfile(path):
         raise ValueError(f"cannot read {path!r}: no such file")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"cannot read {path!r}: permission denied")
+    masked = None
     try:
-        with tifffile.TiffFile(path) as tif:
+        with _TiffLog(), tifffile.TiffFile(path) as tif:
             # full-resolution images: not overviews (NewSubfileType bit 0) or masks (bit 2)
             full = [page for page in tif.pages if not int(page.subfiletype) & 0b101]
             if len(full) != 1:
@@ -358,11 +403,26 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             page = full[0]
             tags = {tag.code: tag.value for tag in page.tags.values()}
             samples, photometric = int(page.samplesperpixel), int(page.photometric)
-            # GDAL leaves sparse tiles out of the file; tifffile fills them with the page's no-data value
+            cells = int(np.prod(page.shape, dtype=np.float64))
+            if cells > MAX_TIFF_CELLS:
+                raise _PagesError(f"{path!r}: the TIFF claims a raster of {' x '.join(str(n) for n in page.shape)} samples, more than "
+                                  f"vwarp.terrain.io.MAX_TIFF_CELLS = {MAX_TIFF_CELLS:,} (raise it to read a raster this large on purpose)")
+            # GDAL leaves sparse tiles out of the file (offset and byte count 0); tifffile fills them with the page's no-data value
             sparse, fill = any(int(c) == 0 for c in page.databytecounts), page.nodata
             if any(int(c) == 0 and int(o) != 0 for o, c in zip(page.dataoffsets, page.databytecounts)):
                 raise _PagesError(f"cannot read {path!r}: a tile or strip has an offset but no bytes (corrupt TIFF)")
-            raw = page.asarray() if samples == 1 else None
+            raw = None
+            if samples == 1:
+                with _TiffLog() as log:
+                    raw = page.asarray()
+                if log.messages:  # tifffile went on past a problem in the data: refuse rather than trust the array
+                    raise _PagesError(f"cannot read {path!r}: tifffile reports {'; '.join(log.messages)}")
+                # a GDAL internal mask (NewSubfileType 4, not of an overview): its zero cells hold no data
+                for mask in tif.pages:
+                    if int(mask.subfiletype) & 0b101 == 0b100:
+                        if tuple(mask.shape) != tuple(page.shape):
+                            raise _PagesError(f"{path!r}: the TIFF's mask of {mask.shape} samples does not match its {page.shape} raster")
+                        masked = np.asarray(mask.asarray()) == 0 if masked is None else masked | (np.asarray(mask.asarray()) == 0)
     except _PagesError:
         raise
     except tifffile.TiffFileError as e:
@@ -371,18 +431,29 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             raise ValueError(f"{path!r}: file content is {other}, but the extension says TIFF") from None
         raise ValueError(f"cannot read {path!r}: not a valid (or a truncated) TIFF file ({e})") from e
     except Exception as e:  # tifffile and the codecs raise ValueError / OSError / codec errors for corrupt or truncated data
-        hint = ' (pip install "vwarp[maps]" adds the imagecodecs package, which decodes LERC, JPEG-XL and other compressions)' if "imagecodecs" in str(e) else ""
-        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({e}){hint}") from e
+        missing_codec = isinstance(e, ImportError) or "imagecodecs" in str(e)
+        hint = " (the imagecodecs package, a dependency of vwarp, decodes it: pip install imagecodecs)" if missing_codec else ""
+        raise ValueError(f"cannot read {path!r}: not a valid (or a truncated, or an unsupported) TIFF file ({type(e).__name__}: {e}){hint}") from e
     dtype = np.dtype(raw.dtype) if raw is not None else None
     ok_type = dtype is not None and (dtype.kind == "f" or (dtype.kind in "iu" and dtype.itemsize >= 2))
-    if samples != 1 or photometric == 3 or raw.ndim != 2 or not ok_type:  # 3: a palette (colour-map indices)
-        what = f"{samples} samples per pixel" if samples != 1 else f"{'a palette of ' if photometric == 3 else ''}{dtype} samples, array shape {raw.shape}"
+    # photometric 1 (min-is-black) or 0 (min-is-white: the samples read as stored, as GDAL reads them); not 3 (a palette
+    # of colour-map indices), RGB, CMYK, YCbCr, CFA sensor data, ...
+    if samples != 1 or photometric not in (0, 1) or raw.ndim != 2 or not ok_type:
+        try:
+            kind = tifffile.PHOTOMETRIC(photometric).name
+        except ValueError:
+            kind = str(photometric)
+        what = f"{samples} samples per pixel" if samples != 1 else f"photometric {kind}, {dtype} samples, array shape {raw.shape}"
         raise ValueError(
             f"{path!r}: the TIFF ({what}) is not a single band of float or 16/32/64-bit integer heights in metres "
             "(8-bit, colour, palette and multi-band TIFFs are refused: an 8-bit grayscale picture belongs in a .png "
             "with z_range; take one band of a multi-band raster first, e.g. gdal_translate -b 1)"
         )
-    keys = _geo_keys(tags)
+    orientation = int(_tag_numbers(tags.get(_TAG_ORIENTATION, 1), "Orientation tag", path)[0])
+    if orientation != 1:
+        raise ValueError(f"{path!r}: the TIFF's Orientation tag is {orientation} (its rows or columns are stored turned or mirrored); "
+                         "vwarp reads only orientation 1 (top-left, as GIS tools write): rewrite it first (e.g. gdal_translate)")
+    keys = _geo_keys(tags, path)
     band = _gdal_band_metadata(tags, path)
     info = {"col_east": None, "row_north": None, "mirror_cols": False, "mirror_rows": False, "extent_problem": None, "nodata": None}
     try:
@@ -401,21 +472,23 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
         )
     info["z_unit"] = 1.0 if z_unit is None else z_unit
     # the no-data value applies with or without geo-placement
-    nodata = tags.get(_TAG_GDAL_NODATA)
-    nodata = None if nodata is None else str(nodata).strip().strip("\x00").strip()
-    if nodata:  # an empty value sets none
+    text = tags.get(_TAG_GDAL_NODATA)
+    text = None if text is None else str(text).strip().strip("\x00").strip()
+    info["masked"] = masked
+    if text:  # an empty value sets none
         try:
-            info["nodata"] = float(nodata)
+            info["nodata"] = _nodata_value(text, raw.dtype)
         except ValueError:
-            raise ValueError(f"{path!r}: unreadable GDAL no-data value {nodata!r}") from None
+            raise ValueError(f"{path!r}: unreadable GDAL no-data value {text!r}") from None
     if sparse and not _nodata_mask(np.asarray([fill]).astype(raw.dtype), info["nodata"]).all():
         # the left-out cells would read as zeros (or another height) instead of as missing
-        raise ValueError(f"{path!r}: the TIFF leaves some tiles or strips out (sparse) and names no no-data value to read them as; "
+        why = (f"its no-data value {text!r} cannot be a {raw.dtype} sample" if text else "it names no no-data value to read them as")
+        raise ValueError(f"{path!r}: the TIFF leaves some tiles or strips out (sparse) and {why}; "
                          "write it without sparse tiles first (e.g. gdal_translate -co SPARSE_OK=FALSE)")
     # where the raster lies: a pixel scale (north-up unless its y scale is negative) or an affine transformation
     steps = None
     if _TAG_TRANSFORMATION in tags:
-        t = [float(v) for v in tags[_TAG_TRANSFORMATION]]
+        t = [float(v) for v in _tag_numbers(tags[_TAG_TRANSFORMATION], "ModelTransformationTag", path)]
         if len(t) != 16 or not all(np.isfinite(t)):
             raise ValueError(f"{path!r}: malformed ModelTransformationTag {tags[_TAG_TRANSFORMATION]!r}")
         a, b, e, f = t[0], t[1], t[4], t[5]
@@ -423,11 +496,10 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             raise ValueError(f"{path!r}: the raster is rotated or sheared in its CRS (ModelTransformationTag); resample it to a north-up grid first")
         steps = (a, f)  # X change per column, Y change per row
     elif _TAG_PIXEL_SCALE in tags:
-        scale = tags[_TAG_PIXEL_SCALE]
-        try:
-            sx, sy = float(scale[0]), float(scale[1])
-        except (TypeError, ValueError, IndexError):
-            raise ValueError(f"{path!r}: malformed ModelPixelScaleTag {scale!r}") from None
+        scale = _tag_numbers(tags[_TAG_PIXEL_SCALE], "ModelPixelScaleTag", path)
+        if scale.size < 2:
+            raise ValueError(f"{path!r}: malformed ModelPixelScaleTag {tags[_TAG_PIXEL_SCALE]!r} (fewer than 2 numbers)")
+        sx, sy = float(scale[0]), float(scale[1])
         steps = (sx, -sy)  # GeoTIFF: a positive y scale means rows run south
     if steps is None:
         info["extent_problem"] = "it has no GeoTIFF pixel scale or transformation"
@@ -444,30 +516,55 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
     return raw, info
 
 
+def _nodata_value(text: str, dtype) -> np.generic | None:
+    """GDAL's no-data value ``text`` as a sample of ``dtype``, or ``None`` where that type cannot hold it (GDAL then
+    ignores it, e.g. -9999 in an unsigned raster) or where it is NaN (NaN cells are missing anyway). Integers are
+    compared exactly (64-bit values included); a float value is rounded to the raster's float type, as GDAL does
+    (a value within rounding of the type's largest finite one, as GDAL writes -FLT_MAX, is that one). ValueError
+    for text that is not a number."""
+    dtype = np.dtype(dtype)
+    if dtype.kind in "iu":
+        try:
+            v = int(text)
+        except ValueError:
+            f = float(text)
+            if not f.is_integer():
+                return None
+            v = int(f)
+        limits = np.iinfo(dtype)
+        return dtype.type(v) if limits.min <= v <= limits.max else None
+    f = float(text)
+    if np.isnan(f):
+        return None
+    top = float(np.finfo(dtype).max)
+    if np.isfinite(f) and abs(f) > top:
+        if abs(f) > top * (1.0 + 1e-6):
+            return None
+        f = float(np.copysign(top, f))
+    with np.errstate(over="ignore"):
+        return dtype.type(f)
+
+
 def _nodata_mask(raw: np.ndarray, nodata) -> np.ndarray:
-    """Cells without data: NaN, and those equal to ``nodata`` where the raster's type can hold it (GDAL ignores
-    a no-data value it cannot represent, e.g. -9999 in an unsigned raster)."""
+    """Cells without data: NaN, and those equal to ``nodata`` (a sample of the raster's type, from
+    :func:`_nodata_value`; ``None``: none)."""
     missing = np.isnan(raw) if np.issubdtype(raw.dtype, np.floating) else np.zeros(raw.shape, bool)
-    if nodata is None or np.isnan(nodata):
+    if nodata is None:
         return missing
-    if np.issubdtype(raw.dtype, np.integer):
-        info = np.iinfo(raw.dtype)
-        if not (float(nodata).is_integer() and info.min <= nodata <= info.max):
-            return missing
-    elif np.isfinite(nodata) and float(raw.dtype.type(nodata)) != nodata:
-        return missing
-    return missing | (raw == raw.dtype.type(nodata))
+    return missing | (raw == nodata)
 
 
-def _fill_nodata(heights: np.ndarray, missing: np.ndarray, nodata, nodata_fill, path: str) -> np.ndarray:
+def _fill_nodata(heights: np.ndarray, missing: np.ndarray, nodata, nodata_fill, path: str, masked: bool = False) -> np.ndarray:
     """``heights`` (m) with the ``missing`` cells set to ``nodata_fill`` m; refused if it is ``None``."""
     if not missing.any():
         return heights
     r, c = np.argwhere(missing)[0]
     if nodata_fill is None:
         what = f"the no-data value {nodata:g} or NaN" if nodata is not None else "NaN"
+        if masked:
+            what += " or are masked out (the TIFF's mask)"
         raise ValueError(
-            f"{path}: {int(missing.sum())} of {missing.size} cells hold {what} (first at row {r}, column {c} of the file); "
+            f"{path!r}: {int(missing.sum())} of {missing.size} cells hold {what} (first at row {r}, column {c} of the file); "
             "pass nodata_fill=<height in m> to fill them"
         )
     out = heights.astype(np.float64)
@@ -479,10 +576,12 @@ def _tiff_heights(raw: np.ndarray, info: dict, nodata_fill, layout: str, path: s
     """A TIFF's raw samples as heights in metres, as stored (rows, columns): GDAL's scale and offset and the
     height unit applied, no-data cells filled; a north-up read also turns south-up or east-to-west rasters."""
     missing = _nodata_mask(raw, info["nodata"])
+    if info["masked"] is not None:
+        missing = missing | info["masked"]
     if (info["z_scale"], info["z_offset"], info["z_unit"]) != (1.0, 0.0, 1.0):
         with np.errstate(invalid="ignore"):
             raw = (raw.astype(np.float64) * info["z_scale"] + info["z_offset"]) * info["z_unit"]
-    h = _fill_nodata(raw, missing, info["nodata"], nodata_fill, path)
+    h = _fill_nodata(raw, missing, info["nodata"], nodata_fill, path, masked=info["masked"] is not None and bool(info["masked"].any()))
     if layout == "north-up":
         h = h[::-1, :] if info["mirror_rows"] else h
         h = h[:, ::-1] if info["mirror_cols"] else h
