@@ -24,6 +24,7 @@
 #   what the work folder holds by then. VWARP_TABLE_S (default 540) caps the table step, so that the packing runs;
 #   VWARP_DEADLINE_S (seconds since the script started; default none) shortens the training cap after the warm-up
 #   (whose Warp compile on a fresh machine takes minutes) so that collecting and packing still fit in the call.
+# VWARP_TRAIN_ARGS adds vwarp.train flags to every run (e.g. "--num-mini-batches 32"; a resumed run must repeat its own).
 # VWARP_RESUME=1 continues the runs already in the work folder by ITERATIONS more (paper_table.py --resume): a table of
 #   ~100 M env-steps per run spread over several training calls (or leases, with the work folder carried back).
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
@@ -62,7 +63,7 @@ case " $phases " in *" train "*)
     if [ "$train_s" -lt 60 ]; then echo "training skipped: only $train_s s of VWARP_DEADLINE_S left" >&2; else
     for m in VS MC VR; do
         for s in 0 1 2; do
-            OUT="$work" VWARP_PT_ARGS="$resume --runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
+            OUT="$work" VWARP_PT_ARGS="$resume --runs-dir $work/pt --device $dev --num-envs $envs --iterations $its '--train-args=--no-nan-check --max-minutes $max_min ${VWARP_TRAIN_ARGS:-}' --methods $m --seeds $s --planners --out $work/pt_${m}_$s" \
                 timeout "$train_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_${m}_$s.json" > "$work/pt_${m}_$s.log" 2>&1 &
         done
     done
