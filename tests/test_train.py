@@ -354,7 +354,7 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--relief-obs"]) == 2
     assert "--relief-obs True (the run's: False)" in capsys.readouterr().err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--num-mini-batches", "8"]) == 2
-    assert "--num-mini-batches 8 (the run's: 4)" in capsys.readouterr().err
+    assert "--num-mini-batches 8 (the run's: 16)" in capsys.readouterr().err
     assert train.main(TINY + ["--run-dir", str(vs_run), "--resume", "--eval-terrain", "train"]) == 2
     assert "--eval-terrain train (the run's: test)" in capsys.readouterr().err
     assert train.main(TINY + ["--iterations", "2", "--env-steps", "100"]) == 2
@@ -363,7 +363,7 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "--sampler uniform has none" in capsys.readouterr().err
     # a rollout too small for PPO's minibatches is refused before --overwrite touches the run
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(vs_run), "--overwrite", "--num-envs", "1", "--steps-per-env", "2"]) == 2
-    assert "cannot be cut into PPO's 4 minibatches" in capsys.readouterr().err and (vs_run / "config.json").read_text() == before
+    assert "cannot be cut into PPO's 16 minibatches" in capsys.readouterr().err and (vs_run / "config.json").read_text() == before
     # a damaged run directory: a clear message on resume; a checkpoint of another name is not taken for one
     import shutil
 

@@ -68,6 +68,7 @@ class TrainSettings:
     lr_schedule: str = "adaptive"
     desired_kl: float = 0.01
     entropy_coef: float = 0.005
+    # rsl-rl's; the command line picks PPO_UPDATE by device (and runs before it recorded these trained with 4 x 5)
     num_learning_epochs: int = 5
     num_mini_batches: int = 4
     gamma: float = 0.99
@@ -164,10 +165,16 @@ class TrainSettings:
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
 
+#: PPO's (minibatches, epochs) per iteration by device, {on_gpu: ...}. On the CPU a rollout is 128 envs x 32 steps:
+#: 16 minibatches of 256 samples, 10 passes (160 gradient steps, about the paper's 400 per 8,000 samples) gave 15 and 9
+#: of 50 on the test terrain where rsl-rl's 4 x 5 gave 3 and 4 (benchmarks/RESULTS.md, session 19). On CUDA (16,384 envs,
+#: 524,288 samples per rollout) rsl-rl's 4 x 5 until a lease measures more.
+PPO_UPDATE = {False: (16, 10), True: (4, 5)}
 #: Training wall-time budget (min) of a CPU run given neither --iterations, --env-steps nor --max-minutes:
 #: 150 iterations take ~4 min on 2 cores with a bf16-capable CPU (AVX512-BF16/AMX) but took ~17 min in fp32 on a
 #: 2.0 GHz Xeon without it; with this budget that machine trained 124 and the whole run took 12.5 min
-#: (RESULTS.md, session 7); with the Warp kernels on both cores (session 9) it trains all 150 in ~12 min.
+#: (RESULTS.md, session 7); with the Warp kernels on both cores (session 9) it trained all 150 in ~12 min, before the
+#: CPU's PPO update grew to PPO_UPDATE (twice the wall time on a bf16 machine: ~8 min, session 19).
 CPU_DEFAULT_MINUTES = 12.0
 
 #: Iterations per ``learn()`` call in a chunk where the wall-time budget may bind (see :func:`train_loop`).
@@ -273,7 +280,7 @@ def parse_args(argv=None):
     ap.add_argument("--sampler", default=None, help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum) (default: vs)")
     ap.add_argument("--preset", default=None, help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)} (default: hmmwv)")
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; an H100 trains at 984 k env-steps/s with 65536)")
-    ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~4 min on 2 cores with the bf16 encoder, ~12 min in fp32 on a 2-core 2.0 GHz Xeon)")
+    ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~8 min on 2 cores with the bf16 encoder; a 2-core fp32 machine stops earlier)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations (with --resume: this many more, as --iterations; under --distributed the env-steps of all processes)")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
     ap.add_argument("--steps-per-env", type=int, default=None, help="rollout length per iteration (default 32)")
@@ -302,8 +309,9 @@ def parse_args(argv=None):
     ap.add_argument("--lr-schedule", default=None, choices=("adaptive", "fixed"), help="adaptive (default): rsl-rl scales the rate towards --desired-kl; fixed: keep --learning-rate")
     ap.add_argument("--desired-kl", type=float, default=None, help="KL divergence the adaptive schedule aims at (default 0.01)")
     ap.add_argument("--num-mini-batches", type=int, default=None,
-                    help="minibatches PPO cuts each rollout into (default 4); with --num-learning-epochs it sets the gradient steps per iteration")
-    ap.add_argument("--num-learning-epochs", type=int, default=None, help="passes of PPO over each rollout (default 5)")
+                    help="minibatches PPO cuts each rollout into (default 16 on the CPU, 4 on CUDA); with --num-learning-epochs it sets the "
+                         "gradient steps per iteration")
+    ap.add_argument("--num-learning-epochs", type=int, default=None, help="passes of PPO over each rollout (default 10 on the CPU, 5 on CUDA)")
     ap.add_argument("--init-std", type=float, default=None, help="initial std of the Gaussian actions (default 0.8)")
     ap.add_argument("--encoder", default=None, metavar="PATH", help="a SWAE encoder file of python -m vwarp.encoders.swae --out PATH for the policy's terrain latent (default: the preset's shipped one)")
     ap.add_argument("--train-map", default=None, metavar="PATH", help="beyond the paper: train on levels from flat ground to this elevation-map file (.npy, .png, .bmp, GeoTIFF; see vwarp.terrain.load_map) instead of the rock testbed")
@@ -588,11 +596,6 @@ def main(argv=None) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
-    rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
-    mini_batches = args.num_mini_batches or TrainSettings.num_mini_batches
-    if not args.resume and rollout < mini_batches:
-        return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
-                     f"PPO's {mini_batches} minibatches; use at least {mini_batches} env-steps per iteration (or fewer --num-mini-batches)")
 
     import warp as wp
 
@@ -616,6 +619,11 @@ def main(argv=None) -> int:
     except Exception:
         return _fail(f"unknown or unavailable device {device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})")
     on_gpu = device.startswith("cuda")
+    rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
+    mini_batches = args.num_mini_batches or PPO_UPDATE[on_gpu][0]
+    if not args.resume and rollout < mini_batches:
+        return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
+                     f"PPO's {mini_batches} minibatches; use at least {mini_batches} env-steps per iteration (or fewer --num-mini-batches)")
 
     map_record = None
     if not args.resume:  # before the run directory is prepared (--overwrite empties it): a bad file is a message, nothing is lost
@@ -679,8 +687,10 @@ def main(argv=None) -> int:
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
             eval_terrain=args.eval_terrain or ("train" if map_record is not None else "test"),
+            num_mini_batches=args.num_mini_batches or PPO_UPDATE[on_gpu][0],
+            num_learning_epochs=args.num_learning_epochs or PPO_UPDATE[on_gpu][1],
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form", "num_mini_batches", "num_learning_epochs") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
