@@ -534,21 +534,20 @@ def test_load_tiny_image_refused(tmp_path):
 # file I/O: (Geo)TIFF digital elevation models
 
 
-def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), nodata=None):
-    """Write ``raster`` (rows north to south) as a TIFF with the given GeoTIFF tags, as a GIS would."""
-    from PIL import TiffImagePlugin, TiffTags
+def _geotiff(path, raster, scale=(0.5, 0.25), keys=((1024, 1), (3076, 9001)), nodata=None, **kwargs):
+    """``raster`` (rows north to south) as a TIFF with the given GeoTIFF tags, as a GIS would (tifffile; ``kwargs``
+    go to ``tifffile.imwrite``: compression, tiles, ...)."""
+    import tifffile
 
-    tags = TiffImagePlugin.ImageFileDirectory_v2()
+    tags = []
     if scale is not None:
-        tags[33550] = (*scale, 0.0)
-        tags.tagtype[33550] = TiffTags.DOUBLE
+        tags.append((33550, 12, 3, (*scale, 0.0), True))
     if keys:
-        tags[34735] = tuple([1, 1, 0, len(keys)] + [v for k, val in keys for v in (k, 0, 1, val)])
-        tags.tagtype[34735] = TiffTags.SHORT
+        directory = tuple([1, 1, 0, len(keys)] + [v for k, val in keys for v in (k, 0, 1, val)])
+        tags.append((34735, 3, len(directory), directory, True))
     if nodata is not None:
-        tags[42113] = str(nodata)
-        tags.tagtype[42113] = TiffTags.ASCII
-    Image.fromarray(raster).save(path, format="TIFF", tiffinfo=tags)
+        tags.append((42113, 2, 0, str(nodata), True))
+    tifffile.imwrite(path, raster, metadata=None, extratags=tags, **kwargs)
     return path
 
 
@@ -932,18 +931,6 @@ def test_a_nan_point_reads_inside_the_grid(device):
     assert h[0] == h[1] and h[2] == h_edge[0]
 
 
-def _tifffile_geotiff(path, raster, nodata=None, **kwargs):
-    """``raster`` (rows north to south) as a metric GeoTIFF (0.5 x 0.25 m pixels) written by tifffile with ``kwargs``."""
-    import tifffile
-
-    keys = (1, 1, 0, 2, 1024, 0, 1, 1, 3076, 0, 1, 9001)
-    tags = [(33550, 12, 3, (0.5, 0.25, 0.0), True), (34735, 3, len(keys), keys, True)]
-    if nodata is not None:
-        tags.append((42113, 2, 0, str(nodata), True))
-    tifffile.imwrite(path, raster, metadata=None, extratags=tags, **kwargs)
-    return path
-
-
 @pytest.mark.parametrize(
     "dtype,kwargs",
     [
@@ -961,7 +948,7 @@ def test_geotiff_sample_types_and_compressions(tmp_path, dtype, kwargs):
     tiles, BigTIFF, big-endian; every cell as written (float16 to its own precision)."""
     rng = np.random.default_rng(3)
     raster = (rng.uniform(-50.0, 900.0, (20, 37))).astype(dtype)
-    m = load_map(_tifffile_geotiff(tmp_path / "dem.tif", raster, **kwargs))
+    m = load_map(_geotiff(tmp_path / "dem.tif", raster, **kwargs))
     assert m.shape == (37, 20) and (m.size_x, m.size_y) == (18.0, 4.75)
     np.testing.assert_array_equal(m.heights, raster[::-1, :].T.astype(np.float32))
 
@@ -970,23 +957,23 @@ def test_geotiff_float64_beyond_float32_refused(tmp_path):
     raster = np.zeros((3, 3), np.float64)
     raster[1, 2] = 1e300
     with pytest.raises(ValueError, match="beyond float32 range"):
-        load_map(_tifffile_geotiff(tmp_path / "big.tif", raster))
+        load_map(_geotiff(tmp_path / "big.tif", raster))
 
 
 def test_tiff_bands_palettes_and_sparse_tiles_refused(tmp_path):
     import tifffile
 
     with pytest.raises(ValueError, match="3 samples per pixel.*take one band"):
-        load_map(_tifffile_geotiff(tmp_path / "rgb.tif", np.zeros((4, 5, 3), np.float32), photometric="rgb"))
+        load_map(_geotiff(tmp_path / "rgb.tif", np.zeros((4, 5, 3), np.float32), photometric="rgb"))
     with pytest.raises(ValueError, match="2 samples per pixel"):
-        load_map(_tifffile_geotiff(tmp_path / "two.tif", np.zeros((2, 4, 5), np.int16), photometric="minisblack", planarconfig="separate"))
+        load_map(_geotiff(tmp_path / "two.tif", np.zeros((2, 4, 5), np.int16), photometric="minisblack", planarconfig="separate"))
     cmap = np.zeros((3, 65536), np.uint16)
     with pytest.raises(ValueError, match="photometric PALETTE, uint16 samples"):
-        load_map(_tifffile_geotiff(tmp_path / "pal.tif", np.zeros((4, 5), np.uint16), photometric="palette", colormap=cmap))
+        load_map(_geotiff(tmp_path / "pal.tif", np.zeros((4, 5), np.uint16), photometric="palette", colormap=cmap))
     # A sparse GeoTIFF: one 16 x 16 tile left out (byte count 0). Its cells are the no-data value where the file has one ...
     raster = np.arange(32 * 32, dtype=np.float32).reshape(32, 32)
     for name, nodata in (("sparse_nodata.tif", -9999), ("sparse.tif", None)):
-        path = _tifffile_geotiff(tmp_path / name, raster, nodata=nodata, tile=(16, 16))
+        path = _geotiff(tmp_path / name, raster, nodata=nodata, tile=(16, 16))
         with tifffile.TiffFile(path, mode="r+b") as tif:  # the north-east tile left out, as GDAL does: offset and byte count 0
             counts = list(tif.pages[0].databytecounts)
             counts[1] = 0

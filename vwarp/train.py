@@ -621,6 +621,7 @@ def main(argv=None) -> int:
     on_gpu = device.startswith("cuda")
     rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
     mini_batches = args.num_mini_batches or PPO_UPDATE[on_gpu][0]
+    epochs = args.num_learning_epochs or PPO_UPDATE[on_gpu][1]
     if not args.resume and rollout < mini_batches:
         return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
                      f"PPO's {mini_batches} minibatches; use at least {mini_batches} env-steps per iteration (or fewer --num-mini-batches)")
@@ -687,8 +688,8 @@ def main(argv=None) -> int:
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
             eval_terrain=args.eval_terrain or ("train" if map_record is not None else "test"),
-            num_mini_batches=args.num_mini_batches or PPO_UPDATE[on_gpu][0],
-            num_learning_epochs=args.num_learning_epochs or PPO_UPDATE[on_gpu][1],
+            num_mini_batches=mini_batches,
+            num_learning_epochs=epochs,
             world_size=world,
             **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )

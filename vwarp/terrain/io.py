@@ -248,17 +248,16 @@ def _heights_to_file_array(h: np.ndarray, layout: str) -> np.ndarray:
     return h if layout == "xy" else h.T[::-1, :]
 
 
-def _tag_numbers(value, name: str, path: str = "") -> np.ndarray:
+def _tag_numbers(value, name: str, path: str) -> np.ndarray:
     """A numeric TIFF tag's value as a 1-D float64 array (tifffile gives a scalar for a count of 1);
-    ValueError naming the tag when it is not numbers (e.g. written as text)."""
+    ValueError naming the file and the tag when it is not numbers (e.g. written as text)."""
     try:
-        a = np.atleast_1d(np.asarray(value, dtype=np.float64)).ravel()
+        return np.atleast_1d(np.asarray(value, dtype=np.float64)).ravel()
     except (TypeError, ValueError):
-        raise ValueError(f"{path!r}: malformed {name} {value!r} (not numbers)" if path else f"malformed {name} {value!r} (not numbers)") from None
-    return a
+        raise ValueError(f"{path!r}: malformed {name} {value!r} (not numbers)") from None
 
 
-def _geo_keys(tags, path: str = "") -> dict[int, int]:
+def _geo_keys(tags, path: str) -> dict[int, int]:
     """The GeoKeyDirectory's short-valued keys (those stored inline) as ``{key id: value}``."""
     d = tags.get(_TAG_GEO_KEYS)
     if d is None:
@@ -383,8 +382,8 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
     The information dict has ``col_east`` and ``row_north`` (signed metres per column / row step towards +x
     (east) and +y (north); ``None`` without geo-placement, or when the unit is unknown: then ``extent_problem``
     says why), ``mirror_cols`` / ``mirror_rows`` (whether columns run west / rows run north), ``nodata`` (the
-    GDAL no-data value as a value of the raster's type, or ``None``), ``masked`` (cells a GDAL internal mask marks
-    as without data, or ``None``), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
+    GDAL no-data value as a value of the raster's type, or ``None``), ``masked`` (the cells GDAL internal masks mark
+    as without data, a boolean array), ``z_scale``, ``z_offset`` (GDAL's: height = raw * scale + offset, before
     the unit) and ``z_unit`` (metres per height unit).
     """
     import tifffile
@@ -393,9 +392,8 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
         raise ValueError(f"cannot read {path!r}: no such file")
     if not os.access(path, os.R_OK):
         raise ValueError(f"cannot read {path!r}: permission denied")
-    masked = None
     try:
-        with _TiffLog(), tifffile.TiffFile(path) as tif:
+        with _TiffLog() as log, tifffile.TiffFile(path) as tif:
             # full-resolution images: not overviews (NewSubfileType bit 0) or masks (bit 2)
             full = [page for page in tif.pages if not int(page.subfiletype) & 0b101]
             if len(full) != 1:
@@ -411,18 +409,18 @@ def _read_tiff(path: str) -> tuple[np.ndarray, dict]:
             sparse, fill = any(int(c) == 0 for c in page.databytecounts), page.nodata
             if any(int(c) == 0 and int(o) != 0 for o, c in zip(page.dataoffsets, page.databytecounts)):
                 raise _PagesError(f"cannot read {path!r}: a tile or strip has an offset but no bytes (corrupt TIFF)")
-            raw = None
+            raw = masked = None
             if samples == 1:
-                with _TiffLog() as log:
-                    raw = page.asarray()
-                if log.messages:  # tifffile went on past a problem in the data: refuse rather than trust the array
-                    raise _PagesError(f"cannot read {path!r}: tifffile reports {'; '.join(log.messages)}")
-                # a GDAL internal mask (NewSubfileType 4, not of an overview): its zero cells hold no data
-                for mask in tif.pages:
-                    if int(mask.subfiletype) & 0b101 == 0b100:
-                        if tuple(mask.shape) != tuple(page.shape):
-                            raise _PagesError(f"{path!r}: the TIFF's mask of {mask.shape} samples does not match its {page.shape} raster")
-                        masked = np.asarray(mask.asarray()) == 0 if masked is None else masked | (np.asarray(mask.asarray()) == 0)
+                parsed = len(log.messages)  # (what it said of the tags is vwarp's to judge below)
+                raw = page.asarray()
+                if len(log.messages) > parsed:  # tifffile went on past a problem in the data: refuse rather than trust the array
+                    raise _PagesError(f"cannot read {path!r}: tifffile reports {'; '.join(log.messages[parsed:])}")
+                # GDAL internal masks (NewSubfileType 4, not of an overview): their zero cells hold no data
+                masked = np.zeros(page.shape, bool)
+                for mask in (p for p in tif.pages if int(p.subfiletype) & 0b101 == 0b100):
+                    if tuple(mask.shape) != tuple(page.shape):
+                        raise _PagesError(f"{path!r}: the TIFF's mask of {mask.shape} samples does not match its {page.shape} raster")
+                    masked |= np.asarray(mask.asarray()) == 0
     except _PagesError:
         raise
     except tifffile.TiffFileError as e:
@@ -575,13 +573,11 @@ def _fill_nodata(heights: np.ndarray, missing: np.ndarray, nodata, nodata_fill, 
 def _tiff_heights(raw: np.ndarray, info: dict, nodata_fill, layout: str, path: str) -> np.ndarray:
     """A TIFF's raw samples as heights in metres, as stored (rows, columns): GDAL's scale and offset and the
     height unit applied, no-data cells filled; a north-up read also turns south-up or east-to-west rasters."""
-    missing = _nodata_mask(raw, info["nodata"])
-    if info["masked"] is not None:
-        missing = missing | info["masked"]
+    missing = _nodata_mask(raw, info["nodata"]) | info["masked"]
     if (info["z_scale"], info["z_offset"], info["z_unit"]) != (1.0, 0.0, 1.0):
         with np.errstate(invalid="ignore"):
             raw = (raw.astype(np.float64) * info["z_scale"] + info["z_offset"]) * info["z_unit"]
-    h = _fill_nodata(raw, missing, info["nodata"], nodata_fill, path, masked=info["masked"] is not None and bool(info["masked"].any()))
+    h = _fill_nodata(raw, missing, info["nodata"], nodata_fill, path, masked=bool(info["masked"].any()))
     if layout == "north-up":
         h = h[::-1, :] if info["mirror_rows"] else h
         h = h[:, ::-1] if info["mirror_cols"] else h
