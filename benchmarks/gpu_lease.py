@@ -24,8 +24,9 @@ Sections:
              ``$OUT/paper_table``); every run's config, metrics, summary and last checkpoint go to ``$OUT/pt_runs/``
     ttr_vs, ttr_uniform  time-to-result: one training run (seed 0) with a wall-time budget of
              ``VWARP_TTR_MINUTES`` (default 4.5) min, test-terrain success against wall time
-             (benchmarks/train_efficiency.py; ``VWARP_TTR_ENVS`` envs, default 16,384; ``VWARP_TTR_ARGS`` adds its arguments, e.g.
-             ``--train-args=--relief-obs``; ``VWARP_TTR_TAG`` suffixes the output names)
+             (benchmarks/train_efficiency.py; ``VWARP_TTR_ENVS`` envs, default 16,384; ``VWARP_TTR_ARGS`` adds its arguments,
+             split as a shell would: quote one that holds a space, e.g. ``"'--train-args=--num-mini-batches 32'"``
+             or ``--train-args=--relief-obs``; ``VWARP_TTR_TAG`` suffixes the output names)
 If no shipped SWAE weights exist, a randomly initialised encoder of the same architecture is timed (same cost).
 """
 
@@ -427,7 +428,9 @@ SECTIONS = {"sim_flat_zero": section_sim_flat_zero, "sim_substep": section_sim_s
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="gpu_lease.json")
+    # into $OUT on the device machine: stdout comes back only as its last 12,000 characters, which torch.compile's
+    # autotuning log can fill (lease 6 lost all but the last train_throughput row that way)
+    ap.add_argument("--out", default=os.path.join(os.environ.get("OUT", "."), "gpu_lease.json"))
     ap.add_argument("--sections", default="sim,encoder,env,train,validate")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--watchdog", type=float, default=0, help="dump all stacks and exit after this many seconds (0: off)")
