@@ -896,6 +896,43 @@ def test_block_upper_bound_holds_near_every_point(device):
     assert np.mean(bound < 0.9 * ts.rugged_map.heights.max()) > 0.2
 
 
+def test_box_upper_bound_holds_over_every_box(device):
+    """terrain_upper_bound_box bounds the surface over random boxes (some reaching beyond the map), any level; a box
+    needing more than max_reads reads, or with a NaN corner, gets no bound (1e30)."""
+    from vwarp.terrain.device import terrain_upper_bound_box
+
+    @wp.kernel
+    def box_kernel(t: TerrainData, ws: wp.array(dtype=float), boxes: wp.array(dtype=wp.vec4), out: wp.array(dtype=float)):
+        k = wp.tid()
+        b = boxes[k]
+        out[k] = terrain_upper_bound_box(t, ws[k], b[0], b[1], b[2], b[3], 16)
+
+    ts = named_terrain("train", "v4w", device=device)
+    rng = np.random.default_rng(8)
+    n = 3000
+    blk = ts.data.block
+    c = rng.uniform(-0.6, 0.6, (n, 2)) * [ts.size_x, ts.size_y]
+    half = rng.uniform(0.0, 4.0, (n, 2)) * blk
+    boxes = np.stack([c[:, 0] - half[:, 0], c[:, 0] + half[:, 0], c[:, 1] - half[:, 1], c[:, 1] + half[:, 1]], 1)
+    boxes[:5] = [[0.0, 60 * blk, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, np.nan], [0.1, 0.0, 0.0, 0.0], [0.0, 0.2, -0.3, 0.3]]
+    w = rng.uniform(-0.2, 1.2, n)
+    out = wp.zeros(n, dtype=float, device=device)
+    wp.launch(box_kernel, n, inputs=[ts.data, wp.array(w.astype(np.float32), device=device), wp.array(boxes.astype(np.float32), dtype=wp.vec4, device=device), out], device=device)
+    bound = out.numpy()
+    assert np.all(bound[:4] == 1.0e30) and bound[4] < 1.0e30  # 60 blocks wide (21 reads); NaN; NaN; x0 > x1 — and one of about 3 x 8 blocks (<= 6 reads)
+    ok = bound < 1.0e30
+    assert ok[5:].mean() > 0.99
+    for _ in range(20):
+        u = rng.uniform(0, 1, (n, 2))
+        px = boxes[:, 0] + u[:, 0] * (boxes[:, 1] - boxes[:, 0])
+        py = boxes[:, 2] + u[:, 1] * (boxes[:, 3] - boxes[:, 2])
+        h = reference.height(ts.flat_map, ts.rugged_map, w[ok], px[ok], py[ok])
+        assert np.all(h <= bound[ok] + 1e-5)
+    # a useful bound: below the global maximum for most small boxes of the rugged end
+    small = ok & (half.max(axis=1) < blk) & (w > 0.8)
+    assert np.mean(bound[small] < 0.9 * w[small] * ts.rugged_map.heights.max()) > 0.2
+
+
 def test_block_upper_bound_holds_on_a_grid_coarser_along_y(device):
     """Cells of 1 cm x 3 cm (blocks of 8 cm): a block can hold a cell's interior but none of its vertices along y.
     A 1 m ridge along one grid line must still bound every point within one block (before: the bound 0.08 m short

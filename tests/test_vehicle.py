@@ -188,6 +188,78 @@ def test_batched_ray_cast_is_the_march_bit_for_bit():
         Simulator(model, ray_cast="fast")
 
 
+@pytest.mark.parametrize("preset", ["hmmwv", "v4w"])
+def test_chassis_ray_groups_skipped_only_where_they_cannot_touch(preset):
+    """Skipping a group of chassis rays while its box clears the terrain's block bound steps the states of casting
+    every ray, bit for bit (the reference: the groups' boxes inflated past any bound, so none is ever skipped); the
+    chassis did meet the rocks in these steps (without chassis contact the cars end elsewhere)."""
+    p, ts, model, culled = _scene(preset, 48, "cpu")
+    never = Model(p, ts, 48, device="cpu")
+    never.set_levels(np.linspace(30, 90, 48).astype(int))
+    halves = never.const.body_group_half.numpy()
+    never.const.body_group_half = wp.array(np.full_like(halves, 1.0e7), dtype=wp.vec3, device="cpu")
+    untouched = Model(p, ts, 48, device="cpu")
+    untouched.set_levels(np.linspace(30, 90, 48).astype(int))
+    untouched.const.body_k = 0.0
+    untouched.const.body_c = 0.0
+    rng = np.random.default_rng(11)
+    start, sa, sb = _lockstep(model, p, ts, culled, Simulator(never), rng, steps=12)
+    for k in sa:
+        assert np.array_equal(sa[k], sb[k]), k
+    _, sc, _ = _lockstep(model, p, ts, Simulator(untouched), Simulator(untouched), np.random.default_rng(11), steps=12)
+    assert np.abs(sc["pos"] - sa["pos"]).max() > 1e-3
+    assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
+
+
+def test_chassis_group_boxes_hold_every_ray_and_clear_often():
+    """chassis_group_clear says "clear" only where every point of every ray of the group lies above the surface
+    (checked on the rays' own end points and 8 points between, against the numpy reference heights), and says it
+    for a share of cars at ride height over rough ground (the cull is worth its reads)."""
+    from vwarp.terrain import reference
+    from vwarp.vehicle.kernels import VehicleConst, chassis_group_clear
+
+    @wp.kernel
+    def clear_kernel(vc: VehicleConst, t: TerrainDataT, w: float, pos: wp.array(dtype=wp.vec3), rot: wp.array(dtype=wp.quat), out: wp.array2d(dtype=int)):
+        i, g = wp.tid()
+        out[i, g] = wp.where(chassis_group_clear(vc, t, w, pos[i], wp.quat_to_matrix(rot[i]), g), 1, 0)
+
+    for preset in ("hmmwv", "v4w"):
+        p, ts, model, _ = _scene(preset, 1, "cpu")
+        level = 50
+        w = float(ts.level_weight(level))
+        n = 3000
+        rng = np.random.default_rng(5)
+        xy = rng.uniform(-0.45, 0.45, (n, 2)) * [ts.size_x, ts.size_y]
+        ground = reference.height(ts.flat_map, ts.rugged_map, np.full(n, w), xy[:, 0], xy[:, 1])
+        z = ground + p.cg_height + rng.uniform(-0.2, 0.5, n) * p.cg_height  # about the ride height
+        axes = rng.normal(size=(n, 3))
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        ang = rng.uniform(-0.3, 0.3, n)
+        quats = np.concatenate([axes * np.sin(ang / 2)[:, None], np.cos(ang / 2)[:, None]], 1)
+        groups = model.const.body_group_range.numpy()
+        out = wp.zeros((n, len(groups)), dtype=int, device="cpu")
+        pos = np.concatenate([xy, z[:, None]], 1)
+        wp.launch(clear_kernel, (n, len(groups)), inputs=[model.const, ts.data, w, wp.array(pos.astype(np.float32), dtype=wp.vec3), wp.array(quats.astype(np.float32), dtype=wp.quat), out], device="cpu")
+        clear = out.numpy().astype(bool)
+        probes = p.derived()["body_probes"]
+        qv, qw = quats[:, :3], quats[:, 3:]
+
+        def rotate(v):  # (n, 3) by each car's quaternion
+            t = 2.0 * np.cross(qv, v)
+            return v + qw * t + np.cross(qv, t)
+
+        for g, (a, b) in enumerate(groups):
+            for k in range(a, b):
+                for s in np.linspace(0.0, 1.0, 10):
+                    local = (1 - s) * probes[k, 0] + s * probes[k, 1]
+                    pt = pos + rotate(np.broadcast_to(local, (n, 3)))
+                    h = reference.height(ts.flat_map, ts.rugged_map, np.full(n, w), pt[:, 0], pt[:, 1])
+                    assert np.all(pt[clear[:, g], 2] > h[clear[:, g]]), (preset, g, k)
+        # the roof and sides clear nearly always, the belly often, and some groups do not (the test sees both)
+        # every group is skipped for some of these cars (on level 50, at ride height: hmmwv 18-41 %), not for all
+        assert clear.mean(axis=0).min() > 0.1 and not clear.all(), (preset, clear.mean(axis=0))
+
+
 def test_state_in_and_out_must_differ(device):
     p, ts, model, sim = _scene("v4w", 1, device)
     st = model.state()

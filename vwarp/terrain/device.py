@@ -130,16 +130,52 @@ def terrain_friction(t: TerrainData, x: float, y: float):
 
 
 @wp.func
-def terrain_upper_bound(t: TerrainData, w: float, x: float, y: float):
-    """An upper bound (m) of the level-``w`` height at every point within one ``t.block`` of ``(x, y)`` in x and y."""
-    nbx = t.bound_flat.shape[0]
-    nby = t.bound_flat.shape[1]
-    bx = wp.clamp(int(wp.floor((x + t.half_x) / t.block)), 0, nbx - 1)
-    by = wp.clamp(int(wp.floor((y + t.half_y) / t.block)), 0, nby - 1)
+def _block_upper_bound(t: TerrainData, w: float, bx: int, by: int):
+    """The level-``w`` upper bound (m) stored for block ``(bx, by)`` (clamped to the grid of blocks): it holds over the
+    block and its 8 neighbours."""
+    bx = wp.clamp(bx, 0, t.bound_flat.shape[0] - 1)
+    by = wp.clamp(by, 0, t.bound_flat.shape[1] - 1)
     f = t.bound_flat[bx, by]
     r = t.bound_rugged[bx, by]
     a = 1.0 - w
     return wp.where(a >= 0.0, a * f[1], a * f[0]) + wp.where(w >= 0.0, w * r[1], w * r[0])
+
+
+@wp.func
+def terrain_upper_bound(t: TerrainData, w: float, x: float, y: float):
+    """An upper bound (m) of the level-``w`` height at every point within one ``t.block`` of ``(x, y)`` in x and y."""
+    return _block_upper_bound(t, w, int(wp.floor((x + t.half_x) / t.block)), int(wp.floor((y + t.half_y) / t.block)))
+
+
+@wp.func
+def terrain_upper_bound_box(t: TerrainData, w: float, x0: float, x1: float, y0: float, y1: float, max_reads: int):
+    """An upper bound (m) of the level-``w`` height over the box ``[x0, x1] x [y0, y1]`` (m, ``x0 <= x1``, ``y0 <= y1``).
+
+    Each block's bound covers its 8 neighbours, so one read covers 3 x 3 blocks: a box spanning ``a x b`` blocks takes
+    ``ceil(a / 3) * ceil(b / 3)`` reads. Where that is more than ``max_reads`` (or a coordinate is not finite) it
+    returns 1e30 m: no bound. Points outside the map have the heights of its edge (clamped lookups), which the edge
+    blocks' bounds hold, so clamping the block indices keeps the bound.
+    """
+    no_bound = float(1.0e30)
+    span_x = (x1 - x0) / t.block
+    span_y = (y1 - y0) / t.block
+    limit = float(3 * max_reads + 3)
+    # (a NaN fails every comparison: no bound)
+    if not (span_x >= 0.0 and span_y >= 0.0 and span_x <= limit and span_y <= limit and wp.abs(x0) < 1.0e6 and wp.abs(y0) < 1.0e6):
+        return no_bound
+    bx0 = int(wp.floor((x0 + t.half_x) / t.block))
+    bx1 = int(wp.floor((x1 + t.half_x) / t.block))
+    by0 = int(wp.floor((y0 + t.half_y) / t.block))
+    by1 = int(wp.floor((y1 + t.half_y) / t.block))
+    nx = (bx1 - bx0) / 3 + 1
+    ny = (by1 - by0) / 3 + 1
+    if nx * ny > max_reads:
+        return no_bound
+    bound = float(-1.0e30)
+    for i in range(nx):
+        for j in range(ny):
+            bound = wp.max(bound, _block_upper_bound(t, w, bx0 + 1 + 3 * i, by0 + 1 + 3 * j))
+    return bound
 
 
 @wp.kernel

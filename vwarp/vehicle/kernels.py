@@ -26,10 +26,16 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad, terrain_upper_bound
+from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad, terrain_upper_bound, terrain_upper_bound_box
 
 NUM_WHEEL_RAYS = wp.constant(7)
 NUM_BODY_RAYS = wp.constant(33)
+#: Most block-bound reads spent on testing whether the whole chassis clears the terrain (see :func:`chassis_clear`).
+BODY_CULL_MAX_READS = wp.constant(16)
+#: Height (m) by which the chassis' box must clear the bound before its rays are skipped: more than the float rounding
+#: between the box (a rotation matrix) and the rays' own end points (quaternion rotations), so skipping never drops a
+#: ray that would have touched.
+BODY_CULL_MARGIN = wp.constant(1.0e-3)
 
 
 @wp.struct
@@ -46,6 +52,9 @@ class VehicleConst:
     wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
     body_ray_from: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray anchors, chassis frame
     body_ray_to: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray ends, chassis frame
+    body_group_range: wp.array(dtype=wp.vec2i)  # (G,) [first, end) runs of the chassis rays culled together
+    body_group_centre: wp.array(dtype=wp.vec3)  # (G,) centre of the box around each run's anchors and ends, chassis frame, m
+    body_group_half: wp.array(dtype=wp.vec3)  # (G,) its half extents, m
     susp_k: wp.vec4
     susp_c: wp.vec4
     susp_preload: wp.vec4
@@ -221,6 +230,25 @@ def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, directio
         depth = (1.0 - s_hit) * length
         hit = origin + direction * (s_hit * length)
     return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
+def chassis_group_clear(vc: VehicleConst, t: TerrainData, w: float, pos: wp.vec3, r: wp.mat33, g: int):
+    """True when every chassis ray of group ``g`` lies above the terrain's block bound, so none can touch (skipping
+    them then gives the same forces, bit for bit, as casting each: a ray above ground adds exactly zero).
+
+    The group's box (``vc.body_group_centre[g]`` +- ``vc.body_group_half[g]``, chassis frame; ``r`` the chassis
+    rotation matrix) is turned into its world box, whose lowest point must clear :func:`terrain_upper_bound_box`
+    over its footprint by ``BODY_CULL_MARGIN`` (m). A few bound reads replace the group's rays' own tests while it
+    is clear of the rocks; otherwise its rays are cast as before, each with its own bound.
+    """
+    c = pos + r * vc.body_group_centre[g]
+    h = vc.body_group_half[g]
+    hx = wp.abs(r[0, 0]) * h[0] + wp.abs(r[0, 1]) * h[1] + wp.abs(r[0, 2]) * h[2]
+    hy = wp.abs(r[1, 0]) * h[0] + wp.abs(r[1, 1]) * h[1] + wp.abs(r[1, 2]) * h[2]
+    hz = wp.abs(r[2, 0]) * h[0] + wp.abs(r[2, 1]) * h[1] + wp.abs(r[2, 2]) * h[2]
+    bound = terrain_upper_bound_box(t, w, c[0] - hx, c[0] + hx, c[1] - hy, c[1] + hy, BODY_CULL_MAX_READS)
+    return c[2] - hz - BODY_CULL_MARGIN > bound
 
 
 @wp.func
@@ -429,15 +457,19 @@ def make_substep(ray_cast):
             force = force + ez * f_strut
             torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
 
-        # ---- chassis contact
-        for k in range(NUM_BODY_RAYS):
-            a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
-            b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
-            seg = b - a
-            length = wp.length(seg)
-            f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
-            force = force + f
-            torque = torque + wp.cross(hp - s.pos, f)
+        # ---- chassis contact (a group of its rays skipped at once while the group's box clears the terrain)
+        r_mat = wp.quat_to_matrix(rot)
+        for g in range(vc.body_group_range.shape[0]):
+            if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
+                run = vc.body_group_range[g]
+                for k in range(run[0], run[1]):
+                    a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
+                    b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
+                    seg = b - a
+                    length = wp.length(seg)
+                    f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
+                    force = force + f
+                    torque = torque + wp.cross(hp - s.pos, f)
 
         # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
         # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);

@@ -156,6 +156,7 @@ class VehicleParams:
         the damping ramps in), ``stop_k``/``stop_c`` bump and rebound
         stops, ``tyre_k``/``tyre_c`` tangential tyre stiffness/damping, ``body_k``/``body_c``/``body_c_depth`` chassis
         contact, ``body_probes`` (33, 2, 3) chassis contact rays (anchor, end) in the chassis frame,
+        ``body_probe_groups`` (G, 2) [first, end) index runs of them culled together,
         ``static_compression`` (4,) suspension compression at rest, ``wheel_loads`` (4,) N.
         """
         m = self.mass
@@ -256,6 +257,9 @@ class VehicleParams:
             body_c=body_c,
             body_c_depth=body_c_depth,
             body_probes=np.array(probes),
+            # contiguous runs of body_probes tested together against the terrain's bound (kernels.chassis_group_clear):
+            # the belly's rear and front halves, the bumpers, the roof and sides
+            body_probe_groups=np.array([[0, 12], [12, 21], [21, 25], [25, 33]]),
             static_compression=np.full(4, sag),
             wheel_loads=loads,
             z_wheel_rest=z_wheel_rest,

@@ -39,6 +39,15 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     probes = d["body_probes"].astype(np.float32)
     vc.body_ray_from = wp.array(probes[:, 0], dtype=wp.vec3, device=device)
     vc.body_ray_to = wp.array(probes[:, 1], dtype=wp.vec3, device=device)
+    groups = np.asarray(d["body_probe_groups"], dtype=np.int32)
+    if groups[0, 0] != 0 or groups[-1, 1] != len(probes) or np.any(groups[1:, 0] != groups[:-1, 1]) or np.any(groups[:, 1] <= groups[:, 0]):
+        raise ValueError(f"body_probe_groups must be consecutive non-empty runs covering all {len(probes)} chassis rays, got {groups.tolist()}")
+    boxes = [probes[a:b].reshape(-1, 3) for a, b in groups]
+    lo = np.array([p.min(axis=0) for p in boxes])
+    hi = np.array([p.max(axis=0) for p in boxes])
+    vc.body_group_range = wp.array(groups, dtype=wp.vec2i, device=device)
+    vc.body_group_centre = wp.array((0.5 * (lo + hi)).astype(np.float32), dtype=wp.vec3, device=device)
+    vc.body_group_half = wp.array((0.5 * (hi - lo)).astype(np.float32), dtype=wp.vec3, device=device)
     vc.susp_k = wp.vec4(*d["susp_k"])
     vc.susp_c = wp.vec4(*d["susp_c"])
     vc.susp_preload = wp.vec4(*d["susp_preload"])
