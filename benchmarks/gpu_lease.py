@@ -17,7 +17,7 @@ Sections:
              maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
              the default since session 7), alternated three times in one run, and whether the states agree
     sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
-             ray_cast="march"|"batched")``), 65,536 envs (and 262,144 without --quick), and whether every
+             ray_cast="march"|"batched")``) and with the chassis rays culled in groups (``chassis_groups=True``), 65,536 envs (and 262,144 without --quick), and whether every
              variant's states equal the default's bit for bit
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to
@@ -403,22 +403,23 @@ def section_sim_variants(quick, device="cuda:0", counts=None):
             model, poses, c = _sim_scene(preset, n, device=device)
             ref = None
             print(f"sim_variants {preset} {n}: model built", file=sys.stderr, flush=True)
-            for rc in RAY_CASTS:
-                for cap in REGISTER_CAPS:
-                    sim = Simulator(model, register_cap=cap, ray_cast=rc)
-                    s0, s1 = model.state(), model.state()
-                    sim.reset(s0, np.arange(n), poses)
-                    step = _two_steps(sim, s0, s1, c)
-                    for _ in range(3):  # the same 6 steps for every variant, then compare
-                        step()
-                    pos = s0.pos.numpy().copy()  # on the CPU numpy() is a view of the state the timing steps on
-                    print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc}: 6 steps done", file=sys.stderr, flush=True)
-                    if ref is None:
-                        ref = pos
-                    same = bool(np.array_equal(pos, ref))
-                    dt = _timeit(step) / 2
-                    out.append(dict(preset=preset, envs=n, register_cap=cap, ray_cast=rc, block_dim=sim.block_dim, env_steps_per_s=n / dt, identical_to_default=same))
-                    print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)
+            # the chassis rays per ray (CUDA's default) at every cap and ray cast, and in groups (the CPU's) at cap 128
+            variants = [(rc, cap, False) for rc in RAY_CASTS for cap in REGISTER_CAPS] + [("march", 128, True)]
+            for rc, cap, groups in variants:
+                sim = Simulator(model, register_cap=cap, ray_cast=rc, chassis_groups=groups)
+                s0, s1 = model.state(), model.state()
+                sim.reset(s0, np.arange(n), poses)
+                step = _two_steps(sim, s0, s1, c)
+                for _ in range(3):  # the same 6 steps for every variant, then compare
+                    step()
+                pos = s0.pos.numpy().copy()  # on the CPU numpy() is a view of the state the timing steps on
+                print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc} groups={groups}: 6 steps done", file=sys.stderr, flush=True)
+                if ref is None:
+                    ref = pos
+                same = bool(np.array_equal(pos, ref))
+                dt = _timeit(step) / 2
+                out.append(dict(preset=preset, envs=n, register_cap=cap, ray_cast=rc, chassis_groups=groups, block_dim=sim.block_dim, env_steps_per_s=n / dt, identical_to_default=same))
+                print(f"sim_variants {preset} {n} cap={cap} ray_cast={rc} groups={groups}: {n / dt:,.0f} env-steps/s identical={same}", file=sys.stderr, flush=True)
             del model
     return out
 

@@ -72,6 +72,10 @@ from vwarp.vehicle import kernels as K  # noqa: E402
 NB = int(K.NUM_BODY_RAYS)  # chassis rays per vehicle
 
 
+#: --chassis-groups -> Simulator(chassis_groups=...)
+CHASSIS_GROUPS = {"auto": None, "on": True, "off": False}
+
+
 def log(*a) -> None:
     print(*a, file=sys.stderr, flush=True)
 
@@ -80,12 +84,12 @@ def log(*a) -> None:
 class Batch:
     """One Model with double-buffered states, pose pools and command pools."""
 
-    def __init__(self, preset: str, ts, n: int, device, seed: int, vary_commands: bool, pose_sets: int = 4):
+    def __init__(self, preset: str, ts, n: int, device, seed: int, vary_commands: bool, pose_sets: int = 4, chassis_groups: bool | None = None):
         self.model = Model(preset, ts, n, device=device)
         p = self.model.params
         rng = np.random.default_rng(seed)
         self.model.set_levels(rng.integers(0, ts.num_levels, n))
-        self.sim = Simulator(self.model)
+        self.sim = Simulator(self.model, chassis_groups=chassis_groups)
         self.s0, self.s1 = self.model.state(), self.model.state()
         self.ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=device)
         self.poses = []
@@ -586,6 +590,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--flops", action="store_true", help="FLOP/byte estimate per env-step")
     ap.add_argument("--profile", action="store_true", help="launch overhead vs kernel time, terrain lookup cost")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chassis-groups", choices=sorted(CHASSIS_GROUPS), default="auto", help="cull the chassis rays in groups: auto (the Simulator's default: on the CPU, not on CUDA), on, off")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -600,7 +605,7 @@ def main(argv=None) -> dict:
     profile_batch = None
     load0 = os.getloadavg()
     for n in envs:
-        b = Batch(args.preset, ts, n, dev, args.seed + n, args.vary_commands)
+        b = Batch(args.preset, ts, n, dev, args.seed + n, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups])
         r = time_vwarp([b], dev, args.reset_every, args.steps, args.min_time, graph=not args.no_graph, stats_cb=stats)
         log(f"  envs {n:6d}: {r['env_steps_per_s']:12,.0f} env-steps/s" + (f", graph {r['graph_env_steps_per_s']:12,.0f}" if "graph_env_steps_per_s" in r else ""))
         results.append(r)
@@ -608,7 +613,7 @@ def main(argv=None) -> dict:
             profile_batch = b
     if args.threads > 1:
         n = max(envs)
-        bs = [Batch(args.preset, ts, n // args.threads, dev, args.seed + 7 * k, args.vary_commands) for k in range(args.threads)]
+        bs = [Batch(args.preset, ts, n // args.threads, dev, args.seed + 7 * k, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups]) for k in range(args.threads)]
         r = time_vwarp(bs, dev, args.reset_every, args.steps, args.min_time, graph=not args.no_graph)
         log(f"  envs {r['envs']:6d} over {args.threads} threads: {r['env_steps_per_s']:12,.0f} env-steps/s")
         results.append(r)

@@ -190,20 +190,17 @@ def test_batched_ray_cast_is_the_march_bit_for_bit():
 
 @pytest.mark.parametrize("preset", ["hmmwv", "v4w"])
 def test_chassis_ray_groups_skipped_only_where_they_cannot_touch(preset):
-    """Skipping a group of chassis rays while its box clears the terrain's block bound steps the states of casting
-    every ray, bit for bit (the reference: the groups' boxes inflated past any bound, so none is ever skipped); the
-    chassis did meet the rocks in these steps (without chassis contact the cars end elsewhere)."""
+    """Skipping a group of chassis rays while its box clears the terrain's block bound (the CPU's fused kernel) steps
+    the states of testing every ray alone (``chassis_groups=False``, CUDA's kernel), bit for bit; the chassis did meet
+    the rocks in these steps (without chassis contact the cars end elsewhere)."""
     p, ts, model, culled = _scene(preset, 48, "cpu")
-    never = Model(p, ts, 48, device="cpu")
-    never.set_levels(np.linspace(30, 90, 48).astype(int))
-    halves = never.const.body_group_half.numpy()
-    never.const.body_group_half = wp.array(np.full_like(halves, 1.0e7), dtype=wp.vec3, device="cpu")
+    assert culled.chassis_groups
     untouched = Model(p, ts, 48, device="cpu")
     untouched.set_levels(np.linspace(30, 90, 48).astype(int))
     untouched.const.body_k = 0.0
     untouched.const.body_c = 0.0
     rng = np.random.default_rng(11)
-    start, sa, sb = _lockstep(model, p, ts, culled, Simulator(never), rng, steps=12)
+    start, sa, sb = _lockstep(model, p, ts, culled, Simulator(model, chassis_groups=False), rng, steps=12)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
     _, sc, _ = _lockstep(model, p, ts, Simulator(untouched), Simulator(untouched), np.random.default_rng(11), steps=12)

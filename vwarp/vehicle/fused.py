@@ -19,7 +19,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..terrain.device import TerrainData
-from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars, substep, substep_batched
+from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars, substep, substep_batched, substep_batched_groups, substep_per_ray
 
 wp.set_module_options({"max_unroll": 1})
 
@@ -53,14 +53,23 @@ REGISTER_CAPS = (0, 168, 128, 96)
 #: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before) and
 #: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
 #: lookups). The states are bit-identical; only the order and number of memory reads differ.
-RAY_CASTS = {"march": substep, "batched": substep_batched}
+RAY_CASTS = ("march", "batched")
+
+#: The substep of each (ray cast, chassis groups): see :func:`vwarp.vehicle.kernels.make_substep`.
+SUBSTEPS = {("march", True): substep, ("march", False): substep_per_ray, ("batched", True): substep_batched_groups, ("batched", False): substep_batched}
 
 
-def _fused_kernel(cap: int, ray_cast: str):
-    name = f"step_fused_kernel_r{cap}" + ("" if ray_cast == "march" else f"_{ray_cast}")
-    own_module = cap != 0 or ray_cast != "march"
+def _fused_name(cap: int, ray_cast: str, chassis_groups: bool) -> str:
+    return f"step_fused_kernel_r{cap}" + ("" if ray_cast == "march" else f"_{ray_cast}") + ("" if chassis_groups else "_per_ray")
+
+
+def _fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
+    name = _fused_name(cap, ray_cast, chassis_groups)
+    # the CPU's kernel (cap 0, march, groups) lives in this module; each other variant in a module of its own,
+    # compiled only where it is launched
+    own_module = (cap, ray_cast, chassis_groups) != (0, "march", True)
     return wp.kernel(
-        _make_step_fused(RAY_CASTS[ray_cast]),
+        _make_step_fused(SUBSTEPS[(ray_cast, chassis_groups)]),
         enable_backward=False,
         name=name,
         cuda_max_registers=cap or None,
@@ -68,13 +77,13 @@ def _fused_kernel(cap: int, ray_cast: str):
     )
 
 
-#: the fused kernel per (register cap, ray cast); identical results, only the CUDA register allocation and
-#: the order of memory reads differ. All but the default (cap 0, march) live in modules of their own, so
-#: they are compiled only when used.
-FUSED_KERNELS = {(cap, rc): _fused_kernel(cap, rc) for cap in REGISTER_CAPS for rc in RAY_CASTS}
+#: the fused kernel per (register cap, ray cast, chassis groups); identical results, only the CUDA register
+#: allocation, the order of memory reads and the chassis rays' culling differ. All but the CPU's (cap 0, march,
+#: groups) live in modules of their own, so they are compiled only when used.
+FUSED_KERNELS = {(cap, rc, g): _fused_kernel(cap, rc, g) for cap in REGISTER_CAPS for rc in RAY_CASTS for g in (True, False)}
 
-#: the default fused kernel (compiler's register choice)
-step_fused_kernel = FUSED_KERNELS[(0, "march")]
+#: the CPU's fused kernel (compiler's register choice, chassis rays culled in groups)
+step_fused_kernel = FUSED_KERNELS[(0, "march", True)]
 
 #: the register cap a CUDA :class:`~vwarp.vehicle.Simulator` uses unless told otherwise. Measured on an
 #: H100 at 65,536 envs (``gpu_lease.py --sections sim_variants``, 2026-12-14): caps 0 / 168 / 128 / 96 gave
@@ -84,17 +93,18 @@ step_fused_kernel = FUSED_KERNELS[(0, "march")]
 CUDA_DEFAULT_REGISTER_CAP = 128
 
 
-def ptxas_report(arch: int = 90, register_cap: int = 0, ray_cast: str = "march") -> str:
-    """Compile the fused kernel with ``register_cap`` (one of :data:`REGISTER_CAPS`) and ``ray_cast`` (one of
-    :data:`RAY_CASTS`) ahead of time to PTX for ``sm_<arch>`` and return ``ptxas -v``'s resource lines:
-    registers, stack frame, spills. Needs ``ptxas`` on PATH; no GPU."""
+def ptxas_report(arch: int = 90, register_cap: int = 0, ray_cast: str = "march", chassis_groups: bool = False) -> str:
+    """Compile the fused kernel with ``register_cap`` (one of :data:`REGISTER_CAPS`), ``ray_cast`` (one of
+    :data:`RAY_CASTS`) and ``chassis_groups`` (default: per ray, as CUDA runs it) ahead of time to PTX for
+    ``sm_<arch>`` and return ``ptxas -v``'s resource lines: registers, stack frame, spills. Needs ``ptxas`` on PATH;
+    no GPU."""
     import re
     import subprocess
     import tempfile
     from pathlib import Path
 
     d = Path(tempfile.mkdtemp())
-    ptx = wp.compile_aot_module(FUSED_KERNELS[(register_cap, ray_cast)].module, arch=arch, use_ptx=True, module_dir=str(d))[0]
+    ptx = wp.compile_aot_module(FUSED_KERNELS[(register_cap, ray_cast, chassis_groups)].module, arch=arch, use_ptx=True, module_dir=str(d))[0]
     src = Path(ptx).read_bytes().replace(b"\x00", b"")
     # NVRTC may emit a newer PTX ISA than the local ptxas reads; the kernel uses nothing newer than 9.0
     src = re.sub(rb"^\.version 9\.\d+", b".version 9.0", src, flags=re.M)
@@ -103,7 +113,7 @@ def ptxas_report(arch: int = 90, register_cap: int = 0, ray_cast: str = "march")
     if r.returncode != 0:
         raise RuntimeError(f"ptxas failed: {r.stderr.strip()[:500]}")
     lines = r.stderr.splitlines()
-    out = [ln.strip() for i, ln in enumerate(lines) if f"step_fused_kernel_r{register_cap}_" in "".join(lines[max(0, i - 2) : i + 1]) and ("stack frame" in ln or "registers" in ln)]
+    out = [ln.strip() for i, ln in enumerate(lines) if _fused_name(register_cap, ray_cast, chassis_groups) + "_" in "".join(lines[max(0, i - 2) : i + 1]) and ("stack frame" in ln or "registers" in ln)]
     return "\n".join(out)
 
 

@@ -279,9 +279,12 @@ def tyre_update(z: float, slip: float, roll_speed: float, relax: float, dt: floa
     return z * decay + slip * phi
 
 
-def make_substep(ray_cast):
+def make_substep(ray_cast, chassis_groups: bool):
     """The substep function (below) with ``ray_cast`` as its terrain ray cast (:func:`ray_cast_terrain` or
-    :func:`ray_cast_terrain_batched`: the same results, another order of memory reads)."""
+    :func:`ray_cast_terrain_batched`: the same results, another order of memory reads). ``chassis_groups``: skip
+    a group of chassis rays at once while :func:`chassis_group_clear` (the same results; faster on the CPU, where
+    each skipped ray saves its arithmetic, slower on a GPU, where a warp runs both branches: benchmarks/RESULTS.md,
+    session 20); otherwise every chassis ray is tested against its own block bound."""
 
     @wp.func
     def rubbing_contact(
@@ -303,6 +306,15 @@ def make_substep(ray_cast):
             mu = terrain_friction(t, hp[0], hp[1]) * friction_scale
             f = n * fn - v_t * (mu * fn / wp.sqrt(wp.dot(v_t, v_t) + vc.body_slip_eps * vc.body_slip_eps))
         return f, hp
+
+    @wp.func
+    def chassis_ray_contact(vc: VehicleConst, t: TerrainData, level_weight: float, friction_scale: float, s: VehicleVars, k: int):
+        """:func:`rubbing_contact` along chassis ray ``k`` (from ``vc.body_ray_from[k]`` to ``vc.body_ray_to[k]``)."""
+        a = s.pos + wp.quat_rotate(s.rot, vc.body_ray_from[k])
+        b = s.pos + wp.quat_rotate(s.rot, vc.body_ray_to[k])
+        seg = b - a
+        length = wp.length(seg)
+        return rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
 
     @wp.func
     def substep(
@@ -457,19 +469,21 @@ def make_substep(ray_cast):
             force = force + ez * f_strut
             torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
 
-        # ---- chassis contact (a group of its rays skipped at once while the group's box clears the terrain)
-        r_mat = wp.quat_to_matrix(rot)
-        for g in range(vc.body_group_range.shape[0]):
-            if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
-                run = vc.body_group_range[g]
-                for k in range(run[0], run[1]):
-                    a = s.pos + wp.quat_rotate(rot, vc.body_ray_from[k])
-                    b = s.pos + wp.quat_rotate(rot, vc.body_ray_to[k])
-                    seg = b - a
-                    length = wp.length(seg)
-                    f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
-                    force = force + f
-                    torque = torque + wp.cross(hp - s.pos, f)
+        # ---- chassis contact (with chassis_groups: a group of its rays skipped at once while its box clears the terrain)
+        if wp.static(chassis_groups):
+            r_mat = wp.quat_to_matrix(rot)
+            for g in range(vc.body_group_range.shape[0]):
+                if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
+                    run = vc.body_group_range[g]
+                    for k in range(run[0], run[1]):
+                        f, hp = chassis_ray_contact(vc, t, level_weight, friction_scale, s, k)
+                        force = force + f
+                        torque = torque + wp.cross(hp - s.pos, f)
+        else:
+            for k in range(NUM_BODY_RAYS):
+                f, hp = chassis_ray_contact(vc, t, level_weight, friction_scale, s, k)
+                force = force + f
+                torque = torque + wp.cross(hp - s.pos, f)
 
         # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
         # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
@@ -526,10 +540,15 @@ def make_substep(ray_cast):
     return substep
 
 
-#: one substep with the marching ray cast (the CPU's fused kernel and the differentiable kernel)
-substep = make_substep(ray_cast_terrain)
-#: the same substep with :func:`ray_cast_terrain_batched` (a CUDA variant of the fused kernel)
-substep_batched = make_substep(ray_cast_terrain_batched)
+#: one substep with the marching ray cast and the chassis rays culled in groups (the CPU's fused kernel and the
+#: differentiable kernel)
+substep = make_substep(ray_cast_terrain, True)
+#: the same substep, each chassis ray tested alone (the CUDA fused kernel's default)
+substep_per_ray = make_substep(ray_cast_terrain, False)
+#: the same with :func:`ray_cast_terrain_batched` (a CUDA variant of the fused kernel)
+substep_batched = make_substep(ray_cast_terrain_batched, False)
+#: and with both
+substep_batched_groups = make_substep(ray_cast_terrain_batched, True)
 
 
 @wp.struct

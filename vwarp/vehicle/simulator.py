@@ -218,12 +218,16 @@ class Simulator:
         ray_cast: the fused kernel's terrain ray cast, ``"march"`` (default) or ``"batched"`` (the same
             states bit for bit; height lookups issued in independent batches, more reads but fewer waits
             on memory, see :data:`vwarp.vehicle.fused.RAY_CASTS`). The differentiable path always marches.
+        chassis_groups: the fused kernel skips a group of chassis rays at once while the group's box clears the
+            terrain's block bound (the same states bit for bit; :func:`vwarp.vehicle.kernels.make_substep`). ``None``
+            (default): on the CPU (15-25 % faster there), not on CUDA (14 % slower on an H200: a warp runs both
+            branches). The differentiable path always culls in groups.
         cpu_threads: CPU only: the fused step's envs are cut into this many contiguous shards launched
             from as many threads (:mod:`vwarp.cpu_shards`; Warp runs a CPU kernel on one thread). The
             states are bit for bit the same for any count; 1 (default) launches once.
     """
 
-    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march"):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march", chassis_groups: bool | None = None):
         if register_cap is None:
             register_cap = CUDA_DEFAULT_REGISTER_CAP if wp.get_device(model.device).is_cuda else 0
         if register_cap not in REGISTER_CAPS:
@@ -237,6 +241,7 @@ class Simulator:
         self.register_cap = register_cap
         self.block_dim = block_dim
         self.ray_cast = ray_cast
+        self.chassis_groups = (not wp.get_device(model.device).is_cuda) if chassis_groups is None else bool(chassis_groups)
         self.cpu_threads = check_cpu_threads(cpu_threads)
         self._scratch: list[State] = []
         self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
@@ -281,7 +286,7 @@ class Simulator:
             return
         if not self.differentiable:
             wp.launch(
-                FUSED_KERNELS[(self.register_cap, self.ray_cast)],
+                FUSED_KERNELS[(self.register_cap, self.ray_cast, self.chassis_groups)],
                 m.num_envs,
                 inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
                 device=m.device,
@@ -321,7 +326,7 @@ class Simulator:
         n, model_arrays, control_arrays, arrays_in, arrays_out = shard
         m = self.model
         wp.launch(
-            FUSED_KERNELS[(self.register_cap, self.ray_cast)],
+            FUSED_KERNELS[(self.register_cap, self.ray_cast, self.chassis_groups)],
             n,
             inputs=[m.const, m.terrain.data, model_arrays, control_arrays, arrays_in, arrays_out],
             device=m.device,
