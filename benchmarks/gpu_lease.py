@@ -17,7 +17,8 @@ Sections:
              maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
              the default since session 7), alternated three times in one run, and whether the states agree
     sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
-             ray_cast="march"|"batched")``) and with the chassis rays culled in groups (``chassis_groups=True``), 65,536 envs (and 262,144 without --quick), and whether every
+             ray_cast="march"|"batched")``, each chassis ray tested alone as CUDA runs it) and, at cap 128 with the march,
+             with the chassis rays culled in groups (``chassis_groups=True``, the CPU's default), 65,536 envs (and 262,144 without --quick), and whether every
              variant's states equal the default's bit for bit
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants
     paper_table  benchmarks/paper_table.py with the arguments in ``VWARP_PT_ARGS`` (its ``--out`` defaults to

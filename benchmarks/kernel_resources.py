@@ -28,7 +28,7 @@ def main(argv=None) -> int:
 
     wp.config.quiet = True
     wp.init()
-    from vwarp.vehicle.fused import RAY_CASTS, REGISTER_CAPS, ptxas_report
+    from vwarp.vehicle.fused import FUSED_KERNELS, RAY_CASTS, REGISTER_CAPS, ptxas_report
 
     if args.register_cap not in REGISTER_CAPS:
         ap.error(f"--register-cap must be one of {REGISTER_CAPS}")
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         stack_frame_bytes=int(re.search(r"(\d+) bytes stack frame", rep).group(1)),
         spill_store_bytes=int(re.search(r"(\d+) bytes spill stores", rep).group(1)),
     )
-    print(json.dumps(dict(arch=f"sm_{args.arch}", kernel="step_fused_kernel", register_cap=args.register_cap, ray_cast=args.ray_cast, **nums)) if args.json else rep)
+    print(json.dumps(dict(arch=f"sm_{args.arch}", kernel=FUSED_KERNELS[(args.register_cap, args.ray_cast, False)].key, register_cap=args.register_cap, ray_cast=args.ray_cast, **nums)) if args.json else rep)
     return 0
 
 

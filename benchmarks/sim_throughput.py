@@ -355,7 +355,9 @@ def lookup_walk_kernel(t: TerrainData, w: wp.array(dtype=float), x0: wp.array(dt
 @wp.kernel(enable_backward=False)
 def ray_cost_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArrays, st: K.StateArrays, reps: int, out: wp.array(dtype=float)):
     """The 28 + ``NB`` rim and chassis ray casts of one substep (``kernels.ray_cast_terrain`` + ``surface_normal`` on hits, with the ray
-    geometry), ``reps`` times per env at its current state: the contact-query part of a substep in isolation."""
+    geometry), ``reps`` times per env at its current state: the contact-query part of a substep in isolation. Every
+    chassis ray is cast alone (as on CUDA): on the CPU, whose fused kernel skips clear groups of them, this overstates the
+    chassis rays' share."""
     e = wp.tid()
     w = model.level_weight[e]
     rot = st.rot[e]
@@ -664,6 +666,7 @@ def main(argv=None) -> dict:
         report["mujoco_version"] = mujoco.__version__
     report["cpu_cores_used"] = max(1, args.threads) if dev.is_cpu else 1  # Warp CPU kernels and mj_step: one thread each
     report["warp_version"] = wp.config.version
+    report["chassis_groups"] = b.sim.chassis_groups  # culled in groups (the CPU's default) or one bound test per ray
     report["host"] = dict(cpu=platform.processor() or platform.machine(), logical_cpus=os.cpu_count(), loadavg_start=[round(x, 2) for x in load0],
                           loadavg_end=[round(x, 2) for x in os.getloadavg()])
     if args.flops:

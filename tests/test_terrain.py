@@ -914,14 +914,16 @@ def test_box_upper_bound_holds_over_every_box(device):
     c = rng.uniform(-0.6, 0.6, (n, 2)) * [ts.size_x, ts.size_y]
     half = rng.uniform(0.0, 4.0, (n, 2)) * blk
     boxes = np.stack([c[:, 0] - half[:, 0], c[:, 0] + half[:, 0], c[:, 1] - half[:, 1], c[:, 1] + half[:, 1]], 1)
-    boxes[:5] = [[0.0, 60 * blk, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, np.nan], [0.1, 0.0, 0.0, 0.0], [0.0, 0.2, -0.3, 0.3]]
+    boxes[:6] = [[0.0, 60 * blk, 0.0, 0.0], [0.0, 45 * blk, -0.2, 0.2], [np.nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, np.nan], [0.1, 0.0, 0.0, 0.0], [0.0, 0.2, -0.3, 0.3]]
     w = rng.uniform(-0.2, 1.2, n)
     out = wp.zeros(n, dtype=float, device=device)
     wp.launch(box_kernel, n, inputs=[ts.data, wp.array(w.astype(np.float32), device=device), wp.array(boxes.astype(np.float32), dtype=wp.vec4, device=device), out], device=device)
     bound = out.numpy()
-    assert np.all(bound[:4] == 1.0e30) and bound[4] < 1.0e30  # 60 blocks wide (21 reads); NaN; NaN; x0 > x1 — and one of about 3 x 8 blocks (<= 6 reads)
+    # 60 blocks wide (past the span check); 45 x 5 blocks (16 x 2 reads > 16); NaN; NaN; x0 > x1 — and one of about
+    # 3 x 8 blocks (<= 6 reads)
+    assert np.all(bound[:5] == 1.0e30) and bound[5] < 1.0e30
     ok = bound < 1.0e30
-    assert ok[5:].mean() > 0.99
+    assert ok[6:].mean() > 0.99
     for _ in range(20):
         u = rng.uniform(0, 1, (n, 2))
         px = boxes[:, 0] + u[:, 0] * (boxes[:, 1] - boxes[:, 0])
@@ -931,6 +933,27 @@ def test_box_upper_bound_holds_over_every_box(device):
     # a useful bound: below the global maximum for most small boxes of the rugged end
     small = ok & (half.max(axis=1) < blk) & (w > 0.8)
     assert np.mean(bound[small] < 0.9 * w[small] * ts.rugged_map.heights.max()) > 0.2
+
+
+def test_box_upper_bound_gives_no_bound_over_a_nan_height(device):
+    """A NaN height (an in-place edit, then refresh_bounds) makes its blocks' bounds NaN: a box over them gets no bound
+    (1e30), as the per-point bound's NaN gives none (wp.max would drop the NaN and bound a 1 m plateau at -1e30)."""
+    from vwarp.terrain.device import terrain_upper_bound_box
+
+    @wp.kernel
+    def box_kernel(t: TerrainData, out: wp.array(dtype=float)):
+        out[0] = terrain_upper_bound_box(t, 1.0, 0.40, 0.45, 0.40, 0.45, 16)
+
+    h = np.ones((41, 41), np.float32)  # a 1 m plateau, 4 m x 4 m, 10 cm cells (blocks of 0.8 m)
+    ts = TerrainSet.from_maps(ElevationMap(np.zeros_like(h), 4.0, 4.0), ElevationMap(h, 4.0, 4.0), 2, device=device)
+    out = wp.zeros(1, dtype=float, device=device)
+    wp.launch(box_kernel, 1, inputs=[ts.data, out], device=device)
+    assert 1.0 <= out.numpy()[0] < 1.0e30
+    h[30, 30] = np.nan  # 0.6 m away, within the blocks read
+    ts.rugged.assign(h)
+    ts.refresh_bounds()
+    wp.launch(box_kernel, 1, inputs=[ts.data, out], device=device)
+    assert out.numpy()[0] == 1.0e30
 
 
 def test_block_upper_bound_holds_on_a_grid_coarser_along_y(device):

@@ -197,13 +197,14 @@ def test_chassis_ray_groups_skipped_only_where_they_cannot_touch(preset):
     assert culled.chassis_groups
     untouched = Model(p, ts, 48, device="cpu")
     untouched.set_levels(np.linspace(30, 90, 48).astype(int))
-    untouched.const.body_k = 0.0
-    untouched.const.body_c = 0.0
+    lift = np.float32([0.0, 0.0, 100.0])  # the chassis rays 100 m up (the tyres' sidewall rays stay)
+    for name in ("body_ray_from", "body_ray_to"):
+        setattr(untouched.const, name, wp.array(getattr(untouched.const, name).numpy() + lift, dtype=wp.vec3, device="cpu"))
     rng = np.random.default_rng(11)
     start, sa, sb = _lockstep(model, p, ts, culled, Simulator(model, chassis_groups=False), rng, steps=12)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
-    _, sc, _ = _lockstep(model, p, ts, Simulator(untouched), Simulator(untouched), np.random.default_rng(11), steps=12)
+    _, sc, _ = _lockstep(untouched, p, ts, Simulator(untouched), Simulator(untouched), np.random.default_rng(11), steps=12)
     assert np.abs(sc["pos"] - sa["pos"]).max() > 1e-3
     assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
 
@@ -387,6 +388,53 @@ def _reset_and_drive(mass_scale: float, weight: float, requires_grad: bool, devi
         return float(loss.numpy()[0])
     tape.backward(loss)
     return float(model.mass_scale.grad.numpy()[0]), float(model.level_weight.grad.numpy()[0])
+
+
+@wp.kernel
+def _pose_loss(pos: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), loss: wp.array(dtype=float)):
+    e = wp.tid()
+    wp.atomic_add(loss, 0, pos[e][2] + 0.3 * pos[e][0] + 0.1 * omega[e][1])
+
+
+def test_chassis_groups_keep_the_tape_gradients():
+    """The differentiable step's gradients (state, level weight, mass and friction scales) are the same bit for bit
+    whether groups of chassis rays are skipped or every group is cast (boxes inflated past any bound), for cars pressed
+    into rocks so that the belly and the tyres' sidewalls both touch. (The chassis loop once reused the sidewalls'
+    variable names; in the differentiable module, where that loop is not unrolled, the adjoint of the last sidewall
+    then read the force of whichever chassis ray ran first: 2 of these 32 cars' gradients off by up to 4.5 %.)"""
+    p = vehicle_preset("v4w")
+    ts = named_terrain("train", "v4w", device="cpu")
+    n = 32
+    rng = np.random.default_rng(4)
+    poses = np.stack([rng.uniform(-0.3, 0.3, n) * ts.size_x, rng.uniform(-0.3, 0.3, n) * ts.size_y, rng.uniform(-3, 3, n)], 1)
+    grads, touched = [], []
+    for inflate in (False, True):
+        model = Model(p, ts, n, device="cpu", requires_grad=True)
+        model.set_levels(np.linspace(60, 99, n).astype(int))
+        if inflate:
+            half = model.const.body_group_half.numpy()
+            model.const.body_group_half = wp.array(np.full_like(half, 1.0e3), dtype=wp.vec3, device="cpu")
+        s = model.state()
+        Simulator(model).reset(s, np.arange(n), poses)
+        st = s.numpy()
+        for k, v in st.items():
+            getattr(s, k).assign(v)
+        s.pos.assign((st["pos"] - np.float32([0.0, 0.0, 0.3 * p.cg_height])).astype(np.float32))  # pressed down
+        c = model.control()
+        c.speed.fill_(0.5 * p.max_speed)
+        loss = wp.zeros(1, dtype=float, requires_grad=True)
+        tape = wp.Tape()
+        with tape:
+            nxt = model.state()
+            Simulator(model, differentiable=True).step(s, nxt, c)
+            wp.launch(_pose_loss, n, inputs=[nxt.pos, nxt.omega, loss], device="cpu")
+        tape.backward(loss)
+        grads.append({k: a.grad.numpy().copy() for k, a in (("pos", s.pos), ("rot", s.rot), ("vel", s.vel), ("omega", s.omega), ("w", model.level_weight), ("m", model.mass_scale), ("f", model.friction_scale))})
+        touched.append(nxt.pos.numpy().copy())
+    assert np.array_equal(touched[0], touched[1])
+    for k in grads[0]:
+        assert np.all(np.isfinite(grads[0][k])) and np.array_equal(grads[0][k], grads[1][k]), k
+    assert np.abs(grads[0]["f"]).max() > 0.0
 
 
 def test_tape_differentiates_through_the_reset(device):

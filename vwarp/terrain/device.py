@@ -152,9 +152,9 @@ def terrain_upper_bound_box(t: TerrainData, w: float, x0: float, x1: float, y0: 
     """An upper bound (m) of the level-``w`` height over the box ``[x0, x1] x [y0, y1]`` (m, ``x0 <= x1``, ``y0 <= y1``).
 
     Each block's bound covers its 8 neighbours, so one read covers 3 x 3 blocks: a box spanning ``a x b`` blocks takes
-    ``ceil(a / 3) * ceil(b / 3)`` reads. Where that is more than ``max_reads`` (or a coordinate is not finite) it
-    returns 1e30 m: no bound. Points outside the map have the heights of its edge (clamped lookups), which the edge
-    blocks' bounds hold, so clamping the block indices keeps the bound.
+    ``ceil(a / 3) * ceil(b / 3)`` reads. Where that is more than ``max_reads``, a coordinate is not finite or a
+    block's bound is not (a NaN height) it returns 1e30 m: no bound. Points outside the map have the heights of its
+    edge (clamped lookups), which the edge blocks' bounds hold, so clamping the block indices keeps the bound.
     """
     no_bound = float(1.0e30)
     span_x = (x1 - x0) / t.block
@@ -172,9 +172,15 @@ def terrain_upper_bound_box(t: TerrainData, w: float, x0: float, x1: float, y0: 
     if nx * ny > max_reads:
         return no_bound
     bound = float(-1.0e30)
+    finite = bool(True)
     for i in range(nx):
         for j in range(ny):
-            bound = wp.max(bound, _block_upper_bound(t, w, bx0 + 1 + 3 * i, by0 + 1 + 3 * j))
+            b = _block_upper_bound(t, w, bx0 + 1 + 3 * i, by0 + 1 + 3 * j)
+            # (wp.max drops a NaN: a NaN height in a block must give no bound, as the per-point bound's NaN does)
+            finite = finite and wp.isfinite(b)
+            bound = wp.max(bound, b)
+    if not finite:
+        return no_bound
     return bound
 
 

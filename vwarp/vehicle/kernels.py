@@ -30,9 +30,9 @@ from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad,
 
 NUM_WHEEL_RAYS = wp.constant(7)
 NUM_BODY_RAYS = wp.constant(33)
-#: Most block-bound reads spent on testing whether the whole chassis clears the terrain (see :func:`chassis_clear`).
+#: Most block-bound reads spent on testing whether a group of chassis rays clears the terrain (see :func:`chassis_group_clear`).
 BODY_CULL_MAX_READS = wp.constant(16)
-#: Height (m) by which the chassis' box must clear the bound before its rays are skipped: more than the float rounding
+#: Height (m) by which a group's box must clear the bound before its rays are skipped: more than the float rounding
 #: between the box (a rotation matrix) and the rays' own end points (quaternion rotations), so skipping never drops a
 #: ray that would have touched.
 BODY_CULL_MARGIN = wp.constant(1.0e-3)
@@ -470,20 +470,23 @@ def make_substep(ray_cast, chassis_groups: bool):
             torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
 
         # ---- chassis contact (with chassis_groups: a group of its rays skipped at once while its box clears the terrain)
+        # (names of their own: these loops are not unrolled in the differentiable module, and Warp makes a name that
+        # a dynamic loop assigns a loop-carried variable; reusing the sidewalls' f and hp let the adjoint of the last
+        # sidewall read a chassis ray's force instead of its own)
         if wp.static(chassis_groups):
             r_mat = wp.quat_to_matrix(rot)
             for g in range(vc.body_group_range.shape[0]):
                 if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
                     run = vc.body_group_range[g]
-                    for k in range(run[0], run[1]):
-                        f, hp = chassis_ray_contact(vc, t, level_weight, friction_scale, s, k)
-                        force = force + f
-                        torque = torque + wp.cross(hp - s.pos, f)
+                    for kb in range(run[0], run[1]):
+                        f_body, hp_body = chassis_ray_contact(vc, t, level_weight, friction_scale, s, kb)
+                        force = force + f_body
+                        torque = torque + wp.cross(hp_body - s.pos, f_body)
         else:
-            for k in range(NUM_BODY_RAYS):
-                f, hp = chassis_ray_contact(vc, t, level_weight, friction_scale, s, k)
-                force = force + f
-                torque = torque + wp.cross(hp - s.pos, f)
+            for kb in range(NUM_BODY_RAYS):
+                f_body, hp_body = chassis_ray_contact(vc, t, level_weight, friction_scale, s, kb)
+                force = force + f_body
+                torque = torque + wp.cross(hp_body - s.pos, f_body)
 
         # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
         # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
