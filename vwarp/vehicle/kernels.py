@@ -14,7 +14,8 @@ Model summary (see ``vwarp/vehicle/__init__.py`` for the full description):
 chassis = one rigid body (6 DoF) carrying the whole mass; each wheel moves along the chassis' z axis
 on a spring-damper with travel stops, its unsprung mass driven by the tyre's radial contact force;
 wheels meet the heightfield through rays cast from the wheel centre to its rim (7 directions in the
-wheel plane) and to its two sidewalls (along the axle), the chassis through 33 rays to its underside, bumpers, roof and sides; compliant, critically damped
+wheel plane) and to its two sidewalls (along the axle), the chassis through 33 rays to its underside, bumpers, roof and sides (tested in four groups against the
+terrain's block bound where ``chassis_groups``: see :func:`make_substep`); compliant, critically damped
 normal contact whose damping engages over the first quarter of the static deflection (the force is
 continuous at first touch); tyre forces from a tangential deflection state with a relaxation length (brush-like
 slip stiffness at speed, true static friction at rest) capped by the friction circle mu*N; locked
