@@ -162,7 +162,7 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
 
     v = VARIANTS[variant]
     # PPO's update as `python -m vwarp.train` picks it for the device (16 x 10 on the CPU, 4 x 5 on CUDA)
-    mini_batches, epochs = train.PPO_UPDATE[str(device).startswith("cuda")]
+    mini_batches, epochs = train.default_ppo_update(device)
     settings = train.TrainSettings(preset=preset, num_envs=num_envs, steps_per_env=steps_per_env, device=device,
                                    encoder_precision=v["encoder_precision"], check_for_nan=v["check_for_nan"],
                                    num_mini_batches=mini_batches, num_learning_epochs=epochs)

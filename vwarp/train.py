@@ -177,6 +177,12 @@ PPO_UPDATE = {False: (16, 10), True: (4, 5)}
 #: CPU's PPO update grew to PPO_UPDATE (twice the wall time on a bf16 machine: ~8 min, session 19).
 CPU_DEFAULT_MINUTES = 12.0
 
+
+def default_ppo_update(device: str) -> tuple[int, int]:
+    """PPO's (minibatches, epochs) per iteration on ``device`` ("cpu", "cuda", "cuda:N"): :data:`PPO_UPDATE`."""
+    return PPO_UPDATE[str(device).startswith("cuda")]
+
+
 #: Iterations per ``learn()`` call in a chunk where the wall-time budget may bind (see :func:`train_loop`).
 BUDGET_PIECE = 10
 
@@ -620,8 +626,9 @@ def main(argv=None) -> int:
         return _fail(f"unknown or unavailable device {device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})")
     on_gpu = device.startswith("cuda")
     rollout = (args.num_envs or 128) * (args.steps_per_env or 32)  # (the default envs are far more than enough)
-    mini_batches = args.num_mini_batches or PPO_UPDATE[on_gpu][0]
-    epochs = args.num_learning_epochs or PPO_UPDATE[on_gpu][1]
+    default_mini_batches, default_epochs = default_ppo_update(device)
+    mini_batches = args.num_mini_batches or default_mini_batches
+    epochs = args.num_learning_epochs or default_epochs
     if not args.resume and rollout < mini_batches:
         return _fail(f"a rollout of --num-envs {args.num_envs} x --steps-per-env {args.steps_per_env or 32} = {rollout} env-steps cannot be cut into "
                      f"PPO's {mini_batches} minibatches; use at least {mini_batches} env-steps per iteration (or fewer --num-mini-batches)")

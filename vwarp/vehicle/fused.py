@@ -19,7 +19,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..terrain.device import TerrainData
-from .kernels import ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars, substep, substep_batched, substep_batched_groups, substep_per_ray
+from .kernels import RAY_CAST_FUNCS, SUBSTEPS, ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars
 
 wp.set_module_options({"max_unroll": 1})
 
@@ -53,10 +53,7 @@ REGISTER_CAPS = (0, 168, 128, 96)
 #: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before) and
 #: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
 #: lookups). The states are bit-identical; only the order and number of memory reads differ.
-RAY_CASTS = ("march", "batched")
-
-#: The substep of each (ray cast, chassis groups): see :func:`vwarp.vehicle.kernels.make_substep`.
-SUBSTEPS = {("march", True): substep, ("march", False): substep_per_ray, ("batched", True): substep_batched_groups, ("batched", False): substep_batched}
+RAY_CASTS = tuple(RAY_CAST_FUNCS)
 
 
 def _fused_name(cap: int, ray_cast: str, chassis_groups: bool) -> str:

@@ -544,15 +544,12 @@ def make_substep(ray_cast, chassis_groups: bool):
     return substep
 
 
-#: one substep with the marching ray cast and the chassis rays culled in groups (the CPU's fused kernel and the
-#: differentiable kernel)
-substep = make_substep(ray_cast_terrain, True)
-#: the same substep, each chassis ray tested alone (the CUDA fused kernel's default)
-substep_per_ray = make_substep(ray_cast_terrain, False)
-#: the same with :func:`ray_cast_terrain_batched` (a CUDA variant of the fused kernel)
-substep_batched = make_substep(ray_cast_terrain_batched, False)
-#: and with both
-substep_batched_groups = make_substep(ray_cast_terrain_batched, True)
+#: the terrain ray casts a substep can use, by name: the same results, another order of memory reads
+RAY_CAST_FUNCS = {"march": ray_cast_terrain, "batched": ray_cast_terrain_batched}
+#: the substep per (ray cast, chassis groups): the variants of the fused kernel (CUDA's default: ("march", False))
+SUBSTEPS = {(name, groups): make_substep(func, groups) for name, func in RAY_CAST_FUNCS.items() for groups in (True, False)}
+#: the marching substep with the chassis rays culled in groups: the CPU's fused kernel and the differentiable kernel
+substep = SUBSTEPS[("march", True)]
 
 
 @wp.struct
