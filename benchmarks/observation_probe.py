@@ -10,7 +10,9 @@ within the next 2 s: a flip, or the first step after which 3 s bring less than 1
 goal (stuck). Small MLP probes (two hidden layers of 64, Adam, fixed seed) are fitted on subsets of the
 observation and scored by the area under the ROC curve on held-out episodes (one fifth, by episode): 0.5 =
 no foresight. Subsets: heading error and speed; plus the SWAE latent (the paper's observation); plus the
-patch's height range (``--relief-obs``); heading error, speed, roll and pitch (privileged); all.
+patch's height range (``--relief-obs``); heading error, speed, roll and pitch (privileged); heading error and speed with an
+8 x 8 height scan (the patch averaged over 8 x 8 cells, in metres relative to the patch centre), with and without the
+latent; all.
 
 Prints a table (and writes JSON with ``--json``): held-out and training AUC per subset, sample counts.
 """
@@ -32,14 +34,29 @@ STUCK_WINDOW = 30  # 3 s ...
 STUCK_PROGRESS_M = 1.0  # ... bringing less than 1 m of progress = stuck
 MOVING_SPEED = 0.5  # speed observation (fraction of max speed) at which a step is a sample
 
-#: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), 5.. latent
+SCAN_CELLS = 8  # the height scan: the patch averaged over SCAN_CELLS x SCAN_CELLS cells
+#: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), then the latent, then the scan
 SUBSETS = {
     "heading error, speed": [0, 1],
     "+ SWAE latent (the paper's observation)": [0, 1, "latent"],
     "+ latent + relief": [0, 1, 2, "latent"],
     "heading error, speed, roll, pitch (privileged)": [0, 1, 3, 4],
-    "all": [0, 1, 2, 3, 4, "latent"],
+    "heading error, speed + 8 x 8 height scan (m)": [0, 1, "scan"],
+    "+ latent + height scan": [0, 1, "latent", "scan"],
+    "all": [0, 1, 2, 3, 4, "latent", "scan"],
 }
+
+
+def height_scan(patch, relief, cells: int = SCAN_CELLS):
+    """``(N, cells * cells)`` heights (m) of the min-max patch ``(N, 1, P, P)`` averaged over cells, relative to the
+    patch centre: the patch is min-max normalised to [-1, 1], so half its height range ``relief (N,)`` (m) undoes the scale."""
+    import torch
+
+    p = patch[:, 0]
+    c = p.shape[-1] // 2
+    centre = p[:, c - 1 : c + 1, c - 1 : c + 1].mean(dim=(1, 2))
+    scan = torch.nn.functional.adaptive_avg_pool2d(p[:, None], cells)[:, 0].flatten(1)
+    return (scan - centre[:, None]) * (0.5 * relief[:, None])
 
 
 def collect(levels, num_envs: int, device: str):
@@ -57,7 +74,8 @@ def collect(levels, num_envs: int, device: str):
         rec = {k: [] for k in ("f", "dist", "speed", "done", "flip", "success")}
         active = torch.ones(num_envs, dtype=torch.bool, device=env.device)
         for _ in range(env.max_episode_length):
-            rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent], 1).cpu().numpy())
+            scan = height_scan(env.patches.out_torch, env.relief)
+            rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent, scan], 1).cpu().numpy())
             rec["dist"].append(env.dist.cpu().numpy().copy())  # on the CPU numpy() is a view of the live buffer
             rec["speed"].append(env.speed_obs.cpu().numpy().copy())
             steer = (3.0 * env.heading_error).clamp(-1.0, 1.0)
@@ -139,7 +157,8 @@ def main(argv=None) -> int:
     test = ep % 5 == 0
     rows = []
     for name, cols in SUBSETS.items():
-        idx = [c for c in cols if c != "latent"] + (list(range(5, x.shape[1])) if "latent" in cols else [])
+        latent_end = x.shape[1] - SCAN_CELLS * SCAN_CELLS
+        idx = [c for c in cols if isinstance(c, int)] + (list(range(5, latent_end)) if "latent" in cols else []) + (list(range(latent_end, x.shape[1])) if "scan" in cols else [])
         s_train, s_test = fit_probe(x[~test][:, idx], y[~test], x[test][:, idx])
         rows.append(dict(features=name, auc_held_out=auc(s_test, y[test]), auc_train=auc(s_train, y[~test])))
     result = dict(levels=levels, envs_per_level=args.envs, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)

@@ -195,6 +195,38 @@ def test_timeouts_reported_only_when_not_terminal():
     assert outs[-1][3]["time_outs"].tolist() == [True, True]
 
 
+def test_stuck_end_charges_the_discounted_rest_of_a_stuck_episode():
+    """Training's stuck ending: a car standing still ends as stuck after stuck_end_time, charged what staying there to
+    the timeout would cost, discounted (closed form); a car that keeps gaining does not; it is terminal, never a
+    time-out; with the default task (off) the same standing car runs on."""
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")
+    gamma, window = 0.99, 1.0
+    task = T.task_config("hmmwv", reward=T.RewardConfig(stuck_end_time=window, stuck_end_discount=gamma))
+    env = TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, task=task, fixed_level=0)
+    off = TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=0)
+    r, steps = task.reward, int(round(window / env.dt))
+    act = torch.tensor([[0.0, 0.0], [0.0, 0.0]])
+    for k in range(1, steps + 1):
+        speed = torch.zeros(2)
+        speed[1] = 1.0  # env 1 drives at the goal (its start faces it)
+        act[:, 1] = speed
+        dist_before = env.dist.clone()
+        _, rew, done, extras = env.step(act)
+        _, _, done_off, _ = off.step(torch.zeros(2, 2))
+        if k < steps:
+            assert done.tolist() == [0, 0] and not env.stuck_buf.any()
+    assert done.tolist() == [1, 0] and env.stuck_buf.tolist() == [True, False]
+    assert extras["time_outs"].tolist() == [False, False]
+    assert done_off.tolist() == [0, 0]
+    d = float(dist_before[0])  # the car stood still: the distance of the step before is the one charged
+    remaining = env.max_episode_length - steps
+    rest = r.stuck_penalty * gamma * (1 - gamma**remaining) / (1 - gamma) + gamma**remaining * (r.timeout_distance_weight * d + r.timeout_penalty)
+    assert float(rew[0]) == pytest.approx(-r.stuck_penalty - rest, rel=1e-3, abs=0.05)
+    with pytest.raises(ValueError, match="stuck_end_time"):
+        T.RewardConfig(stuck_end_time=-1.0)
+
+
 def test_reset_touches_only_resetting_envs(flat_env):
     env = flat_env
     env.reset()

@@ -143,6 +143,15 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
 
 
+def test_stuck_end_setting_reaches_the_training_task_only():
+    s = train.TrainSettings(preset="hmmwv", stuck_end=4.0, gamma=0.98)
+    r = s.task().reward
+    assert (r.stuck_end_time, r.stuck_end_discount, r.goal_bonus) == (4.0, 0.98, 3000.0)
+    assert train.TrainSettings(preset="hmmwv").task().reward.stuck_end_time == 0.0  # off by default
+    assert train.parse_args(["--stuck-end", "3"]).stuck_end == 3.0
+    assert train.main(["--stuck-end", "-1", "--run-dir", "/nonexistent/x"]) != 0
+
+
 def test_goal_bonus_setting_reaches_the_task():
     assert train.TrainSettings(preset="v4w", goal_bonus=0.0).task().reward.goal_bonus == 0.0
     assert train.TrainSettings(preset="v4w", goal_bonus=None).task().reward.goal_bonus == 0.0  # the task's own (paper) value

@@ -111,12 +111,18 @@ class TrainSettings:
     # vwarp.terrain.map_terrain). None: the named "train" set. A new run on a map evaluates on it ("train", level 99)
     # unless eval_terrain says otherwise.
     train_map: dict | None = None
+    # beyond the paper: end a training episode as stuck once the car has not come 0.5 m closer to the goal than its
+    # best so far for this many seconds, charged the discounted cost of staying stuck to the timeout (vwarp.env.task).
+    # 0: off (the paper's episodes). Evaluation always keeps the paper's 20 s episodes.
+    stuck_end: float = 0.0
 
     def task(self):
         """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
         from .env.task import task_config
 
         t = task_config(self.preset)
+        if self.stuck_end:
+            t = t.replace(reward=replace(t.reward, stuck_end_time=float(self.stuck_end), stuck_end_discount=float(self.gamma)))
         if self.goal_bonus is None:
             return t
         err = _goal_bonus_error(self.goal_bonus)
@@ -190,7 +196,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test"}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -307,6 +313,9 @@ def parse_args(argv=None):
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll, pitch and the level weight (the actor keeps the paper's observation)")
     ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
+    ap.add_argument("--stuck-end", type=float, default=None, metavar="SECONDS",
+                    help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
+                         "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
     ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
@@ -337,7 +346,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "stuck_end", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -587,6 +596,8 @@ def main(argv=None) -> int:
         args.action_prior = None
     if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
+    if args.stuck_end is not None and not (math.isfinite(args.stuck_end) and args.stuck_end >= 0):
+        return _fail(f"--stuck-end must be a non-negative number of seconds (0: off), got {args.stuck_end}")
     if args.eval_terrain is not None:
         try:
             parse_eval_terrain(args.eval_terrain)
@@ -698,7 +709,7 @@ def main(argv=None) -> int:
             num_mini_batches=mini_batches,
             num_learning_epochs=epochs,
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()

@@ -21,7 +21,9 @@ Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming
 
 ``extras``: ``"time_outs"`` (see :mod:`vwarp.env.task` for the timeout semantics), ``"log"`` (moving
 averages over finished episodes: success rate, progress, mean |roll|/|pitch|, episode length),
-``"episode_level"`` (level each env played in the step just taken), ``"success"``, ``"terminated"``.
+``"episode_level"`` (level each env played in the step just taken), ``"success"``, ``"terminated"``. An episode
+ended as stuck (training's ``TaskConfig.reward.stuck_end_time``, see :mod:`vwarp.env.task`) is terminal, never a
+time-out to bootstrap over; :attr:`stuck_buf` marks it.
 Per-level episode and success counts live in :attr:`level_episodes` / :attr:`level_successes`.
 """
 
@@ -206,6 +208,9 @@ class TerrainNavEnv(_VecEnvBase):
         self.timeout_buf = tz(n, dtype=torch.bool)
         self.flipped_buf = tz(n, dtype=torch.bool)
         self.out_buf = tz(n, dtype=torch.bool)
+        self.stuck_buf = tz(n, dtype=torch.bool)  # ended as stuck (TaskConfig's reward.stuck_end_time; training only)
+        self.best_dist = tz(n)  # best distance to the goal of the episode so far (m), for the stuck ending
+        self.best_step = tz(n, dtype=torch.int64)  # the step it was reached
         self.heading_error = tz(n)
         self.speed_obs = tz(n)
         self.rpy = tz(n, 3)
@@ -215,7 +220,7 @@ class TerrainNavEnv(_VecEnvBase):
         self._counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self._w = {name: wp.from_torch(getattr(self, name), dtype=dt) for name, dt in (
             ("_episode_length_buf", wp.int64), ("goals", wp.vec2), ("_poses", wp.vec3), ("prev_dist", wp.float32), ("reward_buf", wp.float32),
-            ("done_buf", wp.bool), ("success_buf", wp.bool), ("timeout_buf", wp.bool), ("flipped_buf", wp.bool), ("out_buf", wp.bool),
+            ("done_buf", wp.bool), ("success_buf", wp.bool), ("timeout_buf", wp.bool), ("flipped_buf", wp.bool), ("out_buf", wp.bool), ("stuck_buf", wp.bool), ("best_dist", wp.float32), ("best_step", wp.int64),
             ("heading_error", wp.float32), ("speed_obs", wp.float32), ("rpy", wp.vec3), ("dist", wp.float32))}
         # episode accumulators and statistics
         self._sum_abs_roll = tz(n)
@@ -323,7 +328,7 @@ class TerrainNavEnv(_VecEnvBase):
             T.reward_kernel,
             self.num_envs,
             inputs=[self.tc, self.state.pos, self.state.rot, w["goals"], w["prev_dist"], w["_episode_length_buf"]],
-            outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"]],
+            outputs=[w["reward_buf"], w["done_buf"], w["success_buf"], w["timeout_buf"], w["flipped_buf"], w["out_buf"], w["dist"], w["best_dist"], w["best_step"], w["stuck_buf"]],
             device=dev,
         )
         self.prev_dist.copy_(self.dist)
@@ -390,6 +395,8 @@ class TerrainNavEnv(_VecEnvBase):
         start = torch.linalg.norm(self.goals - self._poses[:, :2], dim=1)
         self.prev_dist.copy_(torch.where(mask, start, self.prev_dist))
         self.start_dist.copy_(torch.where(mask, start, self.start_dist))
+        self.best_dist.copy_(torch.where(mask, start, self.best_dist))
+        self.best_step.masked_fill_(mask, 0)
         self.episode_length_buf.masked_fill_(mask, 0)
         for buf in (self._sum_abs_roll, self._sum_abs_pitch, self.episode_return):
             buf.masked_fill_(mask, 0.0)

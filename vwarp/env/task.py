@@ -25,6 +25,13 @@ what the step that flips or leaves the map is charged: ``"timeout"`` (default) t
 would still charge, ``remaining steps * (w2 + rollover penalty at the current angles) + w4 * d_remain + c``
 (thousands: it swamps the progress reward and made PPO's action noise grow in a CPU trial); ``"none"``
 nothing (plus the optional constants ``flip_penalty``/``out_of_map_penalty`` in every mode).
+Beyond the paper, ``stuck_end_time`` > 0 (s; 0, the default, is off) also ends an episode as ``stuck`` once the
+car has not come ``stuck_end_progress`` (m) closer to the goal than its best distance so far for that long: a stuck car
+otherwise sits out the rest of the 20 s, and those steps teach nothing. The step that ends it is charged what the
+paper's episode would still cost a car that stays where it is, discounted as PPO discounts it
+(``stuck_end_discount``, gamma): ``w2 * sum_{k=1..R} gamma^k + gamma^R * (w4 * d_remain + c)`` for the ``R`` steps
+left, so the return of a car that stays stuck is the paper's. For training only (evaluation keeps the paper's
+timeout).
 The paper's timeout penalty is applied at the last step and the episode ends there
 as in the original code (a terminal outcome, not a truncation): with ``timeout_is_terminal=True``
 (default) ``extras["time_outs"]`` reports no time-outs, so PPO does not bootstrap over the penalty;
@@ -66,12 +73,21 @@ class RewardConfig:
     flip_penalty: float = 0.0
     out_of_map_penalty: float = 0.0
     early_end: str = "timeout"
+    stuck_end_time: float = 0.0  # s without stuck_end_progress of new progress that end an episode as stuck; 0: off
+    stuck_end_progress: float = 0.5  # m closer to the goal than the best distance so far that count as progress
+    stuck_end_discount: float = 0.99  # gamma with which the rest of a stuck episode is charged
 
     def __post_init__(self):
         if self.rollover not in ("paper", "original"):
             raise ValueError(f"rollover must be 'paper' or 'original', got {self.rollover!r}")
         if self.early_end not in ("timeout", "rest_of_episode", "none"):
             raise ValueError(f"early_end must be 'timeout', 'rest_of_episode' or 'none', got {self.early_end!r}")
+        if not (math.isfinite(self.stuck_end_time) and self.stuck_end_time >= 0):
+            raise ValueError(f"stuck_end_time must be a non-negative number of seconds (0: off), got {self.stuck_end_time}")
+        if not (math.isfinite(self.stuck_end_progress) and self.stuck_end_progress > 0):
+            raise ValueError(f"stuck_end_progress must be a positive distance in m, got {self.stuck_end_progress}")
+        if not (0 < self.stuck_end_discount <= 1):
+            raise ValueError(f"stuck_end_discount must lie in (0, 1], got {self.stuck_end_discount}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -170,6 +186,9 @@ class TaskConst:
     flip_penalty: float
     out_of_map_penalty: float
     early_end_mode: int  # cost of a flip / leaving the map: 0 none, 1 the timeout penalty, 2 the rest of the episode
+    stuck_end_steps: int  # control steps without new progress that end an episode as stuck (0: off)
+    stuck_end_progress: float
+    stuck_end_discount: float
 
 
 def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: float, size_x: float, size_y: float) -> TaskConst:
@@ -220,6 +239,11 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
     tc.flip_penalty = r.flip_penalty
     tc.out_of_map_penalty = r.out_of_map_penalty
     tc.early_end_mode = {"none": 0, "timeout": 1, "rest_of_episode": 2}[r.early_end]
+    tc.stuck_end_steps = int(round(r.stuck_end_time / control_dt))
+    if r.stuck_end_time > 0 and tc.stuck_end_steps < 1:
+        raise ValueError(f"stuck_end_time {r.stuck_end_time} s is shorter than one control step ({control_dt} s)")
+    tc.stuck_end_progress = r.stuck_end_progress
+    tc.stuck_end_discount = r.stuck_end_discount
     return tc
 
 
@@ -247,6 +271,19 @@ def rest_of_episode_penalty(tc: TaskConst, d: float, rpy: wp.vec3, remaining_ste
     """
     per_step = tc.w_stuck + rollover_penalty(tc, rpy[0]) + rollover_penalty(tc, rpy[1])
     return float(wp.max(remaining_steps, 0)) * per_step + tc.w_timeout_distance * d + tc.timeout_penalty
+
+
+@wp.func
+def stuck_rest_penalty(tc: TaskConst, d: float, remaining_steps: int):
+    """What the paper's episode would still cost, discounted by ``stuck_end_discount`` (gamma), a car that stays
+    stuck where it is for the ``remaining_steps`` steps to the timeout: ``w2 * sum_{k=1..R} gamma^k + gamma^R *
+    (w4 * d + c)`` (the rollover penalty of its tilt left out)."""
+    r = float(wp.max(remaining_steps, 0))
+    g = tc.stuck_end_discount
+    steps_sum = r
+    if g < 1.0:
+        steps_sum = g * (1.0 - wp.pow(g, r)) / (1.0 - g)
+    return tc.w_stuck * steps_sum + wp.pow(g, r) * (tc.w_timeout_distance * d + tc.timeout_penalty)
 
 
 @wp.kernel(enable_backward=False)
@@ -328,8 +365,12 @@ def reward_kernel(
     flipped: wp.array(dtype=wp.bool),
     out_of_map: wp.array(dtype=wp.bool),
     dist_out: wp.array(dtype=float),
+    best_dist: wp.array(dtype=float),
+    best_step: wp.array(dtype=wp.int64),
+    stuck: wp.array(dtype=wp.bool),
 ):
-    """Reward and termination of the step that just ran; ``steps[e]`` already counts it."""
+    """Reward and termination of the step that just ran; ``steps[e]`` already counts it. ``best_dist`` / ``best_step``
+    (in and out): the best distance to the goal so far (m) and the step it was reached (for the stuck ending)."""
     e = wp.tid()
     p = pos[e]
     q = rot[e]
@@ -361,10 +402,19 @@ def reward_kernel(
             r = r - (tc.w_timeout_distance * d + tc.timeout_penalty)
         elif tc.early_end_mode == 2:
             r = r - rest_of_episode_penalty(tc, d, rpy, tc.max_steps - wp.int32(steps[e]))
+    is_stuck = False
+    if tc.stuck_end_steps > 0:
+        if d < best_dist[e] - tc.stuck_end_progress:
+            best_dist[e] = d
+            best_step[e] = steps[e]
+        is_stuck = steps[e] - best_step[e] >= wp.int64(tc.stuck_end_steps) and not (is_success or is_timeout or is_flipped or is_out)
+        if is_stuck:
+            r = r - stuck_rest_penalty(tc, d, tc.max_steps - wp.int32(steps[e]))
     reward[e] = r
     success[e] = is_success
     timeout[e] = is_timeout
     flipped[e] = is_flipped and not is_success
     out_of_map[e] = is_out and not is_success
-    done[e] = is_success or is_timeout or is_flipped or is_out
+    stuck[e] = is_stuck
+    done[e] = is_success or is_timeout or is_flipped or is_out or is_stuck
     dist_out[e] = d

@@ -131,14 +131,15 @@ def run_trials(env, act: Callable, method: str = "policy", record: Callable | No
         d = dones.bool() & active
         length = torch.where(active, length + 1, length)
         success |= d & extras["success"]
-        code = torch.where(extras["success"], 1, torch.where(env.timeout_buf, 2, torch.where(env.flipped_buf, 3, 4)))
+        stuck = getattr(env, "stuck_buf", torch.zeros_like(env.timeout_buf))
+        code = torch.where(extras["success"], 1, torch.where(env.timeout_buf, 2, torch.where(env.flipped_buf, 3, torch.where(stuck, 5, 4))))
         outcome = torch.where(d, code, outcome)
         active &= ~d
         if not bool(active.any()):
             break
     roll = torch.rad2deg(torch.stack(rolls, 1)).cpu().numpy()
     pitch = torch.rad2deg(torch.stack(pitches, 1)).cpu().numpy()
-    names = {0: "unfinished", 1: "success", 2: "timeout", 3: "flipped", 4: "out_of_map"}
+    names = {0: "unfinished", 1: "success", 2: "timeout", 3: "flipped", 4: "out_of_map", 5: "stuck"}
     return metrics_from_trajectories(
         method,
         success.cpu().numpy(),
