@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# gpu_sweep.sh: train several variants of `python -m vwarp.train` side by side on one GPU, then re-evaluate each final
+# policy on the test terrain (50 trials) and pack what matters into $OUT/sweep.tar.gz (one file: a device call brings
+# back at most 8).
+#
+#   VWARP_SWEEP_MINUTES=6.5 VWARP_SWEEP_ENVS=4096 bash benchmarks/gpu_sweep.sh "base:" "stuck3:--stuck-end 3" ...
+#
+# Each argument is NAME:FLAGS (FLAGS appended to the common command line: hmmwv, VS, seed 0, evaluation every 10
+# iterations). The runs share the card and its CPU cores, so compare their env-steps, not their minutes. Per run the
+# archive holds config.json, metrics.csv, summary.json, the latest checkpoint, the training log and the evaluation's
+# JSON (test terrain, start/goal seed 12345).
+set -u
+out=${OUT:-/tmp}
+minutes=${VWARP_SWEEP_MINUTES:-6.5}
+envs=${VWARP_SWEEP_ENVS:-4096}
+seed=${VWARP_SWEEP_SEED:-0}
+device=${VWARP_SWEEP_DEVICE:-cuda:0}
+work=/tmp/vwarp_sweep
+rm -rf "$work" && mkdir -p "$work"
+pids=()
+for spec in "$@"; do
+  name=${spec%%:*}
+  flags=${spec#*:}
+  # shellcheck disable=SC2086
+  python -m vwarp.train --preset hmmwv --sampler vs --seed "$seed" --num-envs "$envs" --max-minutes "$minutes" --eval-every 10 \
+    --device "$device" --quiet --run-dir "$work/$name" $flags > "$work/$name.log" 2>&1 &
+  pids+=($!)
+done
+status=0
+for p in "${pids[@]}"; do wait "$p" || status=1; done
+for spec in "$@"; do
+  name=${spec%%:*}
+  python -m vwarp.evaluate --policy "$work/$name" --terrain test --trials ${VWARP_SWEEP_TRIALS:-50} --device "$device" --json "$work/$name.eval.json" > "$work/$name.eval.txt" 2>&1 || status=1
+  echo "== $name"; tail -n 4 "$work/$name.eval.txt"
+  python - "$work/$name" <<'EOF'
+import json, sys
+from pathlib import Path
+run = Path(sys.argv[1])
+try:
+    s = json.loads((run / "summary.json").read_text())
+    print(f"   iterations {s.get('iterations')}, env-steps {s.get('env_steps')}, easy {json.dumps(s.get('easy'))[:200]}")
+except (OSError, ValueError) as e:
+    print(f"   no summary: {e}")
+EOF
+done
+keep=()
+for spec in "$@"; do
+  name=${spec%%:*}
+  ck=$(ls -t "$work/$name"/checkpoints/*.pt 2>/dev/null | head -n 1)
+  keep+=("$name.log" "$name.eval.json" "$name.eval.txt" "$name/config.json" "$name/metrics.csv" "$name/summary.json")
+  [ -n "$ck" ] && keep+=("${ck#"$work"/}")
+done
+(cd "$work" && tar czf "$out/sweep.tar.gz" --ignore-failed-read "${keep[@]}" 2>/dev/null)
+exit $status
