@@ -336,3 +336,22 @@ def test_starts_and_goals_beyond_the_map_are_refused(preset, size, says):
     ts = TerrainSet.from_maps(fm, fm, 2, device="cpu")
     with pytest.raises(ValueError, match=says):
         TerrainNavEnv(2, preset=preset, terrain=ts, device="cpu", encoder=False)
+
+
+def test_centre_spread_shifts_each_episode_by_one_offset():
+    """The layout offset is drawn after the episode's other draws: with the same seed, every start and its goal move by
+    the same offset, within +-spread, headings unchanged; a layout that cannot fit the map is refused."""
+    fm = flat(12.0, 6.0, 61, 31)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=2, device="cpu")
+    n, sx, sy = 64, 3.0, 1.5
+    base = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, seed=5, fixed_level=0)
+    moved = TerrainNavEnv(n, preset="v4w", terrain=ts, device="cpu", encoder=False, seed=5, fixed_level=0,
+                          task=T.task_config("v4w", centre_spread_x=sx, centre_spread_y=sy))
+    off_start = (moved._poses[:, :2] - base._poses[:, :2]).numpy()
+    off_goal = (moved.goals - base.goals).numpy()
+    np.testing.assert_allclose(off_start, off_goal, atol=1e-5)
+    np.testing.assert_array_equal(moved._poses[:, 2].numpy(), base._poses[:, 2].numpy())
+    assert np.all(np.abs(off_start[:, 0]) <= sx) and np.all(np.abs(off_start[:, 1]) <= sy)
+    assert np.abs(off_start[:, 0]).max() > 0.5 * sx and np.abs(off_start[:, 1]).max() > 0.5 * sy
+    with pytest.raises(ValueError, match="centre spread"):
+        TerrainNavEnv(2, preset="v4w", terrain=ts, device="cpu", encoder=False, task=T.task_config("v4w", centre_spread_x=5.0))

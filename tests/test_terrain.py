@@ -1133,3 +1133,21 @@ def test_tiff_claiming_a_huge_raster_refused(tmp_path, monkeypatch):
         load_map(tmp_path / "big.tif", (1.0, 1.0))
     monkeypatch.setattr(io, "MAX_TIFF_CELLS", 64 * 64)
     assert load_map(tmp_path / "big.tif", (1.0, 1.0)).shape == (64, 64)
+
+
+def test_rock_field_tiles():
+    """tiles = 1 is the preset's map bit for bit; tiles = 2 doubles extent and grid at the same spacing, holds new rocks,
+    and is scaled so that its four tiles' highest points average max_height."""
+    kw = dict(nx=61, ny=31, num_rocks=40, max_height=0.4)
+    one = rock_testbed("v4w", seed=3, **kw)
+    assert np.array_equal(rock_testbed("v4w", seed=3, tiles=1, **kw).heights, one.heights)
+    two = rock_testbed("v4w", seed=3, tiles=2, **kw)
+    assert two.shape == (121, 61) and (two.size_x, two.size_y) == pytest.approx((2 * one.size_x, 2 * one.size_y))
+    h = two.heights
+    maxima = [h[i * 60 : i * 60 + 61, j * 30 : j * 30 + 31].max() for i in (0, 1) for j in (0, 1)]
+    assert np.mean(maxima) == pytest.approx(0.4, rel=1e-5)
+    assert not np.array_equal(h[:61, :31], one.heights)  # new rocks, not the one map repeated
+    assert np.mean(h > 0.05 * 0.4) == pytest.approx(np.mean(one.heights > 0.05 * 0.4), abs=0.15)  # the same rock cover
+    for bad in (0, 1.5):
+        with pytest.raises(ValueError, match="tiles"):
+            rock_testbed("v4w", seed=3, tiles=bad, **kw)

@@ -756,3 +756,16 @@ def test_paper_table_resume_continues_runs_with_a_checkpoint(tmp_path, monkeypat
     assert set(by_seed) == {"0", "1"}
     assert "--resume" in by_seed["0"] and "--overwrite" not in by_seed["0"] and by_seed["0"][by_seed["0"].index("--iterations") + 1] == "5"
     assert "--resume" not in by_seed["1"]
+
+
+def test_train_tiles_setting_reaches_terrain_and_task():
+    s = train.TrainSettings(preset="hmmwv", train_tiles=3)
+    t = s.task()
+    assert (t.centre_spread_x, t.centre_spread_y) == (31.5, 31.5)  # one paper map either side of the centre
+    assert train.TrainSettings(preset="hmmwv").task().centre_spread_x == 0.0
+    ts = s.train_terrain("cpu")
+    assert (ts.size_x, ts.size_y) == pytest.approx((94.5, 94.5))
+    from vwarp.env.task import task_const
+
+    task_const(t, 4.0, 0.5, 0.1, ts.size_x, ts.size_y)  # the spread layout fits the field
+    assert train.main(["--train-tiles", "0", "--run-dir", "/nonexistent/x"]) != 0

@@ -115,12 +115,26 @@ class TrainSettings:
     # best so far for this many seconds, charged the discounted cost of staying stuck to the timeout (vwarp.env.task).
     # 0: off (the paper's episodes). Evaluation always keeps the paper's 20 s episodes.
     stuck_end: float = 0.0
+    # beyond the paper: the training levels' rugged map is a rock field of train_tiles x train_tiles layouts of the
+    # paper's recipe (vwarp.terrain.named_terrain's tiles), each episode's start/goal circle centred at a random point
+    # of it, so that the policy meets many rock layouts, not one. 1: the paper's single map.
+    train_tiles: int = 1
+
+    def _tile_spread(self) -> tuple[float, float]:
+        """How far (m) an episode's layout may be shifted from the field's centre in x and y (0 for one tile)."""
+        from .terrain import ROCK_PRESETS
+
+        base = ROCK_PRESETS[self.preset]
+        return 0.5 * (self.train_tiles - 1) * base.size_x, 0.5 * (self.train_tiles - 1) * base.size_y
 
     def task(self):
         """The env's :class:`vwarp.env.task.TaskConfig` for these settings (the preset's, with the goal bonus)."""
         from .env.task import task_config
 
         t = task_config(self.preset)
+        if self.train_tiles > 1:
+            sx, sy = self._tile_spread()
+            t = t.replace(centre_spread_x=sx, centre_spread_y=sy)
         if self.stuck_end:
             t = t.replace(reward=replace(t.reward, stuck_end_time=float(self.stuck_end), stuck_end_discount=float(self.gamma)))
         if self.goal_bonus is None:
@@ -136,7 +150,9 @@ class TrainSettings:
         from .terrain import named_terrain, recorded_map_terrain
 
         if self.train_map is None:
-            return named_terrain("train", self.preset, device=device)
+            return named_terrain("train", self.preset, device=device, tiles=self.train_tiles)
+        if self.train_tiles > 1:
+            raise ValueError("train_tiles tiles the rock testbed; a training map file is one map")
         return recorded_map_terrain(self.train_map, device=device)
 
     def env_steps_per_iteration(self) -> int:
@@ -196,7 +212,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -316,6 +332,9 @@ def parse_args(argv=None):
     ap.add_argument("--stuck-end", type=float, default=None, metavar="SECONDS",
                     help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
                          "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
+    ap.add_argument("--train-tiles", type=int, default=None, metavar="N",
+                    help="beyond the paper: train on an N x N rock field of N^2 layouts of the testbed's recipe (same rock density "
+                         "and heights), each episode's start and goal placed at a random point of it, instead of one map (default 1)")
     ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
@@ -346,7 +365,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "stuck_end", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -598,6 +617,10 @@ def main(argv=None) -> int:
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
     if args.stuck_end is not None and not (math.isfinite(args.stuck_end) and args.stuck_end >= 0):
         return _fail(f"--stuck-end must be a non-negative number of seconds (0: off), got {args.stuck_end}")
+    if args.train_tiles is not None and args.train_tiles < 1:
+        return _fail(f"--train-tiles must be a positive integer, got {args.train_tiles}")
+    if args.train_tiles is not None and args.train_tiles > 1 and args.train_map is not None:
+        return _fail("--train-tiles tiles the rock testbed; it cannot be combined with --train-map (one map file)")
     if args.eval_terrain is not None:
         try:
             parse_eval_terrain(args.eval_terrain)
@@ -709,7 +732,7 @@ def main(argv=None) -> int:
             num_mini_batches=mini_batches,
             num_learning_epochs=epochs,
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()

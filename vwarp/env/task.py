@@ -111,6 +111,9 @@ class TaskConfig:
         drop_height: start height above the resting pose, m.
         flip_tilt: the episode ends as ``flipped`` once the chassis' up axis tilts more than this from
             vertical (rad; 75 deg: on its side or over).
+        centre_spread_x, centre_spread_y: beyond the paper, each episode's layout (circle or course) is shifted by a
+            uniform random offset in +-these from the map centre, m (0: centred, the paper's; training on a tiled rock
+            field, ``vwarp.train --train-tiles``, spreads it over the field).
         reward: the :class:`RewardConfig`.
     """
 
@@ -125,6 +128,8 @@ class TaskConfig:
     episode_time: float = 20.0
     drop_height: float = 0.0
     flip_tilt: float = math.radians(75.0)
+    centre_spread_x: float = 0.0
+    centre_spread_y: float = 0.0
     reward: RewardConfig = RewardConfig()
 
     def replace(self, **kw) -> "TaskConfig":
@@ -167,6 +172,8 @@ class TaskConst:
     course_half_length: float
     course_half_width: float
     start_heading_noise: float
+    centre_spread_x: float
+    centre_spread_y: float
     success_radius: float
     max_steps: int
     half_x: float
@@ -208,17 +215,23 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
     tc.course_half_length = cfg.course_half_length
     tc.course_half_width = cfg.course_half_width
     # every start and goal must lie on the map (else each episode ends after one step as "out of map")
+    if not (cfg.centre_spread_x >= 0 and cfg.centre_spread_y >= 0 and math.isfinite(cfg.centre_spread_x) and math.isfinite(cfg.centre_spread_y)):
+        raise ValueError(f"centre_spread_x/y must be non-negative distances in m, got {cfg.centre_spread_x}, {cfg.centre_spread_y}")
     if cfg.layout == "circle":
         reach_x = reach_y = cfg.circle_radius
     else:
         reach_x, reach_y = cfg.course_half_length, cfg.course_half_width
+    reach_x, reach_y = reach_x + cfg.centre_spread_x, reach_y + cfg.centre_spread_y
     if reach_x >= 0.5 * size_x or reach_y >= 0.5 * size_y:
         raise ValueError(
             f"the starts and goals of the {cfg.layout!r} layout reach +-{reach_x:g} m in x and +-{reach_y:g} m in y, beyond "
             f"the {size_x:g} x {size_y:g} m map: use a larger map or a smaller "
             + ("circle_radius" if cfg.layout == "circle" else "course_half_length / course_half_width")
+            + (" or centre spread" if cfg.centre_spread_x or cfg.centre_spread_y else "")
         )
     tc.start_heading_noise = cfg.start_heading_noise
+    tc.centre_spread_x = cfg.centre_spread_x
+    tc.centre_spread_y = cfg.centre_spread_y
     tc.success_radius = cfg.success_radius
     tc.max_steps = int(round(cfg.episode_time / control_dt))
     tc.half_x = 0.5 * size_x
@@ -295,7 +308,8 @@ def sample_episode_kernel(
     poses: wp.array(dtype=wp.vec3),
     goals: wp.array(dtype=wp.vec2),
 ):
-    """For every env with ``mask[e]``: a new start pose ``(x, y, yaw)`` and goal ``(x, y)`` (m, rad)."""
+    """For every env with ``mask[e]``: a new start pose ``(x, y, yaw)`` and goal ``(x, y)`` (m, rad), the layout shifted by
+    a random offset in +-``centre_spread_x/y`` where those are set."""
     e = wp.tid()
     if not mask[e]:
         return
@@ -315,6 +329,13 @@ def sample_episode_kernel(
         yaw = wp.randf(st, -tc.start_heading_noise, tc.start_heading_noise)
         poses[e] = wp.vec3(-tc.course_half_length, sy, yaw)
         goals[e] = wp.vec2(tc.course_half_length, gy)
+    if tc.centre_spread_x > 0.0 or tc.centre_spread_y > 0.0:  # drawn after the rest: centred episodes keep their draws
+        ox = wp.randf(st, -tc.centre_spread_x, tc.centre_spread_x)
+        oy = wp.randf(st, -tc.centre_spread_y, tc.centre_spread_y)
+        pz = poses[e]
+        gz = goals[e]
+        poses[e] = wp.vec3(pz[0] + ox, pz[1] + oy, pz[2])
+        goals[e] = wp.vec2(gz[0] + ox, gz[1] + oy)
 
 
 @wp.kernel(enable_backward=False)

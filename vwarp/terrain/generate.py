@@ -80,7 +80,7 @@ def _rock_profile(dx, dy, radius_a, radius_b, height, exponent):
     return z
 
 
-def rock_testbed(preset: str = "v4w", seed: int = 0, **overrides) -> ElevationMap:
+def rock_testbed(preset: str = "v4w", seed: int = 0, tiles: int = 1, **overrides) -> ElevationMap:
     """A seeded synthetic rock testbed: randomly placed, stacked rocks and boulders with steep flanks.
 
     Each rock is a rotated super-ellipsoid cap (flat-ish top, steep flanks). Rocks are placed one after
@@ -92,12 +92,23 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, **overrides) -> ElevationMa
     Args:
         preset: ``"v4w"`` (3.1 x 1.3 m testbed) or ``"hmmwv"`` (31.5 x 31.5 m simulation map).
         seed: random seed.
+        tiles: a rock field of ``tiles x tiles`` maps of the preset's (and ``overrides``') extent, grid spacing and rock
+            density in one (``tiles**2`` times the rocks, placed over the whole field, so no seams), scaled so that the
+            highest points of its tiles average ``max_height``: ``tiles**2`` layouts of the recipe side by side. 1 (the
+            default) is the preset's map.
         **overrides: any field of :class:`RockTestbedParams` (e.g. ``rock_size=0.2``, ``max_height=0.4``).
 
     Returns:
-        ElevationMap with heights in ``[base_height * scale, max_height]`` metres.
+        ElevationMap with heights in ``[base_height * scale, max_height]`` metres (``tiles`` > 1: the field's highest
+        point may exceed ``max_height``; its tiles' maxima average it).
     """
+    if int(tiles) != tiles or tiles < 1:
+        raise ValueError(f"tiles must be a positive integer, got {tiles}")
+    tiles = int(tiles)
     p = _params(preset, overrides)
+    tile_nx, tile_ny = p.nx, p.ny
+    if tiles > 1:
+        p = replace(p, size_x=p.size_x * tiles, size_y=p.size_y * tiles, nx=(p.nx - 1) * tiles + 1, ny=(p.ny - 1) * tiles + 1, num_rocks=p.num_rocks * tiles * tiles)
     rng = np.random.Generator(np.random.PCG64(seed))
     xs = np.linspace(-p.size_x / 2, p.size_x / 2, p.nx)
     ys = np.linspace(-p.size_y / 2, p.size_y / 2, p.ny)
@@ -136,7 +147,10 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, **overrides) -> ElevationMa
         under = patch[footprint]
         rest = under.min() + p.settle * (under.mean() - under.min())
         np.maximum(patch, np.where(footprint, rest + z, patch), out=patch)
-    top = h.max()
+    if tiles == 1:
+        top = h.max()
+    else:  # the mean of the tiles' highest points (a tile's vertices: its own and its far edge's)
+        top = float(np.mean([h[i * (tile_nx - 1) : (i + 1) * (tile_nx - 1) + 1, j * (tile_ny - 1) : (j + 1) * (tile_ny - 1) + 1].max() for i in range(tiles) for j in range(tiles)]))
     if top <= 0:
         raise ValueError("the generated map has no height above zero; increase num_rocks or rock_size")
     h *= p.max_height / top

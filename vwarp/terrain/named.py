@@ -46,11 +46,12 @@ def amplitude_of(spec: NamedTerrain, preset: str) -> float:
     return float(a.get(preset, 1.0)) if isinstance(a, dict) else float(a)
 
 
-def named_terrain(name: str = "train", preset: str = "v4w", device=None, requires_grad: bool = False, **rock_overrides) -> TerrainSet:
+def named_terrain(name: str = "train", preset: str = "v4w", device=None, requires_grad: bool = False, tiles: int = 1, **rock_overrides) -> TerrainSet:
     """The named terrain set ``name`` (``"train"`` or ``"test"``) at the scale of ``preset`` on ``device``.
 
-    Extra keyword arguments override :func:`vwarp.terrain.generate.rock_testbed` parameters (e.g. a
-    coarser ``nx``/``ny`` for quick tests).
+    ``tiles`` > 1: the rugged map is a rock field of ``tiles x tiles`` layouts of the same recipe
+    (:func:`vwarp.terrain.generate.rock_testbed`'s ``tiles``; 1: the paper's single map). Extra keyword arguments override
+    :func:`vwarp.terrain.generate.rock_testbed` parameters (e.g. a coarser ``nx``/``ny`` for quick tests).
     """
     if name not in NAMED_TERRAINS:
         raise ValueError(f"unknown terrain set {name!r}; choose one of {sorted(NAMED_TERRAINS)}")
@@ -60,7 +61,7 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
     base = ROCK_PRESETS[preset]
     kw = dict(max_height=base.max_height * amplitude_of(spec, preset), num_rocks=int(round(base.num_rocks * spec.rock_factor)))
     kw.update(rock_overrides)
-    rugged = rock_testbed(preset, seed=spec.seed, **kw)
+    rugged = rock_testbed(preset, seed=spec.seed, tiles=tiles, **kw)
     return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=spec.num_levels, device=device, requires_grad=requires_grad)
 
 
