@@ -19,6 +19,9 @@ work=/tmp/vwarp_sweep
 rm -rf "$work" && mkdir -p "$work"
 pids=()
 for spec in "$@"; do
+  case "$spec" in *:*) ;; *) echo "gpu_sweep.sh: '$spec' is not NAME:FLAGS (give 'name:' for no flags)" >&2; exit 2 ;; esac
+done
+for spec in "$@"; do
   name=${spec%%:*}
   flags=${spec#*:}
   # shellcheck disable=SC2086

@@ -223,6 +223,9 @@ def test_stuck_end_charges_the_discounted_rest_of_a_stuck_episode():
     remaining = env.max_episode_length - steps
     rest = r.stuck_penalty * gamma * (1 - gamma**remaining) / (1 - gamma) + gamma**remaining * (r.timeout_distance_weight * d + r.timeout_penalty)
     assert float(rew[0]) == pytest.approx(-r.stuck_penalty - rest, rel=1e-3, abs=0.05)
+    env.episode_length_buf = torch.full((2,), 150, dtype=torch.int64)  # rsl-rl's random initial lengths
+    _, _, done, _ = env.step(torch.zeros(2, 2))
+    assert done.tolist() == [0, 0]  # the stuck window starts at the assigned length, not at step 0
     with pytest.raises(ValueError, match="stuck_end_time"):
         T.RewardConfig(stuck_end_time=-1.0)
 

@@ -223,3 +223,20 @@ def test_loadable_without_the_viewer_or_warp(env_and_rollout):
 def test_quaternion_reorder():
     q = np.array([[0.1, 0.2, 0.3, 0.9]])
     np.testing.assert_array_equal(quat_xyzw_to_wxyz(q), [[0.9, 0.1, 0.2, 0.3]])
+
+
+def test_stuck_episodes_are_recorded_as_stuck(tmp_path):
+    """A training env with the stuck ending: cars told to stand still end as "stuck", and the file keeps that outcome."""
+    import torch
+
+    from vwarp.env import task as T
+    from vwarp.env.nav_env import TerrainNavEnv
+    from vwarp.terrain import TerrainSet, flat
+
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=2, device="cpu")
+    env = TerrainNavEnv(3, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=0,
+                        task=T.task_config("hmmwv", reward=T.RewardConfig(stuck_end_time=0.5)))
+    ro = record_rollout(env, lambda obs, e: torch.zeros(e.num_envs, 2), path=tmp_path / "stuck.npz")
+    assert list(ro.outcome) == ["stuck"] * 3 and list(ro.length) == [5, 5, 5]
+    assert list(load_rollout(tmp_path / "stuck.npz").outcome) == ["stuck"] * 3

@@ -143,13 +143,15 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
 
 
-def test_stuck_end_setting_reaches_the_training_task_only():
+def test_stuck_end_setting_reaches_the_training_task_only(tmp_path):
     s = train.TrainSettings(preset="hmmwv", stuck_end=4.0, gamma=0.98)
     r = s.task().reward
     assert (r.stuck_end_time, r.stuck_end_discount, r.goal_bonus) == (4.0, 0.98, 3000.0)
     assert train.TrainSettings(preset="hmmwv").task().reward.stuck_end_time == 0.0  # off by default
     assert train.parse_args(["--stuck-end", "3"]).stuck_end == 3.0
-    assert train.main(["--stuck-end", "-1", "--run-dir", "/nonexistent/x"]) != 0
+    for bad in ("-1", "0.01", "20"):  # negative, under one control step, not shorter than the episode
+        assert train.main(["--stuck-end", bad, "--run-dir", str(tmp_path / "run")]) != 0
+    assert not (tmp_path / "run").exists()  # refused before anything is written
 
 
 def test_goal_bonus_setting_reaches_the_task():
@@ -758,7 +760,7 @@ def test_paper_table_resume_continues_runs_with_a_checkpoint(tmp_path, monkeypat
     assert "--resume" not in by_seed["1"]
 
 
-def test_train_tiles_setting_reaches_terrain_and_task():
+def test_train_tiles_setting_reaches_terrain_and_task(tmp_path):
     s = train.TrainSettings(preset="hmmwv", train_tiles=3)
     t = s.task()
     assert (t.centre_spread_x, t.centre_spread_y) == (31.5, 31.5)  # one paper map either side of the centre
@@ -768,4 +770,6 @@ def test_train_tiles_setting_reaches_terrain_and_task():
     from vwarp.env.task import task_const
 
     task_const(t, 4.0, 0.5, 0.1, ts.size_x, ts.size_y)  # the spread layout fits the field
-    assert train.main(["--train-tiles", "0", "--run-dir", "/nonexistent/x"]) != 0
+    assert s.train_terrain_name() == "train (3 x 3 tiles)" and train.TrainSettings().train_terrain_name() == "train"
+    assert train.main(["--train-tiles", "0", "--run-dir", str(tmp_path / "run")]) != 0
+    assert not (tmp_path / "run").exists()

@@ -56,7 +56,7 @@ from typing import Callable
 import numpy as np
 
 FORMAT = "vwarp-rollout/1"
-OUTCOMES = ("unfinished", "success", "timeout", "flipped", "out_of_map")
+OUTCOMES = ("unfinished", "success", "timeout", "flipped", "out_of_map", "stuck")  # stuck: training's --stuck-end only
 
 # key -> (shape template, kind); letters are dimensions that must agree across keys
 _SCHEMA: dict[str, tuple[tuple, str]] = {
@@ -509,7 +509,8 @@ def record_rollout(
             dones.append(done)
             length += active
             if done.any():
-                code = np.where(_np(env.success_buf), 1, np.where(_np(env.timeout_buf), 2, np.where(_np(env.flipped_buf), 3, 4)))
+                stuck = _np(env.stuck_buf) if hasattr(env, "stuck_buf") else np.zeros(len(done), dtype=bool)
+                code = np.where(_np(env.success_buf), 1, np.where(_np(env.timeout_buf), 2, np.where(_np(env.flipped_buf), 3, np.where(stuck, 5, 4))))
                 outcome = np.where(done, code, outcome)
             frames.append(fr)
             was_active = active.copy()

@@ -170,8 +170,10 @@ class TrainSettings:
         return f"{self.train_terrain_name()}:{NAMED_TERRAINS['train'].eval_level if level is None else level}"
 
     def train_terrain_name(self) -> str:
-        """How records name the training terrain: ``"train"`` or the map file's path."""
-        return "train" if self.train_map is None else self.train_map["path"]
+        """How records name the training terrain: ``"train"`` (``"train (N x N tiles)"`` for a tiled field) or the map file's path."""
+        if self.train_map is not None:
+            return self.train_map["path"]
+        return "train" if self.train_tiles == 1 else f"train ({self.train_tiles} x {self.train_tiles} tiles)"
 
     def policy_encoder(self):
         """The frozen SWAE encoder of these settings (:func:`vwarp.encoders.swae.policy_encoder`) on their device."""
@@ -333,8 +335,8 @@ def parse_args(argv=None):
                     help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
                          "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
     ap.add_argument("--train-tiles", type=int, default=None, metavar="N",
-                    help="beyond the paper: train on an N x N rock field of N^2 layouts of the testbed's recipe (same rock density "
-                         "and heights), each episode's start and goal placed at a random point of it, instead of one map (default 1)")
+                    help="beyond the paper: train on an N x N rock field of N^2 layouts of the testbed's recipe (same rock density; "
+                         "the tiles' highest points average the map's), each episode's start and goal placed at a random point of it, instead of one map (default 1)")
     ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
@@ -617,6 +619,15 @@ def main(argv=None) -> int:
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
     if args.stuck_end is not None and not (math.isfinite(args.stuck_end) and args.stuck_end >= 0):
         return _fail(f"--stuck-end must be a non-negative number of seconds (0: off), got {args.stuck_end}")
+    if args.stuck_end:
+        from .env.task import task_config
+        from .vehicle import vehicle_preset
+
+        dt, episode = vehicle_preset(args.preset).control_dt, task_config(args.preset).episode_time
+        if round(args.stuck_end / dt) < 1:
+            return _fail(f"--stuck-end {args.stuck_end} s is shorter than one control step ({dt} s)")
+        if args.stuck_end >= episode:
+            return _fail(f"--stuck-end {args.stuck_end} s is not shorter than the {episode} s episode: it could never end one")
     if args.train_tiles is not None and args.train_tiles < 1:
         return _fail(f"--train-tiles must be a positive integer, got {args.train_tiles}")
     if args.train_tiles is not None and args.train_tiles > 1 and args.train_map is not None:

@@ -283,6 +283,7 @@ class TerrainNavEnv(_VecEnvBase):
         # copied into the buffer the kernels see: rsl-rl's ``learn(init_at_random_ep_len=True)`` assigns a new tensor
         if value is not self._episode_length_buf:
             self._episode_length_buf.copy_(torch.as_tensor(value, device=self.device).to(torch.int64))
+            self.best_step.copy_(self._episode_length_buf)  # the stuck ending's window starts at the new length
 
     def reset(self) -> TensorDict:
         """Reset every env; returns the observations."""

@@ -44,7 +44,8 @@ one end (x = -1.2 m, y uniform in +-0.3 m, heading +x +- 15 deg), goal at the ot
 y uniform in +-0.3 m), success within 0.25 m (about the car's width plus a wheel: the 4 m of the original
 are 19 % of its 21 m course; 0.25 m is 10 % of 2.4 m, tighter, since the course is narrow). Because the
 v4w course is ~9x shorter than the hmmwv's, its distance-based weights (w1, w4) are scaled by 8 and its
-stuck threshold by the ratio of top speeds (0.25), so both presets see rewards of the same size.
+stuck threshold by the ratio of top speeds (0.25), so both presets see rewards of the same size; its stuck ending's
+progress threshold is 0.5 m / 8.
 """
 
 from __future__ import annotations
@@ -150,7 +151,7 @@ TASKS: dict[str, TaskConfig] = {
         start_heading_noise=math.radians(15.0),
         success_radius=0.25,
         drop_height=0.005,
-        reward=RewardConfig(progress_weight=400.0, stuck_distance=0.0025, timeout_distance_weight=80.0),
+        reward=RewardConfig(progress_weight=400.0, stuck_distance=0.0025, timeout_distance_weight=80.0, stuck_end_progress=0.0625),
     ),
 }
 
