@@ -1,5 +1,6 @@
 """Training on the CPU: the paper's network, python -m vwarp.train, checkpoints, resume, export, safety."""
 
+import csv
 import json
 import os
 from pathlib import Path
@@ -773,3 +774,25 @@ def test_train_tiles_setting_reaches_terrain_and_task(tmp_path):
     assert s.train_terrain_name() == "train (3 x 3 tiles)" and train.TrainSettings().train_terrain_name() == "train"
     assert train.main(["--train-tiles", "0", "--run-dir", str(tmp_path / "run")]) != 0
     assert not (tmp_path / "run").exists()
+
+
+def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
+    """--select-on val: every periodic evaluation is repeated on the validation terrain, selection.csv records it, and
+    model_best.pt is the checkpoint of the first evaluation with the most successes there (across a resume too)."""
+    run = tmp_path / "sel"
+    args = TINY + ["--eval-every", "1", "--select-on", "val", "--run-dir", str(run)]
+    assert train.main(args + ["--iterations", "2"]) == 0
+    assert train.main(args + ["--iterations", "2", "--resume"]) == 0
+    with (run / "selection.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+    succ = [int(r["select_successes"]) for r in rows]
+    best_it = int(rows[succ.index(max(succ))]["iteration"])
+    assert int(rows[-1]["best_iteration"]) == best_it
+    # the test-terrain column is the metrics' own evaluation of the same policy
+    assert [int(r["test_successes"]) for r in rows] == [int(r["test_successes"]) for r in _rows(run)]
+    best = json.loads((run / "summary.json").read_text())["best"]
+    assert (best["iteration"], best["successes"], best["terrain"]) == (best_it, max(succ), "val:4")
+    assert load_checkpoint(run / "checkpoints" / "model_best.pt")["iter"] == best_it - 1
+    assert train.latest_checkpoint(run).name == "model_3.pt"  # the best is not taken for the latest
+    assert train.main(TINY + ["--select-on", "nowhere", "--run-dir", str(tmp_path / "bad")]) != 0

@@ -124,7 +124,7 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
     if not path.is_file():
         if path.exists():
             raise EvaluateError(f"--terrain {spec!r} is not a file")
-        raise EvaluateError(f"unknown terrain {spec!r}: expected test, test:<level>, train, train:<level> or an elevation-map file (no such file)")
+        raise EvaluateError(f"unknown terrain {spec!r}: expected test, val, train (each optionally :<level>) or an elevation-map file (no such file)")
     if extent is None and path.suffix.lower() not in (".tif", ".tiff"):
         raise EvaluateError(f"--terrain {spec} is a map file: give its size in metres with --extent SX,SY")
     try:

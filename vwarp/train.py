@@ -119,6 +119,10 @@ class TrainSettings:
     # paper's recipe (vwarp.terrain.named_terrain's tiles), each episode's start/goal circle centred at a random point
     # of it, so that the policy meets many rock layouts, not one. 1: the paper's single map.
     train_tiles: int = 1
+    # beyond the paper: at every periodic evaluation also evaluate on this terrain (same spec as eval_terrain, e.g.
+    # "val": the test recipe on another rock layout) and keep the checkpoint that did best there as
+    # checkpoints/model_best.pt (selection.csv, summary.json "best"). None: off.
+    select_on: str | None = None
 
     def _tile_spread(self) -> tuple[float, float]:
         """How far (m) an episode's layout may be shifted from the field's centre in x and y (0 for one tile)."""
@@ -214,7 +218,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -224,7 +228,7 @@ def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
 
     name, colon, lv = str(spec).partition(":")
     if name not in NAMED_TERRAINS:
-        raise ValueError(f"unknown evaluation terrain {spec!r}: expected test, test:<level>, train or train:<level>")
+        raise ValueError(f"unknown evaluation terrain {spec!r}: expected test, val or train, each optionally :<level>")
     if not colon:
         return name, None
     try:
@@ -337,6 +341,9 @@ def parse_args(argv=None):
     ap.add_argument("--train-tiles", type=int, default=None, metavar="N",
                     help="beyond the paper: train on an N x N rock field of N^2 layouts of the testbed's recipe (same rock density; "
                          "the tiles' highest points average the map's), each episode's start and goal placed at a random point of it, instead of one map (default 1)")
+    ap.add_argument("--select-on", default=None, metavar="TERRAIN",
+                    help="beyond the paper: also evaluate on this terrain at every periodic evaluation (val: the test terrain's recipe on "
+                         "another rock layout; or test[:L], train[:L]) and keep the best checkpoint there as checkpoints/model_best.pt")
     ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
@@ -367,7 +374,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -637,6 +644,11 @@ def main(argv=None) -> int:
             parse_eval_terrain(args.eval_terrain)
         except ValueError as e:
             return _fail(f"--eval-terrain: {e}")
+    if args.select_on is not None:
+        try:
+            parse_eval_terrain(args.select_on)
+        except ValueError as e:
+            return _fail(f"--select-on: {e}")
     if args.easy_level is not None:
         from .terrain import NAMED_TERRAINS
 
@@ -743,7 +755,7 @@ def main(argv=None) -> int:
             num_mini_batches=mini_batches,
             num_learning_epochs=epochs,
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "select_on", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
@@ -902,6 +914,56 @@ def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=N
     return done, per_iter_s
 
 
+SELECTION_FIELDS = ["iteration", "env_steps", "select_successes", "select_trials", "test_successes", "test_trials", "best_iteration"]
+
+
+def best_selection(run_dir: Path) -> dict | None:
+    """The best row so far of ``run_dir/selection.csv`` (most selection-terrain successes, the earliest of equals), as
+    ``{iteration, env_steps, successes, trials, test_successes, test_trials}``; None without rows."""
+    path = run_dir / "selection.csv"
+    if not path.is_file():
+        return None
+    best = None
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            if best is None or int(r["select_successes"]) > best["successes"]:
+                best = dict(iteration=int(r["iteration"]), env_steps=int(r["env_steps"]), successes=int(r["select_successes"]), trials=int(r["select_trials"]),
+                            test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"]))
+    return best
+
+
+class CheckpointSelector:
+    """``settings.select_on``: evaluate each periodic policy on the selection terrain too, append ``selection.csv`` and keep
+    the best one as ``checkpoints/model_best.pt`` (strictly more successes replace it; an earlier call's best counts)."""
+
+    def __init__(self, settings: TrainSettings, env, run_dir: Path):
+        name, level = parse_eval_terrain(settings.select_on)
+        self.evaluator = Evaluator(settings, terrain_name=name, level=level, terrain=env.terrain if name == "train" else None)
+        self.label = f"{settings.train_terrain_name() if name == 'train' else name}:{self.evaluator.level}"
+        self.run_dir = run_dir
+        self.path = run_dir / "selection.csv"
+        self.best = best_selection(run_dir)
+
+    def __call__(self, runner, act, iteration: int, env_steps: int, test_res) -> None:
+        res = self.evaluator(act)
+        if self.best is None or res.successes > self.best["successes"]:
+            runner.save(str(self.run_dir / "checkpoints" / "model_best.pt"))
+            self.best = dict(iteration=iteration, env_steps=env_steps, successes=res.successes, trials=res.trials, test_successes=test_res.successes, test_trials=test_res.trials)
+        new = not self.path.exists()
+        with self.path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=SELECTION_FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow(dict(iteration=iteration, env_steps=env_steps, select_successes=res.successes, select_trials=res.trials,
+                            test_successes=test_res.successes, test_trials=test_res.trials, best_iteration=self.best["iteration"]))
+
+    def summary(self) -> dict | None:
+        """The ``summary.json`` entry: the terrain and the best row (None before any evaluation)."""
+        if self.best is None:
+            return None
+        return dict(terrain=self.label, checkpoint=str(self.run_dir / "checkpoints" / "model_best.pt"), **self.best)
+
+
 def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: int, quiet: bool = False) -> int:
     """Train ``settings.iterations`` iterations in chunks of ``eval_every``, evaluating after each chunk.
 
@@ -920,6 +982,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     # the training levels are the env's own (a map file is not read again)
     evaluator = Evaluator(settings, terrain_name=eval_name, level=eval_level, terrain=env.terrain if eval_name == "train" else None)
     eval_label = settings.train_terrain_name() if eval_name == "train" else eval_name
+    selector = CheckpointSelector(settings, env, run_dir) if settings.select_on else None
     metrics_path = run_dir / "metrics.csv"
     L = env.terrain.num_levels
     new_file = not metrics_path.exists()
@@ -961,6 +1024,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             te = time.time()
             policy = runner.get_inference_policy(device=str(env.device))
             res = evaluator(policy_actor(policy))
+            if selector is not None:
+                selector(runner, policy_actor(policy), it, it * steps_per_iter, res)
             eval_s = time.time() - te
             runner.alg.train_mode()
             q = _q(env)
@@ -1002,6 +1067,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         "test": {"terrain": eval_label, "level": evaluator.level, "policy": last.to_dict() if last else None, "straight_to_goal": res_test_op.to_dict()},
         "easy": {"terrain": settings.train_terrain_name(), "level": settings.easy_level, "policy": res_easy.to_dict(), "straight_to_goal": res_easy_op.to_dict(), "paired": paired},
     }
+    if selector is not None:
+        summary["best"] = selector.summary()
     from .learn.export import export_policy
 
     try:
@@ -1024,6 +1091,10 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
         f"the policy {verdict} straight-to-goal on the easy level ({res_easy.successes} vs {res_easy_op.successes} of {res_easy.trials}; "
         f"{describe_paired(paired, 'the policy', 'straight-to-goal')})"
     )
+    if selector is not None and selector.best is not None:
+        b = selector.best
+        print(f"best checkpoint on {selector.label}: {b['successes']}/{b['trials']} at iteration {b['iteration']} ({b['env_steps']:,} env-steps; "
+              f"the evaluation terrain then: {b['test_successes']}/{b['test_trials']}): {run_dir / 'checkpoints' / 'model_best.pt'}")
     print()
     print(f"run directory : {run_dir}")
     print(f"  config      : {run_dir / 'config.json'}")

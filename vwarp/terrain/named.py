@@ -37,6 +37,9 @@ NAMED_TERRAINS: dict[str, NamedTerrain] = {
     # hmmwv 0.8 -> 12/50 (1.0 -> 1/50, 0.75 -> 19/50); v4w 1.6 -> 13/50 (1.5 -> 17/50, 1.25 -> 24/50). Under later
     # physics (session 16: sidewalls, full inertia tensor) the same trials give hmmwv 12/50, v4w 11/50.
     "test": NamedTerrain(seed=1001, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
+    # beyond the paper: a validation terrain, the test terrain's recipe on another rock layout, for choosing a checkpoint
+    # during training (python -m vwarp.train --select-on val) without looking at the test terrain
+    "val": NamedTerrain(seed=2002, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
 }
 
 
