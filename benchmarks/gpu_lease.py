@@ -347,7 +347,7 @@ def _bring_back(run, dest):
     from vwarp.train import latest_checkpoint
 
     os.makedirs(dest, exist_ok=True)
-    for name in ("config.json", "metrics.csv", "summary.json"):
+    for name in ("config.json", "metrics.csv", "summary.json", "selection.csv"):
         if os.path.exists(os.path.join(run, name)):
             shutil.copy(os.path.join(run, name), dest)
     ck = latest_checkpoint(Path(run))
@@ -355,6 +355,9 @@ def _bring_back(run, dest):
         shutil.rmtree(os.path.join(dest, "checkpoints"), ignore_errors=True)  # only the latest (an earlier call's would pile up)
         os.makedirs(os.path.join(dest, "checkpoints"))
         shutil.copy(ck, os.path.join(dest, "checkpoints", ck.name))
+        best = Path(run, "checkpoints", "model_best.pt")  # --select-on's choice
+        if best.is_file():
+            shutil.copy(best, os.path.join(dest, "checkpoints", best.name))
 
 
 def section_paper_table(quick):

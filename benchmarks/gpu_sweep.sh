@@ -49,9 +49,10 @@ done
 keep=()
 for spec in "$@"; do
   name=${spec%%:*}
-  ck=$(ls -t "$work/$name"/checkpoints/*.pt 2>/dev/null | head -n 1)
+  ck=$(ls -v "$work/$name"/checkpoints/model_[0-9]*.pt 2>/dev/null | tail -n 1)  # the latest iteration
   keep+=("$name.log" "$name.eval.json" "$name.eval.txt" "$name/config.json" "$name/metrics.csv" "$name/summary.json")
   [ -n "$ck" ] && keep+=("${ck#"$work"/}")
+  [ -f "$work/$name/selection.csv" ] && keep+=("$name/selection.csv" "$name/checkpoints/model_best.pt")  # --select-on
 done
 (cd "$work" && tar czf "$out/sweep.tar.gz" --ignore-failed-read "${keep[@]}" 2>/dev/null)
 exit $status

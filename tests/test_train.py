@@ -788,7 +788,9 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
     succ = [int(r["select_successes"]) for r in rows]
     best_it = int(rows[succ.index(max(succ))]["iteration"])
-    assert int(rows[-1]["best_iteration"]) == best_it
+    for k, r in enumerate(rows):  # every row names the first of the best so far
+        upto = succ[: k + 1]
+        assert int(r["best_iteration"]) == int(rows[upto.index(max(upto))]["iteration"])
     # the test-terrain column is the metrics' own evaluation of the same policy
     assert [int(r["test_successes"]) for r in rows] == [int(r["test_successes"]) for r in _rows(run)]
     best = json.loads((run / "summary.json").read_text())["best"]
@@ -796,3 +798,39 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     assert load_checkpoint(run / "checkpoints" / "model_best.pt")["iter"] == best_it - 1
     assert train.latest_checkpoint(run).name == "model_3.pt"  # the best is not taken for the latest
     assert train.main(TINY + ["--select-on", "nowhere", "--run-dir", str(tmp_path / "bad")]) != 0
+
+
+def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):
+    """CheckpointSelector with a scripted evaluator: scores 2, 2, 1 then, in a new selector on the same run (a resume),
+    2, 3 -> best iterations 1, 1, 1, 1, 5; the checkpoint is written only when the score strictly improves."""
+    from types import SimpleNamespace
+
+    (tmp_path / "checkpoints").mkdir()
+    saved = []
+
+    class Runner:
+        def save(self, path):
+            saved.append(Path(path).name)
+            Path(path).write_text(str(len(saved)))
+
+    def selector(scores):
+        sel = train.CheckpointSelector.__new__(train.CheckpointSelector)
+        it = iter(scores)
+        sel.evaluator = lambda act: SimpleNamespace(successes=next(it), trials=4)
+        sel.label, sel.run_dir, sel.path, sel._rng_devices = "val:4", tmp_path, tmp_path / "selection.csv", []
+        sel.best = train.best_selection(tmp_path)
+        return sel
+
+    test_res = SimpleNamespace(successes=0, trials=4)
+    a = selector([2, 2, 1])
+    for i in (1, 2, 3):
+        a(Runner(), None, i, 10 * i, test_res)
+    b = selector([2, 3])
+    assert b.best["iteration"] == 1  # read back from selection.csv
+    for i in (4, 5):
+        b(Runner(), None, i, 10 * i, test_res)
+    with (tmp_path / "selection.csv").open() as f:
+        assert [int(r["best_iteration"]) for r in csv.DictReader(f)] == [1, 1, 1, 1, 5]
+    assert saved == ["model_best.pt.partial", "model_best.pt.partial"]
+    assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "2" and not (tmp_path / "checkpoints" / "model_best.pt.partial").exists()
+    assert b.summary()["iteration"] == 5 and b.summary()["successes"] == 3

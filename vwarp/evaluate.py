@@ -395,7 +395,7 @@ def parse_args(argv=None):
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
     g.add_argument("--planner", help="op, np, wmvct, mppi or lookahead")
-    ap.add_argument("--terrain", default=None, help="test | test:<level> | train | train:<level> | an elevation-map file (default: test; for --policy the run's evaluation terrain, e.g. the map of a run trained with --train-map)")
+    ap.add_argument("--terrain", default=None, help="test | val | train (each optionally :<level>; val: the test recipe on another rock layout) | an elevation-map file (default: test; for --policy the run's evaluation terrain, e.g. the map of a run trained with --train-map)")
     ap.add_argument("--trials", type=int, default=50, help="episodes (start/goal pairs), all run at once")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
     ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")

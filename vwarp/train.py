@@ -222,8 +222,8 @@ LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": 
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
-    """``(set name, level or None)`` of a periodic-evaluation terrain spec ``test``, ``test:<level>``, ``train`` or
-    ``train:<level>`` (None: the set's ``eval_level``); ``ValueError`` with what is accepted otherwise."""
+    """``(set name, level or None)`` of a periodic-evaluation terrain spec ``test``, ``val``, ``train``, each optionally
+    ``:<level>`` (None: the set's ``eval_level``); ``ValueError`` with what is accepted otherwise."""
     from .terrain import NAMED_TERRAINS
 
     name, colon, lv = str(spec).partition(":")
@@ -324,7 +324,7 @@ def parse_args(argv=None):
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the evaluation terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
-    ap.add_argument("--eval-terrain", default=None, metavar="SPEC", help="terrain of the periodic evaluation: test (the paper's test terrain, level 4), test:<level>, train (the training levels at level 99; with --train-map the map itself) or train:<level> (default: test; train with --train-map)")
+    ap.add_argument("--eval-terrain", default=None, metavar="SPEC", help="terrain of the periodic evaluation: test (the paper's test terrain, level 4), test:<level>, val[:<level>] (the test recipe on another rock layout), train (the training levels at level 99; with --train-map the map itself) or train:<level> (default: test; train with --train-map)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
     ap.add_argument("--warm-start-steps", type=int, default=None, help="before PPO, behaviour-clone the warm-start teacher from this many control steps of every env (0: off)")
     ap.add_argument("--warm-start-teacher", default=None, choices=list(WARM_START_TEACHERS), help="teacher of --warm-start-steps: stg (straight-to-goal, the default) or lookahead (the lookahead planner, which tries steering offsets in the simulator)")
@@ -914,6 +914,14 @@ def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=N
     return done, per_iter_s
 
 
+def torch_rng_fork(cuda_devices: list):
+    """``torch.random.fork_rng`` over the CPU generator and ``cuda_devices``: what runs inside leaves torch's random
+    state as it found it."""
+    import torch
+
+    return torch.random.fork_rng(devices=cuda_devices)
+
+
 SELECTION_FIELDS = ["iteration", "env_steps", "select_successes", "select_trials", "test_successes", "test_trials", "best_iteration"]
 
 
@@ -938,17 +946,28 @@ class CheckpointSelector:
 
     def __init__(self, settings: TrainSettings, env, run_dir: Path):
         name, level = parse_eval_terrain(settings.select_on)
-        self.evaluator = Evaluator(settings, terrain_name=name, level=level, terrain=env.terrain if name == "train" else None)
+        self._rng_devices = [env.device.index or 0] if env.device.type == "cuda" else []
+        with torch_rng_fork(self._rng_devices):  # building its encoder draws from torch's generator: training stays the same run
+            self.evaluator = Evaluator(settings, terrain_name=name, level=level, terrain=env.terrain if name == "train" else None)
         self.label = f"{settings.train_terrain_name() if name == 'train' else name}:{self.evaluator.level}"
         self.run_dir = run_dir
         self.path = run_dir / "selection.csv"
         self.best = best_selection(run_dir)
 
     def __call__(self, runner, act, iteration: int, env_steps: int, test_res) -> None:
-        res = self.evaluator(act)
+        with torch_rng_fork(self._rng_devices):
+            res = self.evaluator(act)
+        final = self.run_dir / "checkpoints" / "model_best.pt"
+        staged = None
         if self.best is None or res.successes > self.best["successes"]:
-            runner.save(str(self.run_dir / "checkpoints" / "model_best.pt"))
+            staged = final.with_name("model_best.pt.partial")  # in place once its row is written: file and record agree
+            runner.save(str(staged))
             self.best = dict(iteration=iteration, env_steps=env_steps, successes=res.successes, trials=res.trials, test_successes=test_res.successes, test_trials=test_res.trials)
+        self._append(iteration, env_steps, res, test_res)
+        if staged is not None:
+            os.replace(staged, final)
+
+    def _append(self, iteration: int, env_steps: int, res, test_res) -> None:
         new = not self.path.exists()
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=SELECTION_FIELDS)

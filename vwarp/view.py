@@ -38,7 +38,7 @@ def parse_args(argv=None):
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (0.0.0.0 exposes the viewer on every interface)")
     ap.add_argument("--port", type=int, default=8080, help="port (the next free one is taken if busy)")
     ap.add_argument("--preset", default=None, help="v4w or hmmwv (default: the run's / checkpoint's / rollout's, else v4w)")
-    ap.add_argument("--terrain", default="train", help="terrain of --run/--checkpoint: train (a run's own training map if it trained on one), test, or an elevation-map file (also with --demo: levels from flat ground to the map)")
+    ap.add_argument("--terrain", default="train", help="terrain of --run/--checkpoint: train (a run's own training map if it trained on one), test, val, or an elevation-map file (also with --demo: levels from flat ground to the map)")
     add_map_file_args(ap, "--terrain")
     ap.add_argument("--level", type=int, default=None, help="level to record and show first (default: the demo's 60 %% level, the terrain's evaluation level, the map itself for a map file)")
     ap.add_argument("--episodes", type=int, default=4, help="vehicles side by side in the initial recording and the live mode")
@@ -239,8 +239,8 @@ def main(argv=None) -> int:
     map_flags = [f"--{k.replace('_', '-')}" for k in ("extent", "z_range", "map_layout", "nodata_fill") if getattr(args, k) is not None]
     if map_flags and args.terrain in NAMED_TERRAINS:
         return _fail(f"{', '.join(map_flags)} describe an elevation-map file given as --terrain; {args.terrain!r} is a named terrain")
-    if args.demo and args.terrain == "test":
-        return _fail("--terrain test chooses the named terrain of --run/--checkpoint; --demo generates its own (or drives on a map file given as --terrain)")
+    if args.demo and args.terrain in NAMED_TERRAINS and args.terrain != "train":
+        return _fail(f"--terrain {args.terrain} chooses the named terrain of --run/--checkpoint; --demo generates its own (or drives on a map file given as --terrain)")
     err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir")
     if err:
         return _fail(err)
