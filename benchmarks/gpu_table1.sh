@@ -25,6 +25,7 @@
 #   VWARP_DEADLINE_S (seconds since the script started; default none) shortens the training cap after the warm-up
 #   (whose Warp compile on a fresh machine takes minutes) so that collecting and packing still fit in the call.
 # VWARP_TRAIN_ARGS adds vwarp.train flags to every run (e.g. "--num-mini-batches 32"; a resumed run must repeat its own).
+# VWARP_CHECKPOINT=best makes the table evaluate each run's model_best.pt (train with VWARP_TRAIN_ARGS="--select-on val").
 # VWARP_RESUME=1 continues the runs already in the work folder by ITERATIONS more (paper_table.py --resume): a table of
 #   ~100 M env-steps per run spread over several training calls (or leases, with the work folder carried back).
 # VWARP_TRAIN_S (default 420) caps each training process in seconds, so that the table is still made (from the
@@ -78,7 +79,7 @@ case " $phases " in *" table "*)
     table_s=$(cap_by_deadline "$table_s" 30)
     [ "$table_s" -lt 30 ] && table_s=30 && echo "the table step gets 30 s: VWARP_DEADLINE_S leaves less" >&2
     runs="$work/pt"; [ -d "$runs" ] || runs="$work/pt_runs"  # a work folder unpacked from table1.tgz has only pt_runs/
-    OUT="$work" VWARP_PT_ARGS="--runs-dir $runs --device $dev --skip-training --planners $planners --out $work/pt_all" \
+    OUT="$work" VWARP_PT_ARGS="--runs-dir $runs --device $dev --skip-training --checkpoint ${VWARP_CHECKPOINT:-latest} --planners $planners --out $work/pt_all" \
         timeout "$table_s" python3 benchmarks/gpu_lease.py --sections paper_table --out "$work/pt_all.json" > "$work/pt_all.log" 2>&1
     echo "table: rc $? after $(( $(date +%s) - t0 )) s"
     cat "$work/pt_all/paper_table.md" 2>/dev/null || tail -n 20 "$work/pt_all.log"

@@ -71,6 +71,9 @@ def parse_args(argv=None):
     ap.add_argument("--eval-seed", type=int, default=12345)
     ap.add_argument("--mppi-opt", action="append", default=[], metavar="KEY=VALUE", help="MPPI option (repeatable), e.g. samples=256")
     ap.add_argument("--train-args", default="", help="extra arguments for every vwarp.train run, e.g. \"--no-nan-check --privileged-critic\" (use a separate --runs-dir per setting)")
+    ap.add_argument("--checkpoint", default="latest", choices=("latest", "best"),
+                    help="which checkpoint of each run the table evaluates: latest, or best = model_best.pt of a run trained with "
+                         "--select-on (e.g. --train-args \"--select-on val\"; a run without one is an error)")
     ap.add_argument("--runs-dir", default="runs/paper_table")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--skip-training", action="store_true", help="only evaluate runs that already exist")
@@ -135,9 +138,15 @@ def evaluate_all(args, runs: dict, log=print) -> dict:
     common = dict(terrain=args.terrain, trials=args.trials, seed=args.eval_seed, device=args.device)
     for key, dirs in runs.items():
         for d in dirs:
-            info = run_evaluation(policy=str(d), method=key, **common)
+            policy = d
+            if getattr(args, "checkpoint", "latest") == "best":
+                policy = d / "checkpoints" / "model_best.pt"
+                if not policy.is_file():
+                    raise SystemExit(f"error: --checkpoint best: {d} has no checkpoints/model_best.pt (train it with --select-on, e.g. --train-args \"--select-on val\")")
+            info = run_evaluation(policy=str(policy), method=key, **common)
             r = result_json(info)
             r["run_dir"] = str(d)
+            r["checkpoint"] = str(info.get("checkpoint", policy))
             results.setdefault(key, []).append(r)
             log(f"[{key}] {d.name}: {info['result'].row()}")
     mppi_opts = parse_planner_options(args.mppi_opt)
@@ -170,7 +179,8 @@ def table_markdown(args, results: dict) -> str:
         "(mean +- std, s; in brackets the variance, s^2, the paper's likely spread: its VR 8.74 +- 10.25 s cannot be a std",
         "when every success takes 4-20 s); angles = |roll| / |pitch| over every step of every trial (mean +- variance, deg);",
         "for the RL methods these are means over seeds. Paper: Table I of the VertiSelector paper (hmmwv in Chrono).",
-        "",
+        *(["The RL rows evaluate each run's best checkpoint on its --select-on terrain (model_best.pt), not its latest.", ""]
+          if getattr(args, "checkpoint", "latest") == "best" else [""]),
         "| Method | Paper success | Ours success | Ours success (mean) | Paper time (s) | Ours time (s) | Paper roll / pitch (deg) | Ours roll / pitch (deg) |",
         "|---|---|---|---|---|---|---|---|",
     ]

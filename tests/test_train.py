@@ -834,3 +834,32 @@ def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):
     assert saved == ["model_best.pt.partial", "model_best.pt.partial"]
     assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "2" and not (tmp_path / "checkpoints" / "model_best.pt.partial").exists()
     assert b.summary()["iteration"] == 5 and b.summary()["successes"] == 3
+
+
+def test_paper_table_evaluates_the_chosen_checkpoint(tmp_path, monkeypatch):
+    """paper_table.py --checkpoint best evaluates each run's model_best.pt (and refuses a run without one); latest, the
+    default, hands over the run directory."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import paper_table as P
+
+    from vwarp import evaluate as E
+    from vwarp.eval.trials import metrics_from_trajectories
+
+    seen = []
+
+    def fake(policy=None, method=None, **kw):
+        seen.append(policy)
+        return {"result": metrics_from_trajectories(method, np.array([True]), np.array([5.0]), [np.array([1.0])], [np.array([1.0])]), "checkpoint": policy}
+
+    monkeypatch.setattr(E, "run_evaluation", fake)
+    monkeypatch.setattr(E, "result_json", lambda info: {})
+    run = tmp_path / "hmmwv_vs_s0"
+    (run / "checkpoints").mkdir(parents=True)
+    for choice, expected in (("latest", str(run)), ("best", str(run / "checkpoints" / "model_best.pt"))):
+        args = P.parse_args(["--planners", "--checkpoint", choice])
+        if choice == "best":
+            with pytest.raises(SystemExit, match="model_best"):
+                P.evaluate_all(args, {"VS": [run]}, log=lambda *_: None)
+            (run / "checkpoints" / "model_best.pt").write_text("x")
+        res = P.evaluate_all(args, {"VS": [run]}, log=lambda *_: None)
+        assert seen[-1] == expected and res["VS"][0]["checkpoint"] == expected
