@@ -458,6 +458,8 @@ def record_rollout(
     """
     import torch
 
+    from .eval.trials import outcome_codes
+
     if steps is not None and (int(steps) != steps or steps < 1):
         raise ValueError(f"steps must be a positive integer, got {steps}")
     if reset:
@@ -509,8 +511,7 @@ def record_rollout(
             dones.append(done)
             length += active
             if done.any():
-                stuck = _np(env.stuck_buf) if hasattr(env, "stuck_buf") else np.zeros(len(done), dtype=bool)
-                code = np.where(_np(env.success_buf), 1, np.where(_np(env.timeout_buf), 2, np.where(_np(env.flipped_buf), 3, np.where(stuck, 5, 4))))
+                code = _np(outcome_codes(env, env.success_buf))
                 outcome = np.where(done, code, outcome)
             frames.append(fr)
             was_active = active.copy()

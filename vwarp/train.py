@@ -624,31 +624,23 @@ def main(argv=None) -> int:
         args.action_prior = None
     if args.goal_bonus is not None and _goal_bonus_error(args.goal_bonus, "--goal-bonus"):
         return _fail(_goal_bonus_error(args.goal_bonus, "--goal-bonus"))
-    if args.stuck_end is not None and not (math.isfinite(args.stuck_end) and args.stuck_end >= 0):
-        return _fail(f"--stuck-end must be a non-negative number of seconds (0: off), got {args.stuck_end}")
-    if args.stuck_end:
-        from .env.task import task_config
+    if args.stuck_end is not None:
+        from .env.task import stuck_end_error, task_config
         from .vehicle import vehicle_preset
 
-        dt, episode = vehicle_preset(args.preset).control_dt, task_config(args.preset).episode_time
-        if round(args.stuck_end / dt) < 1:
-            return _fail(f"--stuck-end {args.stuck_end} s is shorter than one control step ({dt} s)")
-        if args.stuck_end >= episode:
-            return _fail(f"--stuck-end {args.stuck_end} s is not shorter than the {episode} s episode: it could never end one")
+        err = stuck_end_error(args.stuck_end, vehicle_preset(args.preset).control_dt, task_config(args.preset).episode_time)
+        if err:
+            return _fail(f"--stuck-end: {err}")
     if args.train_tiles is not None and args.train_tiles < 1:
         return _fail(f"--train-tiles must be a positive integer, got {args.train_tiles}")
     if args.train_tiles is not None and args.train_tiles > 1 and args.train_map is not None:
         return _fail("--train-tiles tiles the rock testbed; it cannot be combined with --train-map (one map file)")
-    if args.eval_terrain is not None:
-        try:
-            parse_eval_terrain(args.eval_terrain)
-        except ValueError as e:
-            return _fail(f"--eval-terrain: {e}")
-    if args.select_on is not None:
-        try:
-            parse_eval_terrain(args.select_on)
-        except ValueError as e:
-            return _fail(f"--select-on: {e}")
+    for flag, spec in (("--eval-terrain", args.eval_terrain), ("--select-on", args.select_on)):
+        if spec is not None:
+            try:
+                parse_eval_terrain(spec)
+            except ValueError as e:
+                return _fail(f"{flag}: {e}")
     if args.easy_level is not None:
         from .terrain import NAMED_TERRAINS
 
@@ -914,14 +906,6 @@ def learn_within_budget(learn, chunk: int, per_iter_s: float | None, time_left=N
     return done, per_iter_s
 
 
-def torch_rng_fork(cuda_devices: list):
-    """``torch.random.fork_rng`` over the CPU generator and ``cuda_devices``: what runs inside leaves torch's random
-    state as it found it."""
-    import torch
-
-    return torch.random.fork_rng(devices=cuda_devices)
-
-
 SELECTION_FIELDS = ["iteration", "env_steps", "select_successes", "select_trials", "test_successes", "test_trials", "best_iteration"]
 
 
@@ -945,9 +929,11 @@ class CheckpointSelector:
     the best one as ``checkpoints/model_best.pt`` (strictly more successes replace it; an earlier call's best counts)."""
 
     def __init__(self, settings: TrainSettings, env, run_dir: Path):
+        import torch
+
         name, level = parse_eval_terrain(settings.select_on)
-        self._rng_devices = [env.device.index or 0] if env.device.type == "cuda" else []
-        with torch_rng_fork(self._rng_devices):  # building its encoder draws from torch's generator: training stays the same run
+        self._rng_devices = [env.device.index or 0] if env.device.type == "cuda" else []  # torch.random.fork_rng's
+        with torch.random.fork_rng(devices=self._rng_devices):  # building its encoder draws from torch's generator: training stays the same run
             self.evaluator = Evaluator(settings, terrain_name=name, level=level, terrain=env.terrain if name == "train" else None)
         self.label = f"{settings.train_terrain_name() if name == 'train' else name}:{self.evaluator.level}"
         self.run_dir = run_dir
@@ -955,7 +941,9 @@ class CheckpointSelector:
         self.best = best_selection(run_dir)
 
     def __call__(self, runner, act, iteration: int, env_steps: int, test_res) -> None:
-        with torch_rng_fork(self._rng_devices):
+        import torch
+
+        with torch.random.fork_rng(devices=self._rng_devices):
             res = self.evaluator(act)
         final = self.run_dir / "checkpoints" / "model_best.pt"
         staged = None

@@ -199,6 +199,18 @@ class TaskConst:
     stuck_end_discount: float
 
 
+def stuck_end_error(seconds: float, control_dt: float, episode_time: float) -> str | None:
+    """Why ``seconds`` is not a usable stuck-ending time (None when it is, 0 = off): negative or not finite, shorter
+    than one control step (``control_dt``, s), or not shorter than the episode (``episode_time``, s: it could never fire)."""
+    if not (math.isfinite(seconds) and seconds >= 0):
+        return f"the stuck ending's time must be a non-negative number of seconds (0: off), got {seconds}"
+    if seconds > 0 and round(seconds / control_dt) < 1:
+        return f"the stuck ending's time {seconds} s is shorter than one control step ({control_dt} s)"
+    if seconds >= episode_time:
+        return f"the stuck ending's time {seconds} s is not shorter than the {episode_time} s episode: it could never end one"
+    return None
+
+
 def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: float, size_x: float, size_y: float) -> TaskConst:
     """Fill :class:`TaskConst` from the configs (host side)."""
     tc = TaskConst()
@@ -253,9 +265,10 @@ def task_const(cfg: TaskConfig, max_speed: float, max_steer: float, control_dt: 
     tc.flip_penalty = r.flip_penalty
     tc.out_of_map_penalty = r.out_of_map_penalty
     tc.early_end_mode = {"none": 0, "timeout": 1, "rest_of_episode": 2}[r.early_end]
+    err = stuck_end_error(r.stuck_end_time, control_dt, cfg.episode_time)
+    if err:
+        raise ValueError(f"stuck_end_time: {err}")
     tc.stuck_end_steps = int(round(r.stuck_end_time / control_dt))
-    if r.stuck_end_time > 0 and tc.stuck_end_steps < 1:
-        raise ValueError(f"stuck_end_time {r.stuck_end_time} s is shorter than one control step ({control_dt} s)")
     tc.stuck_end_progress = r.stuck_end_progress
     tc.stuck_end_discount = r.stuck_end_discount
     return tc

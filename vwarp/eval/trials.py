@@ -104,6 +104,15 @@ def describe_paired(paired: dict, a_name: str, b_name: str) -> str:
     return f"{paired['a_only']} trials only {a_name} reached, {paired['b_only']} only {b_name}; exact sign test p = {paired['p_value']:.2g} ({sig})"
 
 
+def outcome_codes(env, success: torch.Tensor) -> torch.Tensor:
+    """How each env's episode ended in the step just taken, as an index into :data:`vwarp.rollout.OUTCOMES` (read it where
+    the env is done): success (``success``, the step's flags), timeout, flipped, stuck (training's stuck ending, an env
+    with ``stuck_buf``), else out of the map."""
+    stuck = getattr(env, "stuck_buf", None)
+    rest = torch.full_like(success, 4, dtype=torch.int64) if stuck is None else torch.where(stuck, 5, 4)
+    return torch.where(success, 1, torch.where(env.timeout_buf, 2, torch.where(env.flipped_buf, 3, rest)))
+
+
 def run_trials(env, act: Callable, method: str = "policy", record: Callable | None = None) -> TrialResult:
     """Run one episode in each of ``env.num_envs`` envs with ``act(obs, env) -> actions (N, 2)``.
 
@@ -131,22 +140,22 @@ def run_trials(env, act: Callable, method: str = "policy", record: Callable | No
         d = dones.bool() & active
         length = torch.where(active, length + 1, length)
         success |= d & extras["success"]
-        stuck = getattr(env, "stuck_buf", torch.zeros_like(env.timeout_buf))
-        code = torch.where(extras["success"], 1, torch.where(env.timeout_buf, 2, torch.where(env.flipped_buf, 3, torch.where(stuck, 5, 4))))
+        code = outcome_codes(env, extras["success"])
         outcome = torch.where(d, code, outcome)
         active &= ~d
         if not bool(active.any()):
             break
     roll = torch.rad2deg(torch.stack(rolls, 1)).cpu().numpy()
     pitch = torch.rad2deg(torch.stack(pitches, 1)).cpu().numpy()
-    names = {0: "unfinished", 1: "success", 2: "timeout", 3: "flipped", 4: "out_of_map", 5: "stuck"}
+    from ..rollout import OUTCOMES
+
     return metrics_from_trajectories(
         method,
         success.cpu().numpy(),
         length.cpu().numpy() * env.dt,
         [r[np.isfinite(r)] for r in roll],
         [p[np.isfinite(p)] for p in pitch],
-        [names[int(c)] for c in outcome.cpu().numpy()],
+        [OUTCOMES[int(c)] for c in outcome.cpu().numpy()],
     )
 
 
