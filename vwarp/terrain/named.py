@@ -33,13 +33,16 @@ class NamedTerrain:
 NAMED_TERRAINS: dict[str, NamedTerrain] = {
     "train": NamedTerrain(seed=0, amplitude=1.0, rock_factor=1.0, num_levels=100, eval_level=99),
     # Test amplitudes calibrated so that the straight-to-goal planner (OP) succeeds in about 14 of the 50
-    # evaluation trials, the paper's OP figure (Table I). Measured with 50 trials at level 4 (seed 12345):
-    # hmmwv 0.8 -> 12/50 (1.0 -> 1/50, 0.75 -> 19/50); v4w 1.6 -> 13/50 (1.5 -> 17/50, 1.25 -> 24/50). Under later
-    # physics (session 16: sidewalls, full inertia tensor) the same trials give hmmwv 12/50, v4w 11/50.
-    "test": NamedTerrain(seed=1001, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
+    # evaluation trials, the paper's OP figure (Table I), at level 4, start/goal seed 12345. Session 4 set hmmwv 0.8
+    # (then 12/50; 1.0 -> 1/50, 0.75 -> 19/50) and v4w 1.6 (13/50; 1.5 -> 17/50, 1.25 -> 24/50). The physics of sessions
+    # 15-18 (tyre sidewalls, 33 chassis rays that let a car high-centre) moved hmmwv's OP to 6/50 at 0.8; session 22
+    # recalibrated it on OP alone: 0.6 -> 36, 0.65 -> 31, 0.7 -> 24, 0.75 -> 14/50 (NP 16, WMVCT 19 there; the
+    # paper: 13, 20). v4w at 1.6 still gives 15/50.
+    "test": NamedTerrain(seed=1001, amplitude={"hmmwv": 0.75, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
     # beyond the paper: a validation terrain, the test terrain's recipe on another rock layout, for choosing a checkpoint
-    # during training (python -m vwarp.train --select-on val) without looking at the test terrain
-    "val": NamedTerrain(seed=2002, amplitude={"hmmwv": 0.8, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
+    # during training (python -m vwarp.train --select-on val) without looking at the test terrain; its hmmwv amplitude
+    # calibrated as the test terrain's (OP: 0.6 -> 32, 0.65 -> 29, 0.7 -> 13, 0.75 -> 7, 0.8 -> 6 of 50)
+    "val": NamedTerrain(seed=2002, amplitude={"hmmwv": 0.7, "v4w": 1.6}, rock_factor=1.3, num_levels=10, eval_level=4),
 }
 
 
