@@ -266,3 +266,16 @@ def test_non_finite_or_out_of_range_options_are_refused(name, opts, says):
     NaN limit picked full left lock, an infinite gain passed, MPPI's substep 0 silently meant the env's."""
     with pytest.raises(ValueError, match=says):
         make_planner(name, **opts)
+
+
+@pytest.mark.parametrize("terrain, preset, recorded", [("test", "hmmwv", 14), ("val", "hmmwv", 13), ("test", "v4w", 15)])
+def test_the_evaluation_terrains_keep_their_calibration(terrain, preset, recorded):
+    """The test and validation terrains' heights are calibrated so that straight-to-goal succeeds in about the paper's
+    14 of 50 trials (``vwarp.terrain.named``); a physics change that moves it (as sessions 15-18 moved hmmwv's from
+    12 to 6) shows here, and the terrain is then recalibrated. Recorded: the evaluation's 50 trials (seed 12345),
+    session 22's kernel (the CPU device is deterministic, so the same physics gives the same count); a move by more
+    than 2 of 50 is a change of the terrain's difficulty worth recalibrating for."""
+    from vwarp.evaluate import run_evaluation
+
+    res = run_evaluation(planner="op", preset=preset, terrain=terrain, trials=50, device="cpu")["result"]
+    assert abs(res.successes - recorded) <= 2, (terrain, preset, res.successes, res.outcomes)
