@@ -834,6 +834,12 @@ def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):
     assert saved == ["model_best.pt.partial", "model_best.pt.partial"]
     assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "2" and not (tmp_path / "checkpoints" / "model_best.pt.partial").exists()
     assert b.summary()["iteration"] == 5 and b.summary()["successes"] == 3
+    # a run carried on without its model_best.pt: the choice starts afresh and writes the file again
+    (tmp_path / "checkpoints" / "model_best.pt").unlink()
+    c = selector([1])
+    assert c.best is None
+    c(Runner(), None, 6, 60, test_res)
+    assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "3" and c.summary()["iteration"] == 6
 
 
 def test_paper_table_evaluates_the_chosen_checkpoint(tmp_path, monkeypatch):

@@ -911,9 +911,11 @@ SELECTION_FIELDS = ["iteration", "env_steps", "select_successes", "select_trials
 
 def best_selection(run_dir: Path) -> dict | None:
     """The best row so far of ``run_dir/selection.csv`` (most selection-terrain successes, the earliest of equals), as
-    ``{iteration, env_steps, successes, trials, test_successes, test_trials}``; None without rows."""
+    ``{iteration, env_steps, successes, trials, test_successes, test_trials}``; None without rows, and None where
+    ``checkpoints/model_best.pt`` is missing (a run copied without it): the choice then starts afresh, so that the next
+    evaluation writes the file again instead of the summary naming one that is not there."""
     path = run_dir / "selection.csv"
-    if not path.is_file():
+    if not path.is_file() or not (run_dir / "checkpoints" / "model_best.pt").is_file():
         return None
     best = None
     with path.open(newline="") as f:
