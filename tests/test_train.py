@@ -840,6 +840,8 @@ def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):
     assert c.best is None
     c(Runner(), None, 6, 60, test_res)
     assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "3" and c.summary()["iteration"] == 6
+    d = selector([])  # a later resume reads back the fresh choice, not the older rows' higher score
+    assert d.best["iteration"] == 6 and d.best["successes"] == 1
 
 
 def test_paper_table_evaluates_the_chosen_checkpoint(tmp_path, monkeypatch):

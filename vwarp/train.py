@@ -910,25 +910,31 @@ SELECTION_FIELDS = ["iteration", "env_steps", "select_successes", "select_trials
 
 
 def best_selection(run_dir: Path) -> dict | None:
-    """The best row so far of ``run_dir/selection.csv`` (most selection-terrain successes, the earliest of equals), as
-    ``{iteration, env_steps, successes, trials, test_successes, test_trials}``; None without rows, and None where
-    ``checkpoints/model_best.pt`` is missing (a run copied without it): the choice then starts afresh, so that the next
-    evaluation writes the file again instead of the summary naming one that is not there."""
+    """The row of ``run_dir/selection.csv`` whose checkpoint ``checkpoints/model_best.pt`` holds (the one the last row's
+    ``best_iteration`` names: the most selection-terrain successes, the earliest of equals, since the choice last started),
+    as ``{iteration, env_steps, successes, trials, test_successes, test_trials}``. None without rows, and None where
+    ``model_best.pt`` is missing (a run copied without it): the choice then starts afresh, so that the next evaluation
+    writes the file again instead of the summary naming one that is not there; the rows before stay in the file, and the
+    new rows' ``best_iteration`` names the new choice."""
     path = run_dir / "selection.csv"
     if not path.is_file() or not (run_dir / "checkpoints" / "model_best.pt").is_file():
         return None
-    best = None
     with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            if best is None or int(r["select_successes"]) > best["successes"]:
-                best = dict(iteration=int(r["iteration"]), env_steps=int(r["env_steps"]), successes=int(r["select_successes"]), trials=int(r["select_trials"]),
-                            test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"]))
-    return best
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    chosen = int(rows[-1]["best_iteration"])
+    for r in reversed(rows):
+        if int(r["iteration"]) == chosen:
+            return dict(iteration=chosen, env_steps=int(r["env_steps"]), successes=int(r["select_successes"]), trials=int(r["select_trials"]),
+                        test_successes=int(r["test_successes"]), test_trials=int(r["test_trials"]))
+    return None  # a best_iteration without its row (an edited file): start afresh rather than guess
 
 
 class CheckpointSelector:
     """``settings.select_on``: evaluate each periodic policy on the selection terrain too, append ``selection.csv`` and keep
-    the best one as ``checkpoints/model_best.pt`` (strictly more successes replace it; an earlier call's best counts)."""
+    the best one as ``checkpoints/model_best.pt`` (strictly more successes replace it; an earlier call's best counts, see
+    :func:`best_selection`)."""
 
     def __init__(self, settings: TrainSettings, env, run_dir: Path):
         import torch
