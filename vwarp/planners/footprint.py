@@ -16,8 +16,10 @@ training script): hmmwv network 20.0 / 7.5, plane fit 17.8 / 7.3, predicting 0: 
 v4w network 12.3 / 3.2, plane fit 11.6 / 2.8, zero 17.8 / 7.4. The footprint explains only part of the
 chassis attitude on these rocks (the vehicle often rests on a rock with its body or climbs a flank), and
 the held-out terrain is rougher than most training levels, where the network does not beat the plane.
-As a planning model it still does better: WMVCT succeeds in 40/50 trials on the hmmwv test terrain's
-level 2 with the network and 36/50 with the plane fit (2/50 vs 0/50 on the evaluation level 4).
+As a planning model it still does a little better: on the hmmwv test terrain's evaluation level 4 (as recalibrated
+in session 22; 50 trials, start/goal seed 12345) WMVCT succeeds in 19/50 with the network and 16/50 with the plane
+fit (OP 14); on its level 2 both reach 49/50. (The RMSE figures above were taken on the test terrain before
+that recalibration, when it was higher.)
 """
 
 from __future__ import annotations
