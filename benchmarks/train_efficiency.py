@@ -137,8 +137,28 @@ def summarise(rows: list[dict], target: int) -> dict:
     return out
 
 
+def seed_table(rows: list[dict], sampler: str) -> dict:
+    """One sampler's evaluations as arrays over (seed, iteration): ``iterations``, ``env_steps``, ``successes`` (of 50,
+    NaN where a seed has no evaluation at that iteration), ``wall_min`` and ``complete`` (every seed evaluated there)."""
+    seeds = sorted({r["seed"] for r in rows if r["sampler"] == sampler})
+    its = sorted({r["iteration"] for r in rows if r["sampler"] == sampler})
+    table = np.full((len(seeds), len(its)), np.nan)
+    steps = np.zeros(len(its))
+    wall = np.full((len(seeds), len(its)), np.nan)
+    for r in rows:
+        if r["sampler"] != sampler:
+            continue
+        i, j = seeds.index(r["seed"]), its.index(r["iteration"])
+        table[i, j] = 50.0 * r["test_successes"] / r["test_trials"]
+        steps[j] = r["env_steps"]
+        wall[i, j] = r["wall_time_s"] / 60
+    return dict(iterations=its, env_steps=steps, successes=table, wall_min=wall, complete=~np.isnan(table).any(0))
+
+
 def plot(rows: list[dict], path: Path, target: int) -> None:
-    """Test success vs env-steps and vs wall time; mean over seeds with the min-max band."""
+    """Test success vs env-steps and vs wall time: the mean over seeds with the min-max band where every seed was
+    evaluated; an evaluation that only some seeds reached (a run stopped a little later than the others) as its seeds'
+    own points, so that the mean does not jump to fewer seeds' values."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -146,22 +166,15 @@ def plot(rows: list[dict], path: Path, target: int) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     for sampler in sorted({r["sampler"] for r in rows}):
-        seeds = sorted({r["seed"] for r in rows if r["sampler"] == sampler})
-        its = sorted({r["iteration"] for r in rows if r["sampler"] == sampler})
-        table = np.full((len(seeds), len(its)), np.nan)
-        steps = np.zeros(len(its))
-        wall = np.full((len(seeds), len(its)), np.nan)
-        for r in rows:
-            if r["sampler"] != sampler:
-                continue
-            i, j = seeds.index(r["seed"]), its.index(r["iteration"])
-            table[i, j] = 50.0 * r["test_successes"] / r["test_trials"]
-            steps[j] = r["env_steps"]
-            wall[i, j] = r["wall_time_s"] / 60
-        m, lo, hi = np.nanmean(table, 0), np.nanmin(table, 0), np.nanmax(table, 0)
-        for ax, x in ((axes[0], steps), (axes[1], np.nanmean(wall, 0))):
-            ax.plot(x, m, label=sampler)
-            ax.fill_between(x, lo, hi, alpha=0.2)
+        t = seed_table(rows, sampler)
+        ok, table = t["complete"], t["successes"]
+        wall_mean = np.nanmean(t["wall_min"], 0)
+        for ax, x in ((axes[0], t["env_steps"]), (axes[1], wall_mean)):
+            line = ax.plot(x[ok], table[:, ok].mean(0), label=sampler)[0]
+            ax.fill_between(x[ok], table[:, ok].min(0), table[:, ok].max(0), color=line.get_color(), alpha=0.2)
+            if (~ok).any():
+                xs = np.broadcast_to(x, table.shape)[:, ~ok]
+                ax.plot(xs.ravel(), table[:, ~ok].ravel(), "x", color=line.get_color(), label=f"{sampler}: not every seed")
     for ax, xl in ((axes[0], "env-steps"), (axes[1], "wall time (min)")):
         ax.axhline(target, color="k", ls="--", lw=0.8, label=f"paper VS ({target}/50)")
         ax.set_xlabel(xl)

@@ -101,6 +101,22 @@ def test_run_directory_contents(vs_run):
     assert [int(r["iteration"]) for r in rows] == [3]
 
 
+def test_train_efficiency_averages_only_where_every_seed_was_evaluated(monkeypatch):
+    """Seed 1 stopped one evaluation later than seed 0: the curve's mean covers iterations 10 and 20 only (before, the
+    last point was seed 1's value alone, a jump in the mean that no run made)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import train_efficiency
+
+    def row(seed, it, succ):
+        return dict(sampler="vs", seed=seed, iteration=it, env_steps=1000 * it, wall_time_s=6.0 * it, test_successes=succ, test_trials=50)
+
+    rows = [row(0, 10, 4), row(0, 20, 8), row(1, 10, 6), row(1, 20, 10), row(1, 21, 30), row(0, 10, 0) | dict(sampler="uniform")]
+    t = train_efficiency.seed_table(rows, "vs")
+    assert t["iterations"] == [10, 20, 21] and t["complete"].tolist() == [True, True, False]
+    assert t["successes"][:, t["complete"]].mean(0).tolist() == [5.0, 9.0]
+    assert np.isnan(t["successes"][0, 2]) and t["successes"][1, 2] == 30.0 and t["env_steps"].tolist() == [10000, 20000, 21000]
+
+
 def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch):
     """``train_efficiency.py --from-runs`` reads sampler, seed and curve from the runs themselves, and
     refuses two runs of one (sampler, seed)."""
