@@ -205,41 +205,34 @@ def table_markdown(args, results: dict) -> str:
     return "\n".join(lines)
 
 
-def read_curve(run_dir: Path):
-    """``(env_steps, success_rate)`` lists from a run's metrics.csv."""
-    from vwarp.train import metrics_rows
-
-    if not (Path(run_dir) / "metrics.csv").is_file():
-        return [], []
-    xs, ys = [], []
-    for row in metrics_rows(run_dir):
-        try:
-            xs.append(float(row["env_steps"]))
-            ys.append(float(row["test_successes"]) / max(1.0, float(row["test_trials"])))
-        except (KeyError, ValueError):
-            continue
-    return xs, ys
-
-
 def plot_curves(runs: dict, path: Path, title: str) -> Path | None:
+    """Test success rate against env-steps per method (``runs``: method -> run directories), the mean over seeds where
+    every seed was evaluated (``train_efficiency.draw_seed_curve``); None where no run has an evaluation."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
+
+    if str(Path(__file__).resolve().parent) not in sys.path:  # imported from elsewhere than benchmarks/
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from train_efficiency import draw_seed_curve, read_curves, seed_table
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     any_curve = False
     for key, dirs in runs.items():
-        curves = [read_curve(d) for d in dirs]
-        curves = [c for c in curves if c[0]]
-        if not curves:
+        rows = []
+        for i, d in enumerate(dirs):
+            if not (Path(d) / "metrics.csv").is_file():
+                continue
+            try:
+                rows += read_curves({(key, i): d})
+            except (KeyError, ValueError):  # a metrics file without evaluations (or damaged): no curve from it
+                continue
+        if not rows:
             continue
-        grid = np.unique(np.concatenate([np.asarray(c[0]) for c in curves]))
-        ys = np.stack([np.interp(grid, c[0], c[1]) for c in curves])
-        line = ax.plot(grid, ys.mean(0), label=f"{key} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
-        if len(curves) > 1:
-            ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+        t = seed_table(rows, key)
+        n = len(t["successes"])
+        draw_seed_curve(ax, t, t["env_steps"], f"{key} ({n} seed{'s' if n > 1 else ''})", scale=1 / 50)
         any_curve = True
     if not any_curve:
         plt.close(fig)

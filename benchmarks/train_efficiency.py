@@ -155,6 +155,19 @@ def seed_table(rows: list[dict], sampler: str) -> dict:
     return dict(iterations=its, env_steps=steps, successes=table, wall_min=wall, complete=~np.isnan(table).any(0))
 
 
+def draw_seed_curve(ax, table: dict, x: np.ndarray, label: str, scale: float = 1.0) -> None:
+    """Draw one :func:`seed_table` on ``ax`` against ``x`` (one value per iteration): the mean over seeds with the min-max
+    band where every seed was evaluated, the seeds' own points (x) where only some were; successes times ``scale``
+    (e.g. 1 / 50 for a success rate)."""
+    ok, y = table["complete"], table["successes"] * scale
+    line = ax.plot(x[ok], y[:, ok].mean(0), label=label)[0]
+    if y.shape[0] > 1:
+        ax.fill_between(x[ok], y[:, ok].min(0), y[:, ok].max(0), color=line.get_color(), alpha=0.2)
+    if (~ok).any():
+        xs = np.broadcast_to(x, y.shape)[:, ~ok]
+        ax.plot(xs.ravel(), y[:, ~ok].ravel(), "x", color=line.get_color(), label=f"{label}: not every seed")
+
+
 def plot(rows: list[dict], path: Path, target: int) -> None:
     """Test success vs env-steps and vs wall time: the mean over seeds with the min-max band where every seed was
     evaluated; an evaluation that only some seeds reached (a run stopped a little later than the others) as its seeds'
@@ -167,14 +180,8 @@ def plot(rows: list[dict], path: Path, target: int) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     for sampler in sorted({r["sampler"] for r in rows}):
         t = seed_table(rows, sampler)
-        ok, table = t["complete"], t["successes"]
-        wall_mean = np.nanmean(t["wall_min"], 0)
-        for ax, x in ((axes[0], t["env_steps"]), (axes[1], wall_mean)):
-            line = ax.plot(x[ok], table[:, ok].mean(0), label=sampler)[0]
-            ax.fill_between(x[ok], table[:, ok].min(0), table[:, ok].max(0), color=line.get_color(), alpha=0.2)
-            if (~ok).any():
-                xs = np.broadcast_to(x, table.shape)[:, ~ok]
-                ax.plot(xs.ravel(), table[:, ~ok].ravel(), "x", color=line.get_color(), label=f"{sampler}: not every seed")
+        draw_seed_curve(axes[0], t, t["env_steps"], sampler)
+        draw_seed_curve(axes[1], t, np.nanmean(t["wall_min"], 0), sampler)
     for ax, xl in ((axes[0], "env-steps"), (axes[1], "wall time (min)")):
         ax.axhline(target, color="k", ls="--", lw=0.8, label=f"paper VS ({target}/50)")
         ax.set_xlabel(xl)

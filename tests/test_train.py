@@ -117,6 +117,32 @@ def test_train_efficiency_averages_only_where_every_seed_was_evaluated(monkeypat
     assert np.isnan(t["successes"][0, 2]) and t["successes"][1, 2] == 30.0 and t["env_steps"].tolist() == [10000, 20000, 21000]
 
 
+def test_paper_table_curves_average_only_where_every_seed_was_evaluated(tmp_path, monkeypatch):
+    """paper_table.py's training curves use the same per-seed table: the mean covers the evaluations every seed made, a
+    run without metrics is left out, and no evaluations at all give no plot."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import paper_table as P
+    import train_efficiency
+
+    runs = []
+    for seed, vals in enumerate(([4, 8], [6, 10, 30])):
+        d = tmp_path / f"vs_s{seed}"
+        d.mkdir()
+        lines = ["iteration,env_steps,wall_time_s,test_successes,test_trials"] + [f"{10 * (k + 1)},{1000 * (k + 1)},{k},{v},50" for k, v in enumerate(vals)]
+        (d / "metrics.csv").write_text("\n".join(lines) + "\n")
+        runs.append(d)
+    (tmp_path / "empty").mkdir()
+    drawn = []
+    real = train_efficiency.draw_seed_curve
+    monkeypatch.setattr(train_efficiency, "draw_seed_curve", lambda ax, t, x, label, scale=1.0: (drawn.append((t, label, scale)), real(ax, t, x, label, scale)))
+    png = P.plot_curves({"VS": runs + [tmp_path / "empty"]}, tmp_path / "c.png", "t")
+    assert png is not None and png.stat().st_size > 0
+    (t, label, scale), = drawn
+    assert label == "VS (2 seeds)" and scale == 1 / 50 and t["complete"].tolist() == [True, True, False]
+    assert (t["successes"][:, t["complete"]].mean(0) * scale).tolist() == [0.1, 0.18]
+    assert P.plot_curves({"VS": [tmp_path / "empty"]}, tmp_path / "d.png", "t") is None
+
+
 def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch):
     """``train_efficiency.py --from-runs`` reads sampler, seed and curve from the runs themselves, and
     refuses two runs of one (sampler, seed)."""
