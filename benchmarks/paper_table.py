@@ -34,8 +34,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _p in (ROOT, ROOT / "benchmarks"):  # the package, and train_efficiency beside this script (for an import from elsewhere)
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
 #: The paper's Table I (success, time mean+-"std", roll mean+-var, pitch mean+-var).
 PAPER = {
@@ -213,8 +214,6 @@ def plot_curves(runs: dict, path: Path, title: str) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if str(Path(__file__).resolve().parent) not in sys.path:  # imported from elsewhere than benchmarks/
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
     from train_efficiency import draw_seed_curve, read_curves, seed_table
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -222,11 +221,9 @@ def plot_curves(runs: dict, path: Path, title: str) -> Path | None:
     for key, dirs in runs.items():
         rows = []
         for i, d in enumerate(dirs):
-            if not (Path(d) / "metrics.csv").is_file():
-                continue
             try:
                 rows += read_curves({(key, i): d})
-            except (KeyError, ValueError):  # a metrics file without evaluations (or damaged): no curve from it
+            except (OSError, KeyError, ValueError):  # no metrics file, or one without evaluations (or damaged): no curve from it
                 continue
         if not rows:
             continue

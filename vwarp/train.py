@@ -1038,9 +1038,10 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             it += chunk
             te = time.time()
             policy = runner.get_inference_policy(device=str(env.device))
-            res = evaluator(policy_actor(policy))
+            act = policy_actor(policy)
+            res = evaluator(act)
             if selector is not None:
-                selector(runner, policy_actor(policy), it, it * steps_per_iter, res)
+                selector(runner, act, it, it * steps_per_iter, res)
             eval_s = time.time() - te
             runner.alg.train_mode()
             q = _q(env)
