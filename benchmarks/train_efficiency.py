@@ -13,11 +13,14 @@ and training throughput in env-steps/s including PPO updates). ``--quick`` shrin
 smoke run on a CPU. Existing run directories are reused (``--resume`` semantics are not used: delete
 them to retrain).
 
-    python benchmarks/train_efficiency.py --from-runs DIR [--out OUT]
+    python benchmarks/train_efficiency.py --from-runs DIR [DIR ...] [--out OUT]
 
-trains nothing: it summarises every run directory under ``DIR`` (any names, e.g. the
+trains nothing: it summarises every run directory under each ``DIR`` (any names, e.g. the
 ``<preset>_<vs|mc|vr>_s<seed>`` runs of ``benchmarks/paper_table.py``), taking sampler, seed and device
-from each run's ``config.json`` / ``summary.json``, so one set of GPU runs gives both Table I and these curves. A run
+from each run's ``config.json`` / ``summary.json``, so one set of GPU runs gives both Table I and these curves. Runs
+whose learning settings differ from ``vwarp.train``'s defaults are curves of their own, labelled by the sampler and
+those settings (``run_label``: e.g. ``vs vs_beta=1``, ``vs privileged_critic``), so a sweep (``gpu_sweep.sh``) compares
+with the default runs beside it. A run
 stopped before its summary (a wall-time cap) counts with the evaluations in its ``metrics.csv``. Runs trained side by
 side on one card (``gpu_table1.sh``: nine) report per-run throughput and minutes on the shared card: say so with
 ``--concurrent-runs 9`` (recorded in ``summary.json``).
@@ -60,17 +63,47 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
     return runs
 
 
-def find_runs(root: Path) -> tuple[dict, dict]:
-    """Runs under ``root`` (directories with ``config.json`` and a ``metrics.csv``; ``summary.json`` where the run
-    finished): ``({(sampler, seed): run_dir}, info)`` where ``info`` has the runs' preset, num_envs, iterations
+#: run settings that do not change what a run learns (budget, device, bookkeeping, evaluation): not part of its label.
+#: (The sampler leads the label; preset and env count must agree among the runs; the seed is the curve's spread.)
+UNLABELLED_SETTINGS = frozenset({"sampler", "preset", "num_envs", "iterations", "seed", "device", "eval_every", "eval_trials", "eval_terrain",
+                                 "easy_level", "easy_trials", "save_interval", "encoder_precision", "check_for_nan", "world_size", "max_minutes",
+                                 "select_on"})
+
+
+def run_label(settings: dict) -> str:
+    """The curve a run belongs to: its sampler, followed by every learning setting of ``settings`` (a run's
+    ``config.json`` "settings") that differs from :class:`vwarp.train.TrainSettings`' default (PPO's update: the default on the run's device), as ``key=value``
+    (``key`` alone for a switched-on flag), sorted; e.g. ``"vs"``, ``"vs vs_beta=1"``, ``"uniform privileged_critic"``."""
+    import dataclasses
+
+    from vwarp.train import TrainSettings, default_ppo_update
+
+    # PPO's update defaults depend on the device (vwarp.train.default_ppo_update): the run's own device decides them
+    mini_batches, epochs = default_ppo_update(str(settings.get("device", "cpu")))
+    default = TrainSettings(num_mini_batches=mini_batches, num_learning_epochs=epochs)
+    parts = []
+    for f in dataclasses.fields(TrainSettings):
+        if f.name in UNLABELLED_SETTINGS or f.name not in settings or settings[f.name] == getattr(default, f.name):
+            continue
+        v = settings[f.name]
+        parts.append(f.name if v is True else f"{f.name}={v:g}" if isinstance(v, float) else f"{f.name}={v}")
+    return " ".join([settings["sampler"], *sorted(parts)])
+
+
+def find_runs(root) -> tuple[dict, dict]:
+    """Runs under ``root`` (a directory, or a list of them; run directories hold ``config.json`` and a ``metrics.csv``,
+    ``summary.json`` where the run finished): ``({(label, seed): run_dir}, info)`` (``label``: :func:`run_label`, the
+    sampler for a run of default settings) where ``info`` has the runs' preset, num_envs, iterations
     (a stopped run's from its last metrics row), device names and which runs were ``stopped`` before their summary
     (e.g. killed by a wall-time cap: they count with the evaluations they made). Raises ``SystemExit`` with a clear
-    message when there are none, when two runs share a (sampler, seed), or when the runs differ in preset or env count
+    message when there are none, when two runs share a (label, seed), or when the runs differ in preset or env count
     (their curves would not compare)."""
     from vwarp.train import metrics_rows
 
+    roots = [Path(r) for r in ([root] if isinstance(root, (str, Path)) else root)]
     runs, presets, envs, devices, its, stopped = {}, set(), set(), set(), set(), []
-    for d in sorted(p for p in Path(root).iterdir() if p.is_dir()) if Path(root).is_dir() else []:
+    dirs = [p for r in roots if r.is_dir() for p in sorted(r.iterdir()) if p.is_dir()]
+    for d in dirs:
         if not ((d / "config.json").is_file() and ((d / "summary.json").is_file() or (d / "metrics.csv").is_file())):
             continue
         st = json.loads((d / "config.json").read_text())["settings"]
@@ -80,9 +113,9 @@ def find_runs(root: Path) -> tuple[dict, dict]:
         if (st.get("eval_terrain") or "test") not in ("test", "test:4"):
             raise SystemExit(f"error: {d} evaluated on {st['eval_terrain']!r}, not the paper's test terrain (level 4): its curve does not compare "
                              "with the paper's 32/50")
-        key = (st["sampler"], int(st["seed"]))
+        key = (run_label(st), int(st["seed"]))
         if key in runs:
-            raise SystemExit(f"error: {runs[key]} and {d} are both sampler {key[0]!r} seed {key[1]}; keep one")
+            raise SystemExit(f"error: {runs[key]} and {d} are both {key[0]!r} seed {key[1]}; keep one")
         if (d / "summary.json").is_file():
             summary = json.loads((d / "summary.json").read_text())
             its.add(int(summary["iterations"]))
@@ -98,10 +131,10 @@ def find_runs(root: Path) -> tuple[dict, dict]:
         presets.add(st["preset"])
         envs.add(int(st["num_envs"]))
     if not runs:
-        raise SystemExit(f"error: no run with config.json and evaluations (metrics.csv or summary.json) under {root}")
+        raise SystemExit(f"error: no run with config.json and evaluations (metrics.csv or summary.json) under {', '.join(map(str, roots))}")
     for what, vals in (("presets", presets), ("env counts", envs)):
         if len(vals) > 1:
-            raise SystemExit(f"error: the runs under {root} mix {what} {sorted(vals)}; their curves do not compare")
+            raise SystemExit(f"error: the runs under {', '.join(map(str, roots))} mix {what} {sorted(vals)}; their curves do not compare")
     if stopped:
         print(f"note: {len(stopped)} run(s) stopped before their summary, counted with the evaluations they made: {', '.join(stopped)}")
     return runs, dict(preset=presets.pop(), num_envs=envs.pop(), iterations=sorted(its), devices=sorted(devices), stopped=stopped)
@@ -138,21 +171,34 @@ def summarise(rows: list[dict], target: int) -> dict:
 
 
 def seed_table(rows: list[dict], sampler: str) -> dict:
-    """One sampler's evaluations as arrays over (seed, iteration): ``iterations``, ``env_steps``, ``successes`` (of 50,
-    NaN where a seed has no evaluation at that iteration), ``wall_min`` and ``complete`` (every seed evaluated there)."""
-    seeds = sorted({r["seed"] for r in rows if r["sampler"] == sampler})
-    its = sorted({r["iteration"] for r in rows if r["sampler"] == sampler})
-    table = np.full((len(seeds), len(its)), np.nan)
-    steps = np.zeros(len(its))
-    wall = np.full((len(seeds), len(its)), np.nan)
-    for r in rows:
-        if r["sampler"] != sampler:
-            continue
-        i, j = seeds.index(r["seed"]), its.index(r["iteration"])
-        table[i, j] = 50.0 * r["test_successes"] / r["test_trials"]
-        steps[j] = r["env_steps"]
-        wall[i, j] = r["wall_time_s"] / 60
-    return dict(iterations=its, env_steps=steps, successes=table, wall_min=wall, complete=~np.isnan(table).any(0))
+    """One sampler's evaluations as arrays over (seed, evaluation): ``iterations`` (each column's first), ``env_steps``
+    (the mean over the seeds evaluated there), ``successes`` (of 50, NaN where a seed has no evaluation in the column),
+    ``wall_min`` and ``complete`` (every seed evaluated there).
+
+    A column gathers the seeds' evaluations whose iterations lie within half the usual spacing of evaluations (the
+    median gap between a seed's consecutive ones) and at most one per seed: runs stopped by a wall-time budget a
+    iteration apart and then resumed evaluate at 49, 59, ... and 50, 60, ...; those are one column each, not two columns
+    that every seed but one misses."""
+    mine = [r for r in rows if r["sampler"] == sampler]
+    seeds = sorted({r["seed"] for r in mine})
+    gaps = [b - a for s in seeds for a, b in zip(*(lambda its: (its, its[1:]))(sorted(r["iteration"] for r in mine if r["seed"] == s)))]
+    tol = 0.5 * float(np.median(gaps)) if gaps else 0.0
+    columns: list[list[dict]] = []  # each: the rows of one evaluation column, in iteration order
+    for r in sorted(mine, key=lambda r: (r["iteration"], r["seed"])):
+        col = columns[-1] if columns else None
+        if col is None or r["iteration"] - col[0]["iteration"] > tol or any(c["seed"] == r["seed"] for c in col):
+            columns.append([r])
+        else:
+            col.append(r)
+    table = np.full((len(seeds), len(columns)), np.nan)
+    wall = np.full((len(seeds), len(columns)), np.nan)
+    for j, col in enumerate(columns):
+        for r in col:
+            i = seeds.index(r["seed"])
+            table[i, j] = 50.0 * r["test_successes"] / r["test_trials"]
+            wall[i, j] = r["wall_time_s"] / 60
+    steps = np.array([np.mean([r["env_steps"] for r in col]) for col in columns])
+    return dict(iterations=[col[0]["iteration"] for col in columns], env_steps=steps, successes=table, wall_min=wall, complete=~np.isnan(table).any(0))
 
 
 def draw_seed_curve(ax, table: dict, x: np.ndarray, label: str, scale: float = 1.0) -> None:
@@ -210,7 +256,8 @@ def main(argv=None) -> int:
     ap.add_argument("--goal-bonus", type=float, default=None, help="passed to vwarp.train (default: its own)")
     ap.add_argument("--train-args", default="", help="further vwarp.train arguments, e.g. \"--relief-obs --privileged-critic\" (use a separate --out per setting)")
     ap.add_argument("--quick", action="store_true", help="tiny budgets for a CPU smoke run")
-    ap.add_argument("--from-runs", default=None, metavar="DIR", help="train nothing: summarise the runs under DIR (e.g. paper_table.py's --runs-dir)")
+    ap.add_argument("--from-runs", default=None, nargs="+", metavar="DIR", help="train nothing: summarise the runs under each DIR (e.g. paper_table.py's "
+                    "--runs-dir, gpu_sweep.sh's work folder); runs of other learning settings than the defaults are curves of their own")
     ap.add_argument("--concurrent-runs", type=int, default=1, metavar="K",
                     help="with --from-runs: the runs trained K at a time on one device (gpu_table1.sh: 9); recorded beside the "
                          "throughput and minutes, which are then per run on a shared device, not what one run alone gets")
@@ -218,8 +265,9 @@ def main(argv=None) -> int:
     if args.concurrent_runs < 1:
         ap.error(f"--concurrent-runs must be at least 1, got {args.concurrent_runs}")
     if args.from_runs:
-        runs, info = find_runs(Path(args.from_runs))
-        return write_results(runs, Path(args.out), args.target, dict(source=str(args.from_runs), concurrent_runs=args.concurrent_runs, **info))
+        runs, info = find_runs(args.from_runs)
+        source = args.from_runs[0] if len(args.from_runs) == 1 else args.from_runs
+        return write_results(runs, Path(args.out), args.target, dict(source=source, concurrent_runs=args.concurrent_runs, **info))
     if args.quick:
         args.num_envs, args.iterations, args.eval_every, args.eval_trials, args.preset = 16, 4, 2, 8, "v4w"
     from vwarp.train import default_device, device_name

@@ -115,6 +115,12 @@ def test_train_efficiency_averages_only_where_every_seed_was_evaluated(monkeypat
     assert t["iterations"] == [10, 20, 21] and t["complete"].tolist() == [True, True, False]
     assert t["successes"][:, t["complete"]].mean(0).tolist() == [5.0, 9.0]
     assert np.isnan(t["successes"][0, 2]) and t["successes"][1, 2] == 30.0 and t["env_steps"].tolist() == [10000, 20000, 21000]
+    # runs stopped by a wall-time budget an iteration apart and resumed: seed 1 evaluates at 9, 19, 29, seed 0 at 10, 20, 30;
+    # one column per evaluation (before: six columns, none with both seeds, so no mean at all)
+    rows = [row(0, 10, 4), row(0, 20, 8), row(0, 30, 12), row(1, 9, 6), row(1, 19, 10), row(1, 29, 14)]
+    t = train_efficiency.seed_table(rows, "vs")
+    assert t["iterations"] == [9, 19, 29] and t["complete"].all() and t["successes"].mean(0).tolist() == [5.0, 9.0, 13.0]
+    assert t["env_steps"].tolist() == [9500, 19500, 29500]
 
 
 def test_paper_table_curves_average_only_where_every_seed_was_evaluated(tmp_path, monkeypatch):
@@ -182,8 +188,20 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
     shutil.rmtree(elsewhere)
     shutil.copytree(vs_run, root / "copy")
-    with pytest.raises(SystemExit, match="both sampler 'vs' seed 0"):
+    with pytest.raises(SystemExit, match="both 'vs' seed 0"):
         train_efficiency.main(["--from-runs", str(root), "--out", str(out)])
+    # a run of other learning settings (a sweep's, in a folder of its own) is a curve of its own beside the default's
+    shutil.rmtree(root / "copy")
+    sweep = tmp_path / "sweep"
+    shutil.copytree(vs_run, sweep / "b1s0")
+    cfg = json.loads((sweep / "b1s0" / "config.json").read_text())
+    cfg["settings"].update(vs_beta=1.0, privileged_critic=True, max_minutes=7.4, select_on="val")  # the last two: not learning settings
+    (sweep / "b1s0" / "config.json").write_text(json.dumps(cfg))
+    assert train_efficiency.main(["--from-runs", str(root), str(sweep), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary["samplers"]) == ["vs", "vs privileged_critic vs_beta=1"]
+    assert sorted(summary["samplers"]["vs privileged_critic vs_beta=1"]["seeds"]) == ["0"] and summary["source"] == [str(root), str(sweep)]
+    assert train_efficiency.run_label(dict(train.TrainSettings(sampler="manual", num_mini_batches=32, seed=4, device="cuda:0").__dict__)) == "manual num_mini_batches=32"
 
 
 def test_stuck_end_setting_reaches_the_training_task_only(tmp_path):
@@ -818,7 +836,33 @@ def test_train_tiles_setting_reaches_terrain_and_task(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
+def test_a_tiled_run_is_evaluated_and_viewed_on_its_own_field(tmp_path):
+    """A run trained with --train-tiles: evaluate's ``train`` terrain (and --compare's planner beside it) and the
+    viewer's are its tiled field, not the single map; the test terrain stays the test terrain."""
+    from vwarp import view
+    from vwarp.evaluate import EvaluateError, build_terrain, run_evaluation
+    from vwarp.terrain import named_terrain
+
+    run = tmp_path / "tiled"
+    assert train.main(TINY + ["--iterations", "1", "--train-tiles", "2", "--easy-trials", "2", "--run-dir", str(run)]) == 0
+    field = named_terrain("train", "v4w", device="cpu", tiles=2)
+    single = named_terrain("train", "v4w", device="cpu")
+    info = run_evaluation(policy=str(run), terrain="train:30", trials=2, device="cpu")
+    assert info["terrain"] == "train (2 x 2 tiles):30" and info["train_tiles"] == 2
+    base = run_evaluation(planner="op", terrain=info["terrain_spec"], train_tiles=info["train_tiles"], trials=2, device="cpu", preset="v4w")
+    assert base["terrain"] == info["terrain"]
+    ts, level, _ = build_terrain("train:30", "v4w", "cpu", train_tiles=2)
+    assert level == 30 and (ts.size_x, ts.size_y) == pytest.approx((field.size_x, field.size_y)) and ts.size_x == pytest.approx(2 * single.size_x)
+    np.testing.assert_array_equal(ts.rugged_map.heights, field.rugged_map.heights)
+    assert run_evaluation(policy=str(run), terrain="test", trials=1, device="cpu")["terrain"] == "test:4"
+    with pytest.raises(EvaluateError, match="brings its own"):
+        run_evaluation(policy=str(run), train_tiles=2, trials=1, device="cpu")
+    for terrain, want in (("train", field), ("test", named_terrain("test", "v4w", device="cpu"))):
+        app = view.build_app(view.parse_args(["--run", str(run), "--terrain", terrain, "--port", "0", "--no-record", "--episodes", "2"]))
+        try:
+            np.testing.assert_array_equal(app.terrain.rugged_map.heights, want.rugged_map.heights)
+        finally:
+            app.stop()
     """--select-on val: every periodic evaluation is repeated on the validation terrain, selection.csv records it, and
     model_best.pt is the checkpoint of the first evaluation with the most successes there (across a resume too)."""
     run = tmp_path / "sel"

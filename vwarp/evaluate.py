@@ -84,12 +84,14 @@ def parse_planner_options(items) -> dict:
     return out
 
 
-def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, layout=None, nodata_fill=None, train_map: dict | None = None):
+def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, layout=None, nodata_fill=None, train_map: dict | None = None, train_tiles: int = 1):
     """Parse a ``--terrain`` spec; returns ``(TerrainSet, level, description)``.
 
     ``extent``, ``z_range``, ``layout`` and ``nodata_fill`` describe a map file (:func:`vwarp.terrain.load_map`).
     ``train_map``: the :class:`vwarp.terrain.MapFile` record of a policy trained on a map file
     (``python -m vwarp.train --train-map``): ``train`` / ``train:<level>`` then name the levels of that map.
+    ``train_tiles`` > 1: a policy trained on a tiled rock field (``python -m vwarp.train --train-tiles``): ``train`` /
+    ``train:<level>`` then name the levels of that field (the starts and goals around its centre).
     """
     from .terrain import NAMED_TERRAINS, load_map, map_terrain, named_terrain
 
@@ -108,6 +110,8 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
             except ValueError as e:
                 raise EvaluateError(f"the policy's training map: {e}") from None
             label = train_map["path"]
+        elif name == "train" and train_tiles > 1:
+            terrain, label = named_terrain(name, preset, device=device, tiles=train_tiles), f"train ({train_tiles} x {train_tiles} tiles)"
         else:
             terrain, label = named_terrain(name, preset, device=device), name
         if lv == "":
@@ -266,15 +270,17 @@ def run_evaluation(
     method: str | None = None,
     backend: str = "vwarp",
     train_map: dict | None = None,
+    train_tiles: int = 1,
 ) -> dict:
     """Evaluate one planner (by name) or one policy (run directory or checkpoint); the Python side of the CLI.
 
     Returns a dict: ``result`` (:class:`~vwarp.eval.trials.TrialResult`), ``preset``, ``terrain``
-    (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, ``terrain_spec`` and ``train_map`` (what
+    (resolved spec), ``level``, ``seed``, ``device``, ``backend``, ``wall_s``, ``terrain_spec``, ``train_map`` and ``train_tiles`` (what
     to pass on to evaluate another controller on the same ground), and ``planner`` (the planner object) or
     ``checkpoint``. ``terrain`` None: the policy's own evaluation terrain (``python -m vwarp.train --eval-terrain``; a
     run on a map file evaluates on its map), else ``"test"``. ``train_map``: a :class:`vwarp.terrain.MapFile` record that
-    ``train`` / ``train:<level>`` name for a planner (a policy trained on a map file brings its own). ``extent`` (m), ``z_range`` (m), ``map_layout`` and ``nodata_fill`` (m) describe a map
+    ``train`` / ``train:<level>`` name for a planner (a policy trained on a map file brings its own); ``train_tiles``
+    likewise the tiles of a tiled training field (``vwarp.train --train-tiles``; a policy brings its own). ``extent`` (m), ``z_range`` (m), ``map_layout`` and ``nodata_fill`` (m) describe a map
     file given as ``terrain`` (:func:`vwarp.terrain.load_map`). ``backend``: ``"vwarp"`` or ``"newton"`` (the vehicle physics of the env, see
     :class:`~vwarp.env.nav_env.TerrainNavEnv`). Raises :class:`EvaluateError` for bad input.
     """
@@ -341,12 +347,13 @@ def run_evaluation(
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)
     if policy is not None:
-        if train_map is not None:
-            raise EvaluateError("train_map names a planner's training map; a policy brings its own")
+        if train_map is not None or train_tiles != 1:
+            raise EvaluateError("train_map and train_tiles name a planner's training terrain; a policy brings its own")
         train_map = getattr(settings, "train_map", None)
+        train_tiles = int(getattr(settings, "train_tiles", 1) or 1)
     if terrain is None:
         terrain = (getattr(settings, "eval_terrain", None) if policy is not None else None) or "test"
-    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill, train_map=train_map)
+    terrain_set, level, desc = build_terrain(terrain, preset, dev, extent=extent, z_range=z_range, layout=map_layout, nodata_fill=nodata_fill, train_map=train_map, train_tiles=train_tiles)
     from .env.task import task_config
 
     check_task_fits(task_config(preset), terrain_set)
@@ -372,7 +379,7 @@ def run_evaluation(
     wall = time.time() - t0
     if rec is not None:
         info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
-    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall, terrain_spec=str(terrain), train_map=train_map)
+    info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall, terrain_spec=str(terrain), train_map=train_map, train_tiles=train_tiles)
     return info
 
 
@@ -457,7 +464,7 @@ def main(argv=None) -> int:
         if args.compare:
             # the same terrain, level, trials and start/goal seed: trial i of both starts from the same pose
             base = run_evaluation(
-                planner=args.compare, terrain=info["terrain_spec"], train_map=info["train_map"], trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
+                planner=args.compare, terrain=info["terrain_spec"], train_map=info["train_map"], train_tiles=info["train_tiles"], trials=args.trials, seed=args.seed, device=args.device, preset=info["preset"],
                 extent=extent, z_range=z_range, map_layout=args.map_layout, nodata_fill=args.nodata_fill, backend=args.backend,
             )
     except (EvaluateError, CheckpointError) as e:

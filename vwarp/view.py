@@ -135,7 +135,8 @@ def build_app(args):
 
             terrain = recorded_map_terrain(train_map, device=args.device)
         else:
-            terrain = named_terrain(args.terrain, preset, device=args.device)
+            tiles = int((cfg or {}).get("settings", {}).get("train_tiles", 1) or 1) if args.terrain == "train" else 1
+            terrain = named_terrain(args.terrain, preset, device=args.device, tiles=tiles)  # tiles > 1: train --train-tiles' field
         terrain_name = args.terrain
         if level is None and rollout is None:
             level = NAMED_TERRAINS[args.terrain].eval_level
