@@ -7,8 +7,8 @@
 #
 # Each argument is NAME:FLAGS (FLAGS appended to the common command line: hmmwv, VS, seed 0, evaluation every 10
 # iterations). The runs share the card and its CPU cores, so compare their env-steps, not their minutes. Per run the
-# archive holds config.json, metrics.csv, summary.json, the latest checkpoint, the training log and the evaluation's
-# JSON (test terrain, start/goal seed 12345).
+# archive holds config.json, metrics.csv, summary.json, the latest checkpoint, the training log and (unless
+# VWARP_SWEEP_EVAL=0) the evaluation's JSON (test terrain, start/goal seed 12345).
 #
 # A flag in FLAGS overrides the common one of the same name (argparse keeps the last), e.g. "b1s1:--vs-beta 1 --seed 1".
 # VWARP_SWEEP_ARGS adds flags to every run (before FLAGS). VWARP_SWEEP_RESUME=1 continues the runs already in the work folder (/tmp/vwarp_sweep, i.e. the same warm machine)
@@ -25,6 +25,7 @@ resume=""
 if [ "${VWARP_SWEEP_RESUME:-0}" = 1 ]; then
   resume="--resume"
   [ -d "$work" ] || { echo "gpu_sweep.sh: VWARP_SWEEP_RESUME=1 but $work holds no runs (a fresh machine?)" >&2; exit 3; }
+  rm -f "$work"/*.eval.json "$work"/*.eval.txt  # an earlier call's evaluations scored older checkpoints
 else
   rm -rf "$work" && mkdir -p "$work"
 fi

@@ -5,9 +5,9 @@
         [--quick]
 
 Trains every (sampler, seed) with ``python -m vwarp.train`` (one run directory each, under ``--out``),
-then reads the runs' ``metrics.csv`` and writes ``curves.csv`` (sampler, seed, iteration, env_steps,
+then reads the runs' ``metrics.csv`` and writes ``curves.csv`` (sampler -- the run's label, see below --, seed, iteration, env_steps,
 wall_time_s, test_successes, test_trials), ``curves.png`` (test success vs env-steps and vs wall time:
-mean over seeds and the min-max spread) and ``summary.json`` (per sampler: env-steps and minutes until
+mean over seeds and the min-max spread) and ``summary.json`` (per sampler or label: env-steps and minutes until
 the first evaluation with at least ``--target`` successes out of 50 — the paper's VS figure is 32/50 —
 and training throughput in env-steps/s including PPO updates). ``--quick`` shrinks everything for a
 smoke run on a CPU. Existing run directories are reused (``--resume`` semantics are not used: delete
@@ -41,7 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iterations: int, eval_every: int, device: str, eval_trials: int = 50, extra_args=()) -> dict:
-    """Train (or reuse) one run per (sampler, seed); returns {(sampler, seed): run_dir}.
+    """Train (or reuse) one run per (sampler, seed); returns {(label, seed): run_dir} (``label``: :func:`run_label` of
+    the run's settings, the sampler unless ``extra_args`` change what is learnt).
 
     ``extra_args``: further ``python -m vwarp.train`` arguments (e.g. ``["--max-minutes", "5"]``).
     """
@@ -59,7 +60,7 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
                 rc = train.main(argv)
                 if rc != 0:
                     raise RuntimeError(f"training {sampler} seed {seed} failed with exit code {rc}")
-            runs[(sampler, seed)] = run
+            runs[(run_label(json.loads((run / "config.json").read_text())["settings"]), seed)] = run
     return runs
 
 
@@ -72,21 +73,26 @@ UNLABELLED_SETTINGS = frozenset({"sampler", "preset", "num_envs", "iterations", 
 
 def run_label(settings: dict) -> str:
     """The curve a run belongs to: its sampler, followed by every learning setting of ``settings`` (a run's
-    ``config.json`` "settings") that differs from :class:`vwarp.train.TrainSettings`' default (PPO's update: the default on the run's device), as ``key=value``
-    (``key`` alone for a switched-on flag), sorted; e.g. ``"vs"``, ``"vs vs_beta=1"``, ``"uniform privileged_critic"``."""
+    ``config.json`` "settings") that differs from :class:`vwarp.train.TrainSettings`' default (PPO's update: the default
+    on the run's device), as ``key=value`` (``key`` alone for a switched-on flag; an encoder file by its name), sorted;
+    e.g. ``"vs"``, ``"vs vs_beta=1"``, ``"uniform privileged_critic"``. A setting an older config lacks has the value
+    runs before it had (:data:`vwarp.train.LEGACY_SETTINGS`; PPO's update then 4 minibatches x 5 epochs)."""
     import dataclasses
 
-    from vwarp.train import TrainSettings, default_ppo_update
+    from vwarp.train import LEGACY_SETTINGS, TrainSettings, default_ppo_update
 
     # PPO's update defaults depend on the device (vwarp.train.default_ppo_update): the run's own device decides them
     mini_batches, epochs = default_ppo_update(str(settings.get("device", "cpu")))
     default = TrainSettings(num_mini_batches=mini_batches, num_learning_epochs=epochs)
+    settings = {**LEGACY_SETTINGS, "num_mini_batches": 4, "num_learning_epochs": 5, **settings}
     parts = []
     for f in dataclasses.fields(TrainSettings):
         if f.name in UNLABELLED_SETTINGS or f.name not in settings or settings[f.name] == getattr(default, f.name):
             continue
         v = settings[f.name]
-        parts.append(f.name if v is True else f"{f.name}={v:g}" if isinstance(v, float) else f"{f.name}={v}")
+        if f.name == "encoder" and isinstance(v, str):
+            v = Path(v).name
+        parts.append(f.name if v is True else f"{f.name}={v:.12g}" if isinstance(v, float) else f"{f.name}={v}")
     return " ".join([settings["sampler"], *sorted(parts)])
 
 
@@ -141,7 +147,7 @@ def find_runs(root) -> tuple[dict, dict]:
 
 
 def read_curves(runs: dict) -> list[dict]:
-    """Rows of all runs' metrics.csv with sampler and seed added."""
+    """Rows of all runs' metrics.csv with sampler (the key's label: :func:`run_label`) and seed added."""
     from vwarp.train import metrics_rows
 
     rows = []
@@ -153,7 +159,7 @@ def read_curves(runs: dict) -> list[dict]:
 
 
 def summarise(rows: list[dict], target: int) -> dict:
-    """Per sampler: env-steps / minutes to reach ``target`` successes (per seed and mean), final successes, throughput."""
+    """Per sampler (a run's label, :func:`run_label`): env-steps / minutes to reach ``target`` successes (per seed and mean), final successes, throughput."""
     out = {}
     for sampler in sorted({r["sampler"] for r in rows}):
         per_seed = {}
@@ -175,14 +181,14 @@ def seed_table(rows: list[dict], sampler: str) -> dict:
     (the mean over the seeds evaluated there), ``successes`` (of 50, NaN where a seed has no evaluation in the column),
     ``wall_min`` and ``complete`` (every seed evaluated there).
 
-    A column gathers the seeds' evaluations whose iterations lie within half the usual spacing of evaluations (the
-    median gap between a seed's consecutive ones) and at most one per seed: runs stopped by a wall-time budget a
-    iteration apart and then resumed evaluate at 49, 59, ... and 50, 60, ...; those are one column each, not two columns
-    that every seed but one misses."""
+    A column gathers at most one evaluation per seed, those within three quarters of the usual spacing of evaluations
+    (the median gap between a seed's consecutive ones) after the column's first: runs stopped by a wall-time budget a
+    few iterations apart and then resumed evaluate at 42, 52, ..., 44, 54, ... and 48, 58, ...; those are one column
+    each, not columns that every seed but one misses."""
     mine = [r for r in rows if r["sampler"] == sampler]
     seeds = sorted({r["seed"] for r in mine})
     gaps = [b - a for s in seeds for a, b in zip(*(lambda its: (its, its[1:]))(sorted(r["iteration"] for r in mine if r["seed"] == s)))]
-    tol = 0.5 * float(np.median(gaps)) if gaps else 0.0
+    tol = 0.75 * float(np.median(gaps)) if gaps else 0.0
     columns: list[list[dict]] = []  # each: the rows of one evaluation column, in iteration order
     for r in sorted(mine, key=lambda r: (r["iteration"], r["seed"])):
         col = columns[-1] if columns else None

@@ -121,6 +121,10 @@ def test_train_efficiency_averages_only_where_every_seed_was_evaluated(monkeypat
     t = train_efficiency.seed_table(rows, "vs")
     assert t["iterations"] == [9, 19, 29] and t["complete"].all() and t["successes"].mean(0).tolist() == [5.0, 9.0, 13.0]
     assert t["env_steps"].tolist() == [9500, 19500, 29500]
+    # three seeds stopped at 42, 44 and 48 and resumed: still one column per evaluation, every one complete
+    rows = [row(s, i, 5) for s in range(3) for i in (10, 20)] + [row(s, 40 + d + k, 5) for s, d in enumerate((2, 4, 8)) for k in (0, 10, 20)]
+    t = train_efficiency.seed_table(rows, "vs")
+    assert t["iterations"] == [10, 20, 42, 52, 62] and t["complete"].all()
 
 
 def test_paper_table_curves_average_only_where_every_seed_was_evaluated(tmp_path, monkeypatch):
@@ -202,6 +206,8 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     assert sorted(summary["samplers"]) == ["vs", "vs privileged_critic vs_beta=1"]
     assert sorted(summary["samplers"]["vs privileged_critic vs_beta=1"]["seeds"]) == ["0"] and summary["source"] == [str(root), str(sweep)]
     assert train_efficiency.run_label(dict(train.TrainSettings(sampler="manual", num_mini_batches=32, seed=4, device="cuda:0").__dict__)) == "manual num_mini_batches=32"
+    # a config from before a setting existed: the value those runs had (no goal bonus; PPO's 4 x 5 update)
+    assert train_efficiency.run_label({"sampler": "vs", "device": "cpu"}) == "vs goal_bonus=None num_learning_epochs=5 num_mini_batches=4"
 
 
 def test_stuck_end_setting_reaches_the_training_task_only(tmp_path):
@@ -863,6 +869,9 @@ def test_a_tiled_run_is_evaluated_and_viewed_on_its_own_field(tmp_path):
             np.testing.assert_array_equal(app.terrain.rugged_map.heights, want.rugged_map.heights)
         finally:
             app.stop()
+
+
+def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     """--select-on val: every periodic evaluation is repeated on the validation terrain, selection.csv records it, and
     model_best.pt is the checkpoint of the first evaluation with the most successes there (across a resume too)."""
     run = tmp_path / "sel"

@@ -13,7 +13,7 @@ Examples::
 ``--terrain``: ``test`` (the named test set at its evaluation level, as the paper; the default, except that a
 policy evaluates on its run's own evaluation terrain, ``python -m vwarp.train --eval-terrain``), ``test:<level>``,
 ``train`` / ``train:<level>`` (default level: the set's ``eval_level``; for a policy trained with ``--train-map``, the
-levels of its map), or an elevation-map file
+levels of its map; with ``--train-tiles``, the levels of its tiled rock field, starts and goals around its centre), or an elevation-map file
 (``.npy`` or (Geo)TIFF heights in m, or a grayscale ``.png``/``.bmp``; :func:`vwarp.terrain.load_map`) with
 ``--extent SX,SY`` (m; a GeoTIFF in a metric CRS gives its own) and, for images, ``--z-range ZMIN,ZMAX`` (m);
 ``--map-layout xy|north-up`` says how the file's rows lie (default: north-up for TIFF, rows along +x for the
@@ -346,8 +346,11 @@ def run_evaluation(
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)
+    train_tiles = int(train_tiles or 1)
+    if train_map is not None and train_tiles > 1:
+        raise EvaluateError("train_map and train_tiles exclude each other: a training map file is one map, the tiles tile the rock testbed")
     if policy is not None:
-        if train_map is not None or train_tiles != 1:
+        if train_map is not None or (train_tiles or 1) != 1:
             raise EvaluateError("train_map and train_tiles name a planner's training terrain; a policy brings its own")
         train_map = getattr(settings, "train_map", None)
         train_tiles = int(getattr(settings, "train_tiles", 1) or 1)
@@ -402,7 +405,7 @@ def parse_args(argv=None):
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory of python -m vwarp.train (its latest checkpoint) or a checkpoint file")
     g.add_argument("--planner", help="op, np, wmvct, mppi or lookahead")
-    ap.add_argument("--terrain", default=None, help="test | val | train (each optionally :<level>; val: the test recipe on another rock layout) | an elevation-map file (default: test; for --policy the run's evaluation terrain, e.g. the map of a run trained with --train-map)")
+    ap.add_argument("--terrain", default=None, help="test | val | train (each optionally :<level>; val: the test recipe on another rock layout) | an elevation-map file (default: test; for --policy the run's evaluation terrain, e.g. the map of a run trained with --train-map; train for a run trained with --train-tiles: its tiled field)")
     ap.add_argument("--trials", type=int, default=50, help="episodes (start/goal pairs), all run at once")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the start/goal sampling (and of MPPI's noise)")
     ap.add_argument("--device", default=None, help="cpu, cuda, cuda:0 (default: CUDA if available)")

@@ -38,7 +38,7 @@ def parse_args(argv=None):
     ap.add_argument("--host", default="127.0.0.1", help="interface to bind (0.0.0.0 exposes the viewer on every interface)")
     ap.add_argument("--port", type=int, default=8080, help="port (the next free one is taken if busy)")
     ap.add_argument("--preset", default=None, help="v4w or hmmwv (default: the run's / checkpoint's / rollout's, else v4w)")
-    ap.add_argument("--terrain", default="train", help="terrain of --run/--checkpoint: train (a run's own training map if it trained on one), test, val, or an elevation-map file (also with --demo: levels from flat ground to the map)")
+    ap.add_argument("--terrain", default="train", help="terrain of --run/--checkpoint: train (a run's own training map if it trained on one, its tiled field if it trained with --train-tiles), test, val, or an elevation-map file (also with --demo: levels from flat ground to the map)")
     add_map_file_args(ap, "--terrain")
     ap.add_argument("--level", type=int, default=None, help="level to record and show first (default: the demo's 60 %% level, the terrain's evaluation level, the map itself for a map file)")
     ap.add_argument("--episodes", type=int, default=4, help="vehicles side by side in the initial recording and the live mode")
