@@ -1,7 +1,7 @@
 """What the policy's observation foresees: can it tell, while the car drives, that straight-to-goal is about
 to fail?
 
-    python benchmarks/observation_probe.py [--levels 25,30,35] [--envs 256] [--json PATH]
+    python benchmarks/observation_probe.py [--levels 25,30,35] [--envs 256] [--train-layouts 0] [--held-out-layout SEED] [--json PATH]
 
 Straight-to-goal (steering 3 x heading error, full speed) drives one episode per env on each training level
 (hmmwv, the final evaluation's kind of start/goal pairs, a seed per level). Every control step at which the car
@@ -13,6 +13,12 @@ no foresight. Subsets: heading error and speed; plus the SWAE latent (the paper'
 patch's height range (``--relief-obs``); heading error, speed, roll and pitch (privileged); heading error and speed with an
 8 x 8 height scan (the patch averaged over 8 x 8 cells, in metres relative to the patch centre), with and without the
 latent; all.
+
+``--held-out-layout SEED``: the same rollouts also on another rock layout of the training recipe (``named_terrain("train",
+seed=SEED)``, the same level weights); the probes fitted on the training map are scored there too (``auc_new_layout``):
+does what the observation foresees on the map it was learnt on carry over to rocks it has not seen? ``--train-layouts
+S1,S2,...`` (default 0, the training map): the probes' training samples (and the held-out episodes) come from these
+rock layouts of the recipe, so that a probe fitted on several layouts can be scored on another.
 
 Prints a table (and writes JSON with ``--json``): held-out and training AUC per subset, sample counts.
 """
@@ -59,15 +65,16 @@ def height_scan(patch, relief, cells: int = SCAN_CELLS):
     return (scan - centre[:, None]) * (0.5 * relief[:, None])
 
 
-def collect(levels, num_envs: int, device: str):
-    """Straight-to-goal rollouts, one episode per env and level; returns ``(features, labels, episode ids)``."""
+def collect(levels, num_envs: int, device: str, layout_seed: int | None = None):
+    """Straight-to-goal rollouts, one episode per env and level on the hmmwv training map (``layout_seed``: on that rock
+    layout of its recipe instead); returns ``(features, labels, episode ids)``."""
     import torch
     import warp as wp
 
     from vwarp.env.nav_env import TerrainNavEnv
     from vwarp.terrain import named_terrain
 
-    terrain = named_terrain("train", "hmmwv", device=wp.get_device(device))
+    terrain = named_terrain("train", "hmmwv", device=wp.get_device(device), **({} if layout_seed is None else {"seed": layout_seed}))
     feats, labels, episodes = [], [], []
     for li, level in enumerate(levels):
         env = TerrainNavEnv(num_envs, preset="hmmwv", terrain=terrain, seed=1000 + li, fixed_level=level, validate_actions=False, patch_obs=False)
@@ -117,8 +124,9 @@ def auc(score: np.ndarray, label: np.ndarray) -> float:
     return float((rank[pos].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
-def fit_probe(x_train, y_train, x_test, steps: int = 3000, seed: int = 0):
-    """A 2 x 64 ReLU MLP classifier fitted with Adam on standardised features; returns the logits of train and test."""
+def fit_probe(x_train, y_train, x_test, steps: int = 3000, seed: int = 0, x_other=None):
+    """A 2 x 64 ReLU MLP classifier fitted with Adam on standardised features; returns the logits of train and test
+    (and of ``x_other`` as a third, when given)."""
     import torch
 
     mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
@@ -135,7 +143,10 @@ def fit_probe(x_train, y_train, x_test, steps: int = 3000, seed: int = 0):
         loss.backward()
         opt.step()
     with torch.no_grad():
-        return net(xt).squeeze(1).numpy(), net(xe).squeeze(1).numpy()
+        out = (net(xt).squeeze(1).numpy(), net(xe).squeeze(1).numpy())
+        if x_other is not None:
+            out += (net(torch.tensor((x_other - mu) / sd)).squeeze(1).numpy(),)
+        return out
 
 
 def main(argv=None) -> int:
@@ -143,6 +154,10 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", default="25,30,35", help="comma-separated training levels (hmmwv 'train' terrain)")
     ap.add_argument("--envs", type=int, default=256, help="episodes per level")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--train-layouts", default="0", metavar="S1,S2,...",
+                    help="rock layouts (seeds of the training recipe; 0 = the training map) the probes learn from (default 0)")
+    ap.add_argument("--held-out-layout", type=int, default=None, metavar="SEED",
+                    help="also score the probes on this rock layout of the training recipe (fitted on the training map)")
     ap.add_argument("--json", default=None, help="write the result here")
     args = ap.parse_args(argv)
     levels = [int(v) for v in args.levels.split(",")]
@@ -150,22 +165,43 @@ def main(argv=None) -> int:
 
     wp.config.quiet = True
     t0 = time.time()
-    x, y, ep = collect(levels, args.envs, args.device)
+    layouts = [int(v) for v in args.train_layouts.split(",")]
+    if args.held_out_layout is not None and args.held_out_layout in layouts:
+        print(f"observation_probe: --held-out-layout {args.held_out_layout} is one of --train-layouts", file=sys.stderr)
+        return 2
+    parts = [collect(levels, args.envs, args.device, layout_seed=None if s == 0 else s) for s in layouts]
+    # episode ids unique over the layouts (the held-out fifth is chosen by episode)
+    x, y = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    ep = np.concatenate([p[2] + k * len(levels) * args.envs for k, p in enumerate(parts)])
     if len(y) == 0 or y.min() == y.max():
         print("observation_probe: the rollouts gave no samples of both kinds; try other levels", file=sys.stderr)
         return 1
+    x_new = y_new = None
+    if args.held_out_layout is not None:
+        x_new, y_new, _ = collect(levels, args.envs, args.device, layout_seed=args.held_out_layout)
+        if len(y_new) == 0 or y_new.min() == y_new.max():
+            print(f"observation_probe: layout {args.held_out_layout} gave no samples of both kinds; try other levels", file=sys.stderr)
+            return 1
     test = ep % 5 == 0
     rows = []
     for name, cols in SUBSETS.items():
         latent_end = x.shape[1] - SCAN_CELLS * SCAN_CELLS
         idx = [c for c in cols if isinstance(c, int)] + (list(range(5, latent_end)) if "latent" in cols else []) + (list(range(latent_end, x.shape[1])) if "scan" in cols else [])
-        s_train, s_test = fit_probe(x[~test][:, idx], y[~test], x[test][:, idx])
-        rows.append(dict(features=name, auc_held_out=auc(s_test, y[test]), auc_train=auc(s_train, y[~test])))
-    result = dict(levels=levels, envs_per_level=args.envs, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)
-    print(f"straight-to-goal on hmmwv train levels {levels}: {len(y)} moving samples ({100 * y.mean():.0f} % with trouble within {HORIZON_STEPS * 0.1:g} s), {int(test.sum())} held out")
-    print(f"{'features':50s} {'AUC held-out':>12s} {'AUC train':>10s}")
+        scores = fit_probe(x[~test][:, idx], y[~test], x[test][:, idx], x_other=None if x_new is None else x_new[:, idx])
+        rows.append(dict(features=name, auc_held_out=auc(scores[1], y[test]), auc_train=auc(scores[0], y[~test])))
+        if x_new is not None:
+            rows[-1]["auc_new_layout"] = auc(scores[2], y_new)
+    result = dict(levels=levels, envs_per_level=args.envs, train_layouts=layouts, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)
+    if x_new is not None:
+        result.update(held_out_layout=args.held_out_layout, new_layout_samples=int(len(y_new)), new_layout_positive_share=float(y_new.mean()))
+    print(f"straight-to-goal on hmmwv train levels {levels}, rock layouts {layouts}: {len(y)} moving samples ({100 * y.mean():.0f} % with trouble within {HORIZON_STEPS * 0.1:g} s), {int(test.sum())} held out")
+    if x_new is not None:
+        print(f"rock layout {args.held_out_layout} of the same recipe: {len(y_new)} moving samples ({100 * y_new.mean():.0f} % with trouble)")
+    new_col = f" {'AUC new layout':>14s}" if x_new is not None else ""
+    print(f"{'features':50s} {'AUC held-out':>12s} {'AUC train':>10s}{new_col}")
     for r in rows:
-        print(f"{r['features']:50s} {r['auc_held_out']:12.3f} {r['auc_train']:10.3f}")
+        new = f" {r['auc_new_layout']:14.3f}" if "auc_new_layout" in r else ""
+        print(f"{r['features']:50s} {r['auc_held_out']:12.3f} {r['auc_train']:10.3f}{new}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

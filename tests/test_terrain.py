@@ -1135,6 +1135,22 @@ def test_tiff_claiming_a_huge_raster_refused(tmp_path, monkeypatch):
     assert load_map(tmp_path / "big.tif", (1.0, 1.0)).shape == (64, 64)
 
 
+def test_named_terrain_on_another_rock_layout():
+    """``named_terrain(..., seed=S)``: the set's recipe (height, rock count, levels) on rock layout S; its own seed gives
+    the set itself (before, a ``seed`` override failed with a duplicate keyword)."""
+    from vwarp.terrain import NAMED_TERRAINS
+
+    kw = dict(nx=41, ny=41)
+    own = named_terrain("train", "v4w", device="cpu", **kw)
+    np.testing.assert_array_equal(named_terrain("train", "v4w", device="cpu", seed=NAMED_TERRAINS["train"].seed, **kw).rugged_map.heights, own.rugged_map.heights)
+    other = named_terrain("test", "v4w", device="cpu", seed=7, **kw)
+    base = ROCK_PRESETS["v4w"]
+    want = rock_testbed("v4w", seed=7, max_height=base.max_height * 1.6, num_rocks=int(round(base.num_rocks * 1.3)), **kw)
+    np.testing.assert_array_equal(other.rugged_map.heights, want.heights)
+    assert other.num_levels == NAMED_TERRAINS["test"].num_levels
+    assert not np.array_equal(other.rugged_map.heights, named_terrain("test", "v4w", device="cpu", **kw).rugged_map.heights)
+
+
 def test_rock_field_tiles():
     """tiles = 1 is the preset's map bit for bit; tiles = 2 doubles extent and grid at the same spacing, holds new rocks,
     and is scaled so that its four tiles' highest points average max_height."""

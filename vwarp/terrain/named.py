@@ -57,7 +57,8 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
 
     ``tiles`` > 1: the rugged map is a rock field of ``tiles x tiles`` layouts of the same recipe
     (:func:`vwarp.terrain.generate.rock_testbed`'s ``tiles``; 1: the paper's single map). Extra keyword arguments override
-    :func:`vwarp.terrain.generate.rock_testbed` parameters (e.g. a coarser ``nx``/``ny`` for quick tests).
+    :func:`vwarp.terrain.generate.rock_testbed` parameters (e.g. a coarser ``nx``/``ny`` for quick tests, or ``seed``:
+    the set's recipe on another rock layout).
     """
     if name not in NAMED_TERRAINS:
         raise ValueError(f"unknown terrain set {name!r}; choose one of {sorted(NAMED_TERRAINS)}")
@@ -66,8 +67,9 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
     spec = NAMED_TERRAINS[name]
     base = ROCK_PRESETS[preset]
     kw = dict(max_height=base.max_height * amplitude_of(spec, preset), num_rocks=int(round(base.num_rocks * spec.rock_factor)))
+    kw.update(seed=spec.seed)
     kw.update(rock_overrides)
-    rugged = rock_testbed(preset, seed=spec.seed, tiles=tiles, **kw)
+    rugged = rock_testbed(preset, tiles=tiles, **kw)
     return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=spec.num_levels, device=device, requires_grad=requires_grad)
 
 
