@@ -15,7 +15,7 @@ patch's height range (``--relief-obs``); heading error, speed, roll and pitch (p
 latent; all.
 
 ``--held-out-layout SEED``: the same rollouts also on another rock layout of the training recipe (``named_terrain("train",
-seed=SEED)``, the same level weights); the probes fitted on the training map are scored there too (``auc_new_layout``):
+seed=SEED)``, the same level weights); the probes fitted on the training map (or ``--train-layouts``) are scored there too (``auc_new_layout``):
 does what the observation foresees on the map it was learnt on carry over to rocks it has not seen? ``--train-layouts
 S1,S2,...`` (default 0, the training map): the probes' training samples (and the held-out episodes) come from these
 rock layouts of the recipe, so that a probe fitted on several layouts can be scored on another.
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     ap.add_argument("--train-layouts", default="0", metavar="S1,S2,...",
                     help="rock layouts (seeds of the training recipe; 0 = the training map) the probes learn from (default 0)")
     ap.add_argument("--held-out-layout", type=int, default=None, metavar="SEED",
-                    help="also score the probes on this rock layout of the training recipe (fitted on the training map)")
+                    help="also score the probes (fitted on --train-layouts) on this rock layout of the training recipe")
     ap.add_argument("--json", default=None, help="write the result here")
     args = ap.parse_args(argv)
     levels = [int(v) for v in args.levels.split(",")]
