@@ -187,7 +187,7 @@ def seed_table(rows: list[dict], sampler: str) -> dict:
     each, not columns that every seed but one misses."""
     mine = [r for r in rows if r["sampler"] == sampler]
     seeds = sorted({r["seed"] for r in mine})
-    gaps = [b - a for s in seeds for a, b in zip(*(lambda its: (its, its[1:]))(sorted(r["iteration"] for r in mine if r["seed"] == s)))]
+    gaps = [g for s in seeds for g in np.diff(sorted(r["iteration"] for r in mine if r["seed"] == s))]
     tol = 0.75 * float(np.median(gaps)) if gaps else 0.0
     columns: list[list[dict]] = []  # each: the rows of one evaluation column, in iteration order
     for r in sorted(mine, key=lambda r: (r["iteration"], r["seed"])):

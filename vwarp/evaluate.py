@@ -102,16 +102,14 @@ def build_terrain(spec: str, preset: str, device, extent=None, z_range=None, lay
             raise EvaluateError(
                 f"--extent, --z-range, --map-layout and --nodata-fill describe an elevation-map file; the named terrain {name!r} has its own"
             )
-        if name == "train" and train_map is not None:
-            from .terrain import recorded_map_terrain
+        if name == "train":
+            from .terrain import training_terrain, training_terrain_name
 
             try:
-                terrain = recorded_map_terrain(train_map, device=device)
+                terrain = training_terrain(preset, device, train_map, train_tiles)
             except ValueError as e:
                 raise EvaluateError(f"the policy's training map: {e}") from None
-            label = train_map["path"]
-        elif name == "train" and train_tiles > 1:
-            terrain, label = named_terrain(name, preset, device=device, tiles=train_tiles), f"train ({train_tiles} x {train_tiles} tiles)"
+            label = training_terrain_name(train_map, train_tiles)
         else:
             terrain, label = named_terrain(name, preset, device=device), name
         if lv == "":
@@ -350,7 +348,7 @@ def run_evaluation(
     if train_map is not None and train_tiles > 1:
         raise EvaluateError("train_map and train_tiles exclude each other: a training map file is one map, the tiles tile the rock testbed")
     if policy is not None:
-        if train_map is not None or (train_tiles or 1) != 1:
+        if train_map is not None or train_tiles != 1:
             raise EvaluateError("train_map and train_tiles name a planner's training terrain; a policy brings its own")
         train_map = getattr(settings, "train_map", None)
         train_tiles = int(getattr(settings, "train_tiles", 1) or 1)

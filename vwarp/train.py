@@ -151,13 +151,9 @@ class TrainSettings:
     def train_terrain(self, device):
         """The training level set on ``device``: the named ``"train"`` set, or the levels of ``train_map``
         (``ValueError`` if that file is gone or changed since the run started)."""
-        from .terrain import named_terrain, recorded_map_terrain
+        from .terrain import training_terrain
 
-        if self.train_map is None:
-            return named_terrain("train", self.preset, device=device, tiles=self.train_tiles)
-        if self.train_tiles > 1:
-            raise ValueError("train_tiles tiles the rock testbed; a training map file is one map")
-        return recorded_map_terrain(self.train_map, device=device)
+        return training_terrain(self.preset, device, self.train_map, self.train_tiles)
 
     def env_steps_per_iteration(self) -> int:
         """Env-steps of one PPO iteration over all processes (as ``metrics.csv`` counts them)."""
@@ -175,9 +171,9 @@ class TrainSettings:
 
     def train_terrain_name(self) -> str:
         """How records name the training terrain: ``"train"`` (``"train (N x N tiles)"`` for a tiled field) or the map file's path."""
-        if self.train_map is not None:
-            return self.train_map["path"]
-        return "train" if self.train_tiles == 1 else f"train ({self.train_tiles} x {self.train_tiles} tiles)"
+        from .terrain import training_terrain_name
+
+        return training_terrain_name(self.train_map, self.train_tiles)
 
     def policy_encoder(self):
         """The frozen SWAE encoder of these settings (:func:`vwarp.encoders.swae.policy_encoder`) on their device."""

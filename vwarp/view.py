@@ -129,14 +129,13 @@ def build_app(args):
         if level is None:
             level = int(round(0.6 * (terrain.num_levels - 1)))
     elif args.run or ckpt:
-        train_map = (cfg or {}).get("settings", {}).get("train_map")
-        if args.terrain == "train" and train_map is not None:  # the run trained on a map file (train --train-map)
-            from .terrain import recorded_map_terrain
+        if args.terrain == "train":  # the run's own levels: a map file (train --train-map) or a tiled field (--train-tiles)
+            from .terrain import training_terrain
 
-            terrain = recorded_map_terrain(train_map, device=args.device)
+            st = (cfg or {}).get("settings", {})
+            terrain = training_terrain(preset, args.device, st.get("train_map"), int(st.get("train_tiles", 1) or 1))
         else:
-            tiles = int((cfg or {}).get("settings", {}).get("train_tiles", 1) or 1) if args.terrain == "train" else 1
-            terrain = named_terrain(args.terrain, preset, device=args.device, tiles=tiles)  # tiles > 1: train --train-tiles' field
+            terrain = named_terrain(args.terrain, preset, device=args.device)
         terrain_name = args.terrain
         if level is None and rollout is None:
             level = NAMED_TERRAINS[args.terrain].eval_level

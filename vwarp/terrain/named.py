@@ -86,6 +86,24 @@ def map_terrain(rugged: ElevationMap, num_levels: int = NAMED_TERRAINS["train"].
     return TerrainSet.from_maps(flat_like(base), base, num_levels=num_levels, device=device)
 
 
+def training_terrain(preset: str, device=None, train_map: dict | None = None, tiles: int = 1) -> TerrainSet:
+    """A training run's levels: the named ``"train"`` set of ``preset`` (a ``tiles x tiles`` rock field for ``tiles`` > 1,
+    ``python -m vwarp.train --train-tiles``) or, with ``train_map`` (a :class:`vwarp.terrain.MapFile` record, ``--train-map``),
+    the levels of that file (:func:`recorded_map_terrain`). ``ValueError`` for both at once, or a map file gone or changed."""
+    if train_map is None:
+        return named_terrain("train", preset, device=device, tiles=tiles)
+    if tiles > 1:
+        raise ValueError("train_tiles tiles the rock testbed; a training map file is one map")
+    return recorded_map_terrain(train_map, device=device)
+
+
+def training_terrain_name(train_map: dict | None = None, tiles: int = 1) -> str:
+    """How records name :func:`training_terrain`'s levels: ``"train"``, ``"train (N x N tiles)"`` or the map file's path."""
+    if train_map is not None:
+        return train_map["path"]
+    return "train" if tiles == 1 else f"train ({tiles} x {tiles} tiles)"
+
+
 def recorded_map_terrain(record: dict, device=None) -> TerrainSet:
     """The training levels of a run on a map file (``python -m vwarp.train --train-map``): :func:`map_terrain` of the
     file its :class:`vwarp.terrain.MapFile` ``record`` (``to_dict()``) names, read as recorded; ``ValueError`` if the
