@@ -35,12 +35,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from vwarp.env.height_scan import SCAN_CELLS  # noqa: E402  the scan: the patch averaged over SCAN_CELLS x SCAN_CELLS cells
+
 HORIZON_STEPS = 20  # trouble within the next 2 s counts
 STUCK_WINDOW = 30  # 3 s ...
 STUCK_PROGRESS_M = 1.0  # ... bringing less than 1 m of progress = stuck
 MOVING_SPEED = 0.5  # speed observation (fraction of max speed) at which a step is a sample
 
-SCAN_CELLS = 8  # the height scan: the patch averaged over SCAN_CELLS x SCAN_CELLS cells
 #: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), then the latent, then the scan
 SUBSETS = {
     "heading error, speed": [0, 1],
@@ -53,24 +54,13 @@ SUBSETS = {
 }
 
 
-def height_scan(patch, relief, cells: int = SCAN_CELLS):
-    """``(N, cells * cells)`` heights (m) of the min-max patch ``(N, 1, P, P)`` averaged over cells, relative to the
-    patch centre: the patch is min-max normalised to [-1, 1], so half its height range ``relief (N,)`` (m) undoes the scale."""
-    import torch
-
-    p = patch[:, 0]
-    c = p.shape[-1] // 2
-    centre = p[:, c - 1 : c + 1, c - 1 : c + 1].mean(dim=(1, 2))
-    scan = torch.nn.functional.adaptive_avg_pool2d(p[:, None], cells)[:, 0].flatten(1)
-    return (scan - centre[:, None]) * (0.5 * relief[:, None])
-
-
 def collect(levels, num_envs: int, device: str, layout_seed: int | None = None):
     """Straight-to-goal rollouts, one episode per env and level on the hmmwv training map (``layout_seed``: on that rock
     layout of its recipe instead); returns ``(features, labels, episode ids)``."""
     import torch
     import warp as wp
 
+    from vwarp.env.height_scan import height_scan
     from vwarp.env.nav_env import TerrainNavEnv
     from vwarp.terrain import named_terrain
 
@@ -81,7 +71,7 @@ def collect(levels, num_envs: int, device: str, layout_seed: int | None = None):
         rec = {k: [] for k in ("f", "dist", "speed", "done", "flip", "success")}
         active = torch.ones(num_envs, dtype=torch.bool, device=env.device)
         for _ in range(env.max_episode_length):
-            scan = height_scan(env.patches.out_torch, env.relief)
+            scan = height_scan(env.patches.out_torch, 0.5 * env.relief)  # min-max patches: half the range per unit
             rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent, scan], 1).cpu().numpy())
             rec["dist"].append(env.dist.cpu().numpy().copy())  # on the CPU numpy() is a view of the live buffer
             rec["speed"].append(env.speed_obs.cpu().numpy().copy())

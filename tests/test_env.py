@@ -358,3 +358,39 @@ def test_centre_spread_shifts_each_episode_by_one_offset():
     assert np.abs(off_start[:, 0]).max() > 0.5 * sx and np.abs(off_start[:, 1]).max() > 0.5 * sy
     with pytest.raises(ValueError, match="centre spread"):
         TerrainNavEnv(2, preset="v4w", terrain=ts, device="cpu", encoder=False, task=T.task_config("v4w", centre_spread_x=5.0))
+
+
+@pytest.mark.parametrize("normalisation", ["minmax", "relative"])
+def test_height_scan_of_a_plane_is_its_closed_form(normalisation):
+    """On a plane h = a x + b y the 8 x 8 height scan (``height_scan_obs``) is, per cell, the plane's rise from the
+    robot to the cell's mean offset: a (cos(yaw) u - sin(yaw) v) + b (sin(yaw) u + cos(yaw) v), with u (forward) and
+    v (left) the means of the cell's pixel offsets; the same from min-max and relative patches. Without the flag the
+    group is absent, and switching it on later computes the current scan."""
+    from vwarp.env.height_scan import SCAN_CELLS
+    from vwarp.env.patch import PATCH_SIZE, patch_offsets
+    from vwarp.terrain import ElevationMap
+
+    a, b, half = 0.12, -0.07, 20.0
+    xs = np.linspace(-half, half, 81)
+    gx, gy = np.meshgrid(xs, xs, indexing="ij")
+    ts = TerrainSet.from_maps(flat(2 * half, 2 * half, 81, 81), ElevationMap((a * gx + b * gy).astype(np.float32), 2 * half, 2 * half), num_levels=2, device="cpu")
+    kw = dict(preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=1, normalisation=normalisation, relative_scale=0.5)
+    env = TerrainNavEnv(4, **kw)
+    assert "height_scan" not in env.get_observations().keys()
+    env = TerrainNavEnv(4, **kw, height_scan_obs=True)
+    yaws = np.array([0.0, 0.6, -2.2, 3.0])
+    pos = np.array([[0.0, 0.0, 1.0], [2.0, -3.0, 1.0], [-4.0, 1.5, 1.0], [3.0, 3.0, 1.0]])
+    _place(env, pos, np.stack([_quat_yaw(y) for y in yaws]))
+    env._observe()
+    off = patch_offsets(PATCH_SIZE["hmmwv"]).reshape(SCAN_CELLS, -1).mean(axis=1)  # cell-mean offsets (m)
+    u, v = off[:, None], off[None, :]
+    for k, yaw in enumerate(yaws):
+        c, s = math.cos(yaw), math.sin(yaw)
+        expected = a * (c * u - s * v) + b * (s * u + c * v)
+        np.testing.assert_allclose(env.get_observations()["height_scan"][k].numpy().reshape(SCAN_CELLS, SCAN_CELLS), expected, atol=2e-4)
+    assert abs(float(env.height_scan[0].reshape(8, 8)[-1, 0])) > 0.5  # the plane rises ~0.8 m across the patch
+    later = TerrainNavEnv(4, **kw)
+    _place(later, pos, np.stack([_quat_yaw(y) for y in yaws]))
+    later._observe()
+    later.height_scan_obs = True
+    torch.testing.assert_close(later.get_observations()["height_scan"], env.height_scan, atol=1e-5, rtol=0)

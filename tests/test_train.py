@@ -284,6 +284,7 @@ def test_resume_continues_the_iteration_count(vs_run, tmp_path):
 
 
 def _check_export_agrees(run, relief: bool):
+    """``relief``: the exported model takes the height range as its fourth input (a --relief-obs or --height-scan-obs run)."""
     import onnxruntime as ort
 
     from vwarp.learn.export import OnboardPolicy, patch_from_map, resample_map
@@ -337,6 +338,30 @@ def _check_export_agrees(run, relief: bool):
 
 def test_exported_policy_agrees_with_in_process(vs_run):
     _check_export_agrees(vs_run, relief=False)
+
+
+def test_height_scan_observation_reaches_actor_export_and_evaluation(tmp_path, capsys):
+    """--height-scan-obs gives actor and critic the 8 x 8 metric height scan (64 inputs after the 18 of the paper's
+    network); the exported models compute the same scan from the patch and its height range (their fourth input), so
+    their actions agree with the in-process policy's; evaluate rebuilds the actor on an env that then provides the
+    group; a resume must keep the setting."""
+    from vwarp import evaluate
+    from vwarp.env.height_scan import height_scan
+
+    run = tmp_path / "scan"
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "2", "--height-scan-obs", "--run-dir", str(run)]) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["settings"]["height_scan_obs"] is True
+    assert cfg["rsl_rl"]["obs_groups"] == {"actor": ["policy", "height_scan"], "critic": ["policy", "height_scan"]}
+    blob = load_checkpoint(train.latest_checkpoint(run))
+    assert blob["actor_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 2 + 64
+    env = _check_export_agrees(run, relief=True)
+    obs = env.get_observations()
+    torch.testing.assert_close(obs["height_scan"], height_scan(env.patches.out_torch, 0.5 * obs["relief"][:, 0]))
+    assert float(obs["height_scan"].abs().max()) > 0.01  # the v4w training terrain is not flat under every car
+    assert evaluate.main(["--policy", str(run), "--trials", "2", "--device", "cpu", "--terrain", "test"]) == 0
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--no-height-scan-obs"]) == 2
+    assert "--height-scan-obs False (the run's: True)" in capsys.readouterr().err
 
 
 def test_relief_observation_and_privileged_critic(tmp_path):

@@ -226,6 +226,8 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
     from .train import rsl_rl_config
 
     cfg = rsl_rl_config(settings)
+    if "height_scan" in cfg["obs_groups"]["actor"]:
+        env.height_scan_obs = True  # the env computes the group only for a policy that reads it
     with contextlib.redirect_stdout(io.StringIO()):
         runner = VwarpRunner(env, cfg, log_dir=None, device=str(env.device), meta={})
     try:

@@ -89,6 +89,10 @@ class TrainSettings:
     # beyond the paper: actor and critic also read the env's "relief" group (the patch's height range in m,
     # which the min-max normalised patch hides). False: the paper's 18-d observation.
     relief_obs: bool = False
+    # beyond the paper: actor and critic also read the env's "height_scan" group (the patch averaged over 8 x 8 cells,
+    # in m relative to the patch centre: vwarp.env.height_scan), a metric view of the terrain ahead that the
+    # observation probe found to carry over to new rock layouts better than the latent. False: the paper's observation.
+    height_scan_obs: bool = False
     # beyond the paper: "goal" makes the actor residual over straight-to-goal (vwarp.learn.policy.GoalPriorNet):
     # its action mean is the network's output plus steering 3 x heading error at full speed. None: the paper's.
     action_prior: str | None = None
@@ -214,7 +218,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "height_scan_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -239,7 +243,7 @@ def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
 
 def obs_groups(s: TrainSettings) -> dict:
     """rsl-rl's observation groups of actor and critic (env groups: see :mod:`vwarp.env.nav_env`)."""
-    actor = ["policy", "relief"] if s.relief_obs else ["policy"]
+    actor = ["policy"] + (["relief"] if s.relief_obs else []) + (["height_scan"] if s.height_scan_obs else [])
     return {"actor": actor, "critic": actor + ["privileged"] if s.privileged_critic else list(actor)}
 
 
@@ -331,6 +335,8 @@ def parse_args(argv=None):
     ap.add_argument("--goal-bonus", type=float, default=None, help="reward for reaching the goal (unscaled; default 3000 as the authors' code; 0: the paper's Table II)")
     ap.add_argument("--privileged-critic", action=argparse.BooleanOptionalAction, default=None, help="asymmetric actor-critic: the critic also sees goal distance, time left, roll, pitch and the level weight (the actor keeps the paper's observation)")
     ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
+    ap.add_argument("--height-scan-obs", action=argparse.BooleanOptionalAction, default=None,
+                    help="beyond the paper: the policy also sees an 8 x 8 height scan of the patch in m relative to the patch centre (vwarp.env.height_scan)")
     ap.add_argument("--stuck-end", type=float, default=None, metavar="SECONDS",
                     help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
                          "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
@@ -359,7 +365,7 @@ def parse_args(argv=None):
     ap.add_argument("--distributed", action="store_true", help="data-parallel training under torchrun: one process per device, rank 0 writes the run")
     args = ap.parse_args(argv)
     # what the command line named (a resumed run keeps its settings: see RESUME_FIXED)
-    on_off = {"privileged_critic", "relief_obs"}  # --x / --no-x: False is a choice too
+    on_off = {"privileged_critic", "relief_obs", "height_scan_obs"}  # --x / --no-x: False is a choice too
     args.given = {k for k, v in vars(args).items() if v is not None and (v is not False or k in on_off)}
     for k, v in (("sampler", "vs"), ("preset", "hmmwv"), ("seed", 0)):
         if getattr(args, k) is None:
@@ -370,7 +376,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "height_scan_obs", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -530,6 +536,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
         encoder=settings.policy_encoder(),
         reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
+        height_scan_obs=settings.height_scan_obs,
     )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
@@ -559,7 +566,8 @@ class Evaluator:
             self.terrain = settings.train_terrain(dev) if terrain_name == "train" else named_terrain(terrain_name, settings.preset, device=dev)
         self.level = NAMED_TERRAINS[terrain_name].eval_level if level is None else level
         n = trials or settings.eval_trials
-        self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level, encoder=settings.policy_encoder())
+        self.env = TerrainNavEnv(n, preset=settings.preset, terrain=self.terrain, seed=seed, fixed_level=self.level, encoder=settings.policy_encoder(),
+                                height_scan_obs=settings.height_scan_obs)
         self.seed = seed
 
     def __call__(self, act, method: str = "policy"):
@@ -743,7 +751,7 @@ def main(argv=None) -> int:
             num_mini_batches=mini_batches,
             num_learning_epochs=epochs,
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "stuck_end", "train_tiles", "select_on", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "height_scan_obs", "stuck_end", "train_tiles", "select_on", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
@@ -1084,7 +1092,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     from .learn.export import export_policy
 
     try:
-        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size, relief=settings.relief_obs)
+        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size, relief=settings.relief_obs, height_scan=settings.height_scan_obs)
     except Exception as e:  # export is a convenience: report, never lose the trained run over it
         summary["export"] = {"error": f"{type(e).__name__}: {e}"}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -16,6 +16,9 @@ Observation groups (TensorDict):
     ``"relief"``: ``(N, 1)`` the patch's height range before normalisation (m): the amplitude the min-max
         patch hides (a 5 cm and a 2 m rock give the same normalised patch); an optional actor input
         (``vwarp.train --relief-obs``), beyond the paper's observation.
+    ``"height_scan"``: ``(N, 64)`` the patch averaged over 8 x 8 cells, in metres relative to the patch centre
+        (:mod:`vwarp.env.height_scan`): a metric, coarse view of the terrain ahead; an optional actor input
+        (``vwarp.train --height-scan-obs``), beyond the paper's observation.
 Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + = left), speed x max_speed (m/s).
 Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
 
@@ -40,6 +43,7 @@ from ..cpu_shards import check_cpu_threads, default_cpu_threads
 from ..terrain import TerrainSet, named_terrain
 from ..vehicle import Model, Simulator, vehicle_preset
 from . import task as T
+from .height_scan import SCAN_CELLS, height_scan
 from .patch import PATCH_SIZE, PatchSampler
 
 try:  # rsl-rl's abstract base class, when installed
@@ -110,6 +114,8 @@ class TerrainNavEnv(_VecEnvBase):
             ``fixed_level``, newton and mujoco-warp; slow: tens of env-steps/s on a CPU core). Observations,
             rewards and termination are computed by the same kernels from the same :class:`~vwarp.vehicle.State`.
         backend_options: keyword arguments of the newton backend (``solver``, ``hfield_cell``, ...).
+        height_scan_obs: include the ``"height_scan"`` group (computed only then; settable later through
+            :attr:`height_scan_obs`, e.g. when a policy that reads it is loaded onto an env).
         cpu_threads: CPU only: threads for the simulator's fused step and the patch cutter, each a
             single-threaded Warp kernel otherwise (:mod:`vwarp.cpu_shards`; the same results for any
             count). Default: torch's thread count (:func:`vwarp.cpu_shards.default_cpu_threads`).
@@ -139,6 +145,7 @@ class TerrainNavEnv(_VecEnvBase):
         backend: str = "vwarp",
         backend_options: dict | None = None,
         cpu_threads: int | None = None,
+        height_scan_obs: bool = False,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -259,16 +266,20 @@ class TerrainNavEnv(_VecEnvBase):
                 self._inference_encoder = self._inference_encoder.to(memory_format=torch.channels_last)
         self.latent = tz(n, self.latent_dim)
         self.relief = tz(n)
+        self.height_scan = tz(n, SCAN_CELLS * SCAN_CELLS)
+        self._height_scan_obs = bool(height_scan_obs)
         self._all = torch.ones(n, dtype=torch.bool, device=self.device)
         self.reset()
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        """Current observations: ``"policy"`` (N, 66), ``"privileged"`` (N, 5), ``"relief"`` (N, 1) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
+        """Current observations: ``"policy"`` (N, 66), ``"privileged"`` (N, 5), ``"relief"`` (N, 1), with :attr:`height_scan_obs` ``"height_scan"`` (N, 64) and, unless ``patch_obs=False``, ``"patch"`` (N, 1, 64, 64)."""
         policy = torch.cat([self.latent, self.heading_error[:, None], self.speed_obs[:, None]], dim=1)
         time_left = (self.max_episode_length - self.episode_length_buf).float() * self.dt
         privileged = torch.stack([self.dist, time_left, self.rpy[:, 0], self.rpy[:, 1], self._level_weight_t], dim=1)
         groups = {"policy": policy, "privileged": privileged, "relief": self.relief[:, None]}
+        if self._height_scan_obs:
+            groups["height_scan"] = self.height_scan
         if self.patch_obs:
             groups["patch"] = self.patches.out_torch
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
@@ -426,10 +437,32 @@ class TerrainNavEnv(_VecEnvBase):
             z = pos[:, 2].contiguous()
         self.patches(self._px, self._py, self._pyaw, self._level_weight_t, z=z)
         self.relief.copy_(self.patches.height_range())
+        if self._height_scan_obs:
+            self._observe_height_scan()
         if self.encoder is not None:
             from ..encoders.swae import encode
 
             self.latent.copy_(encode(self._inference_encoder, self.patches.out_torch, bf16=self.encoder_precision == "bf16"))
+
+    def _observe_height_scan(self) -> None:
+        """The height scan of the current patches (m): their values times metres per unit, i.e. half the height
+        range (min-max), the relative scale, or 1 (raw heights)."""
+        if self.normalisation == "minmax":
+            per_unit = 0.5 * self.relief
+        else:
+            per_unit = self.patches.scale if self.normalisation == "relative" else 1.0
+        self.height_scan.copy_(height_scan(self.patches.out_torch, per_unit))
+
+    @property
+    def height_scan_obs(self) -> bool:
+        """Whether the observations hold the ``"height_scan"`` group; setting it True computes the current scan."""
+        return self._height_scan_obs
+
+    @height_scan_obs.setter
+    def height_scan_obs(self, on: bool) -> None:
+        if on and not self._height_scan_obs:
+            self._observe_height_scan()  # of the patches cut at the last observation
+        self._height_scan_obs = bool(on)
 
     # ------------------------------------------------------------------ helpers for users
     def level_success_rates(self) -> torch.Tensor:

@@ -4,7 +4,8 @@ onboard inference helper that needs neither Warp nor the simulator.
 The exported model maps ``(patch (B, 1, 64, 64), heading_error (B, 1), speed (B, 1))`` — the patch
 normalised as in training (min-max to [-1, 1]), heading error / pi and speed / max speed in [-1, 1] —
 to the deterministic action ``(B, 2)`` = [steering, speed] in [-1, 1] (the mean of the Gaussian). A policy
-trained with ``--relief-obs`` takes a fourth input ``relief (B, 1)``: the patch's height range in metres.
+trained with ``--relief-obs`` or ``--height-scan-obs`` takes a fourth input ``relief (B, 1)``: the patch's height range in
+metres (a height-scan policy computes its 8 x 8 scan from the patch and this range, :mod:`vwarp.env.height_scan`).
 
 :class:`OnboardPolicy` is what a robot's computer (e.g. a Jetson on the physical car) runs: give it an
 elevation map around the robot in the robot frame (any resolution, metric side ``patch_size``), the
@@ -22,15 +23,18 @@ import numpy as np
 import torch
 from torch import nn
 
+from vwarp.env.height_scan import height_scan as scan_of_patches
 from vwarp.env.patch import FLAT_EPS, flat_threshold
 
 
 class DeployedPolicy(nn.Module):
     """Encoder + actor network (+ observation normaliser) -> deterministic action, export-friendly."""
 
-    def __init__(self, encoder: nn.Module, actor_mlp: nn.Module, obs_normalizer: nn.Module | None = None, clip: bool = True, relief: bool = False):
+    def __init__(self, encoder: nn.Module, actor_mlp: nn.Module, obs_normalizer: nn.Module | None = None, clip: bool = True, relief: bool = False,
+                 height_scan: bool = False):
         super().__init__()
-        self.relief = bool(relief)
+        self.relief = bool(relief)  # the actor reads the height range (m)
+        self.height_scan = bool(height_scan)  # the actor reads the 8 x 8 height scan (m), made from the patch and its range
         self.encoder = encoder
         self.actor = actor_mlp
         self.obs_normalizer = obs_normalizer if obs_normalizer is not None else nn.Identity()
@@ -39,10 +43,13 @@ class DeployedPolicy(nn.Module):
     def forward(self, patch: torch.Tensor, heading_error: torch.Tensor, speed: torch.Tensor, relief: torch.Tensor | None = None) -> torch.Tensor:
         z = self.encoder(patch)
         parts = [z, heading_error, speed]
-        if self.relief:
+        if self.relief or self.height_scan:
             if relief is None:
                 raise ValueError("this policy reads the patch's height range: pass relief (B, 1) in metres")
+        if self.relief:
             parts.append(relief)
+        if self.height_scan:
+            parts.append(scan_of_patches(patch, 0.5 * relief[:, 0]))
         x = torch.cat(parts, dim=-1)
         a = self.actor(self.obs_normalizer(x))
         a = a[..., :2]
@@ -51,16 +58,17 @@ class DeployedPolicy(nn.Module):
         return a
 
 
-def deployed_from_runner(runner, encoder: nn.Module, relief: bool = False) -> DeployedPolicy:
+def deployed_from_runner(runner, encoder: nn.Module, relief: bool = False, height_scan: bool = False) -> DeployedPolicy:
     """Build a :class:`DeployedPolicy` (on the CPU, eval mode) from a trained runner and the env's encoder;
-    ``relief``: the policy reads the patch's height range (trained with ``--relief-obs``)."""
+    ``relief``: the policy reads the patch's height range (trained with ``--relief-obs``); ``height_scan``: its height
+    scan (``--height-scan-obs``)."""
     import copy
 
     actor = runner.alg.get_policy()
     mlp = copy.deepcopy(actor.mlp).cpu().eval()
     norm = copy.deepcopy(actor.obs_normalizer).cpu().eval()
     enc = copy.deepcopy(encoder).cpu().float().eval()
-    m = DeployedPolicy(enc, mlp, norm, relief=relief).eval()
+    m = DeployedPolicy(enc, mlp, norm, relief=relief, height_scan=height_scan).eval()
     for p in m.parameters():
         p.requires_grad_(False)
     return m
@@ -68,7 +76,7 @@ def deployed_from_runner(runner, encoder: nn.Module, relief: bool = False) -> De
 
 def input_names(model: DeployedPolicy) -> list[str]:
     """Names of the model's inputs, in order."""
-    return ["patch", "heading_error", "speed"] + (["relief"] if model.relief else [])
+    return ["patch", "heading_error", "speed"] + (["relief"] if model.relief or model.height_scan else [])
 
 
 def _dummy(model: DeployedPolicy, batch: int = 2):
@@ -103,10 +111,11 @@ def export_onnx(model: DeployedPolicy, path) -> Path:
     return path
 
 
-def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True, relief: bool = False) -> dict:
+def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True, relief: bool = False,
+                  height_scan: bool = False) -> dict:
     """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``."""
     out = Path(out_dir)
-    model = deployed_from_runner(runner, encoder, relief=relief)
+    model = deployed_from_runner(runner, encoder, relief=relief, height_scan=height_scan)
     files = {"torchscript": str(export_torchscript(model, out / "policy.pt"))}
     if onnx:
         files["onnx"] = str(export_onnx(model, out / "policy.onnx"))
