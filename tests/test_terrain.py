@@ -1167,3 +1167,21 @@ def test_rock_field_tiles():
     for bad in (0, 1.5):
         with pytest.raises(ValueError, match="tiles"):
             rock_testbed("v4w", seed=3, tiles=bad, **kw)
+
+
+def test_new_layout_maps_are_the_training_recipe_on_other_rocks(tmp_path, monkeypatch):
+    """benchmarks/new_layouts.py's map of layout seed 0 at level L is the training set's level L (the training map),
+    another seed the same recipe (extent, height range within a few %) on other rocks."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from new_layouts import layout_map_file
+
+    from vwarp.terrain import named_terrain
+
+    level = 30
+    own = named_terrain("train", "v4w", device="cpu").level_map(level)
+    path, extent = layout_map_file("v4w", 0, level, tmp_path)
+    np.testing.assert_allclose(np.load(path), own.heights, atol=1e-6)
+    assert extent == (own.size_x, own.size_y)
+    other = np.load(layout_map_file("v4w", 7, level, tmp_path)[0])
+    assert other.shape == own.heights.shape and np.abs(other - own.heights).max() > 0.05
+    assert abs(other.max() / own.heights.max() - 1) < 0.05

@@ -256,10 +256,11 @@ def test_live_mode_runs_the_planner(terrain):
         a.stop()
 
 
-@pytest.mark.parametrize("settings", [{}, {"relief_obs": True, "action_prior": "goal"}], ids=["paper", "relief_prior"])
+@pytest.mark.parametrize("settings", [{}, {"relief_obs": True, "action_prior": "goal"}, {"height_scan_obs": True}], ids=["paper", "relief_prior", "height_scan"])
 def test_live_policy_from_checkpoint(terrain, tmp_path, settings):
     """A checkpoint's actor is rebuilt (weights_only load) from the run's settings and acts like the
-    network it was saved from (incl. its observation statistics, the relief input and the action prior)."""
+    network it was saved from (incl. its observation statistics, the relief input and the action prior); a
+    height-scan policy switches the env's height-scan group on (the env was made without it)."""
     import torch
 
     from vwarp.encoders.swae import SWAEEncoder
@@ -271,6 +272,11 @@ def test_live_policy_from_checkpoint(terrain, tmp_path, settings):
     torch.manual_seed(0)
     env = make_env("v4w", terrain, 2, 3, encoder=SWAEEncoder().eval())
     obs = env.get_observations()
+    assert "height_scan" not in obs.keys()
+    if settings.get("height_scan_obs"):
+        from vwarp.env.height_scan import height_scan
+
+        obs["height_scan"] = height_scan(env.patches.out_torch, 0.5 * env.relief)
     s = TrainSettings(preset="v4w", **settings)
     dist = {"class_name": "GaussianDistribution", "init_std": s.init_std}
     net = VertiSelectorModel(obs, obs_groups(s), "actor", 2, obs_normalization=True, distribution_cfg=dict(dist), action_prior=s.action_prior)
@@ -280,7 +286,7 @@ def test_live_policy_from_checkpoint(terrain, tmp_path, settings):
     ck = save_checkpoint(tmp_path / "model_3.pt", {"actor_state_dict": net.state_dict(), "meta": {"preset": "v4w"}, "iter": 3})
     act = load_policy(ck, env, {"settings": dict(preset="v4w", **settings)})
     with torch.inference_mode():
-        np.testing.assert_allclose(act(obs, env).numpy(), net(obs).numpy(), atol=1e-6)
+        np.testing.assert_allclose(act(env.get_observations(), env).numpy(), net(obs).numpy(), atol=1e-6)
     if settings:  # the paper's actor cannot read this checkpoint: a clear error, not a wrong policy
         with pytest.raises(ValueError, match="does not match"):
             load_policy(ck, env)

@@ -7,7 +7,7 @@ from .device import TerrainData, terrain_friction, terrain_height, terrain_heigh
 from .elevation_map import ElevationMap
 from .generate import ROCK_PRESETS, RockTestbedParams, flat, flat_like, plane, rock_testbed
 from .io import MapFile, load_map, save_map
-from .named import NAMED_TERRAINS, map_terrain, named_terrain, recorded_map_terrain, training_terrain, training_terrain_name
+from .named import NAMED_TERRAINS, map_terrain, named_rugged_map, named_terrain, recorded_map_terrain, training_terrain, training_terrain_name
 from .terrain_set import DEFAULT_FRICTION, DEFAULT_RESTITUTION, TerrainSet
 from . import reference
 
@@ -26,6 +26,7 @@ __all__ = [
     "load_map",
     "map_terrain",
     "recorded_map_terrain",
+    "named_rugged_map",
     "named_terrain",
     "plane",
     "reference",

@@ -60,6 +60,12 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
     :func:`vwarp.terrain.generate.rock_testbed` parameters (e.g. a coarser ``nx``/``ny`` for quick tests, or ``seed``:
     the set's recipe on another rock layout).
     """
+    rugged = named_rugged_map(name, preset, tiles, **rock_overrides)
+    return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=NAMED_TERRAINS[name].num_levels, device=device, requires_grad=requires_grad)
+
+
+def named_rugged_map(name: str = "train", preset: str = "v4w", tiles: int = 1, **rock_overrides) -> ElevationMap:
+    """The rugged map (heights in m) of the named set ``name``: its top level ``I_N``; arguments as :func:`named_terrain`'s."""
     if name not in NAMED_TERRAINS:
         raise ValueError(f"unknown terrain set {name!r}; choose one of {sorted(NAMED_TERRAINS)}")
     if preset not in ROCK_PRESETS:
@@ -69,8 +75,7 @@ def named_terrain(name: str = "train", preset: str = "v4w", device=None, require
     kw = dict(max_height=base.max_height * amplitude_of(spec, preset), num_rocks=int(round(base.num_rocks * spec.rock_factor)))
     kw.update(seed=spec.seed)
     kw.update(rock_overrides)
-    rugged = rock_testbed(preset, tiles=tiles, **kw)
-    return TerrainSet.from_maps(flat_like(rugged), rugged, num_levels=spec.num_levels, device=device, requires_grad=requires_grad)
+    return rock_testbed(preset, tiles=tiles, **kw)
 
 
 def map_terrain(rugged: ElevationMap, num_levels: int = NAMED_TERRAINS["train"].num_levels, device=None) -> TerrainSet:
