@@ -11,8 +11,11 @@ start/goal pairs (seed 12345, the periodic evaluation's) on
 * each new layout ``S`` of ``--layouts``: the training recipe's rock map of seed ``S`` (``named_rugged_map("train",
   preset, seed=S)``) at the level's weight ``w = L / (levels - 1)`` of Eq. 1 (flat ground is 0 m), evaluated as a map file.
 
-The exact paired sign test (:func:`vwarp.eval.trials.paired_comparison`) is given per terrain and pooled over the new
-layouts. Prints a table; ``--json`` writes every number (with the per-trial outcomes).
+The exact paired sign test (:func:`vwarp.eval.trials.paired_comparison`) is given per terrain and, per level, pooled
+over the new layouts (other rocks under the same start/goal pairs: taken as independent trials). The ``level == "all"``
+rows sum a policy's successes over the levels without a test: the levels scale one map under the same start/goal
+pairs, so their trials are not independent. Prints a table; ``--json`` writes every number (with the per-trial
+outcomes). A policy trained on a map file (``--train-map``) has no rock recipe to draw new layouts of: refused.
 """
 
 from __future__ import annotations
@@ -53,9 +56,22 @@ def _pooled(results: list[tuple]) -> dict:
     return paired_comparison(cat([p for p, _ in results]), cat([o for _, o in results]))
 
 
+def _row(pol, level, terrain: str, results: list[tuple], outcomes: bool = False, test: bool = True) -> dict:
+    """One row over ``results`` (``(policy result, op result)`` pairs of the same trials): counts, and the paired test
+    over all their trials (``test=False``: the counts only, ``a_only``/``b_only``/``p_value`` None)."""
+    row = dict(policy=str(pol), level=level, terrain=terrain, trials=sum(p.trials for p, _ in results),
+               policy_successes=sum(p.successes for p, _ in results), op_successes=sum(o.successes for _, o in results))
+    row.update(_pooled(results) if test else dict(a_only=None, b_only=None, p_value=None))
+    if outcomes:
+        row.update(policy_outcomes=results[0][0].outcomes, op_outcomes=results[0][1].outcomes)
+    return row
+
+
 def compare(policies, levels, layouts, trials: int = 50, device: str = "cpu", log=print) -> list[dict]:
-    """Rows of ``{policy, level, terrain, policy, op, trials, a_only, b_only, p_value, ...}`` (see the module docstring)
-    and, per policy, two ``level == "all"`` rows pooling its training-terrain and new-layout trials."""
+    """Rows of ``{policy, level, terrain, trials, policy_successes, op_successes, a_only, b_only, p_value, policy_outcomes,
+    op_outcomes}`` per policy, level and terrain; per level a ``"new layouts"`` row pooling the layouts (paired test over
+    their trials) and, per policy, ``level == "all"`` rows summing the training terrain's and the new layouts' counts
+    over the levels (``p_value`` None: see the module docstring)."""
     from vwarp import evaluate as E
     from vwarp.eval.trials import paired_comparison
 
@@ -66,7 +82,10 @@ def compare(policies, levels, layouts, trials: int = 50, device: str = "cpu", lo
             for level in levels:
                 specs = [(TRAINING, dict(terrain=f"train:{level}"))]
                 first = E.run_evaluation(policy=pol, trials=trials, device=device, **specs[0][1])
+                if first["train_map"] is not None:
+                    raise E.EvaluateError(f"{pol} trained on a map file ({first['train_map'].get('path')}): it has no rock recipe to draw new layouts of")
                 preset = first["preset"]
+                level_layouts = []
                 for seed in layouts:
                     path, extent = layout_map_file(preset, seed, level, Path(tmp))
                     specs.append((f"layout {seed}", dict(terrain=str(path), extent=extent)))
@@ -79,14 +98,15 @@ def compare(policies, levels, layouts, trials: int = 50, device: str = "cpu", lo
                         op_cache[key] = E.run_evaluation(planner="op", trials=trials, device=device, preset=preset, **op_kw)["result"]
                     p, o = pr["result"], op_cache[key]
                     pooled[TRAINING if name == TRAINING else "new layouts"].append((p, o))
-                    row = dict(policy=str(pol), level=level, terrain=name, trials=trials, policy_successes=p.successes, op_successes=o.successes, **paired_comparison(p, o),
-                               policy_outcomes=p.outcomes, op_outcomes=o.outcomes)
-                    rows.append(row)
+                    if name != TRAINING:
+                        level_layouts.append((p, o))
+                    rows.append(_row(pol, level, name, [(p, o)], outcomes=True))
                     log(f"{pol} level {level} {name}: policy {p.successes} op {o.successes} of {trials}")
+                if len(level_layouts) > 1:
+                    rows.append(_row(pol, level, "new layouts", level_layouts))
             for name, res in pooled.items():
                 if res:
-                    rows.append(dict(policy=str(pol), level="all", terrain=name, trials=sum(p.trials for p, _ in res), policy_successes=sum(p.successes for p, _ in res),
-                                     op_successes=sum(o.successes for _, o in res), **_pooled(res)))
+                    rows.append(_row(pol, "all", name, res, test=False))
     return rows
 
 
@@ -97,7 +117,8 @@ def table(rows) -> str:
     for r in rows:
         p = Path(r["policy"])
         name = (f"{p.parent.name}/{p.name}" if p.suffix == ".pt" else p.name)[-40:]
-        lines.append(f"{name:<40} {r['level']!s:>5} {r['terrain']:<18} {r['policy_successes']:>7} {r['op_successes']:>5} {r['trials']:>5} {r['a_only']:>8} {r['b_only']:>7} {r['p_value']:>7.3f}")
+        paired = "" if r["p_value"] is None else f" {r['a_only']:>8} {r['b_only']:>7} {r['p_value']:>7.3f}"
+        lines.append(f"{name:<40} {r['level']!s:>5} {r['terrain']:<18} {r['policy_successes']:>7} {r['op_successes']:>5} {r['trials']:>5}{paired}")
     return "\n".join(lines)
 
 

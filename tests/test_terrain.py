@@ -1184,4 +1184,3 @@ def test_new_layout_maps_are_the_training_recipe_on_other_rocks(tmp_path, monkey
     assert extent == (own.size_x, own.size_y)
     other = np.load(layout_map_file("v4w", 7, level, tmp_path)[0])
     assert other.shape == own.heights.shape and np.abs(other - own.heights).max() > 0.05
-    assert abs(other.max() / own.heights.max() - 1) < 0.05

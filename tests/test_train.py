@@ -356,6 +356,8 @@ def test_height_scan_observation_reaches_actor_export_and_evaluation(tmp_path, c
     blob = load_checkpoint(train.latest_checkpoint(run))
     assert blob["actor_state_dict"]["mlp.extractor.0.weight"].shape[1] == 16 + 2 + 64
     env = _check_export_agrees(run, relief=True)
+    meta = json.loads((run / "export" / "policy.json").read_text())
+    assert meta["height_scan_cells"] == 8 and meta["relief_obs"] is False
     obs = env.get_observations()
     torch.testing.assert_close(obs["height_scan"], height_scan(env.patches.out_torch, 0.5 * obs["relief"][:, 0]))
     assert float(obs["height_scan"].abs().max()) > 0.01  # the v4w training terrain is not flat under every car

@@ -287,6 +287,9 @@ def test_live_policy_from_checkpoint(terrain, tmp_path, settings):
     act = load_policy(ck, env, {"settings": dict(preset="v4w", **settings)})
     with torch.inference_mode():
         np.testing.assert_allclose(act(env.get_observations(), env).numpy(), net(obs).numpy(), atol=1e-6)
+        if settings.get("height_scan_obs"):  # an env made later (the live mode's, of another size) gets the group too
+            other = make_env("v4w", terrain, 2, 3, encoder=env.encoder)
+            np.testing.assert_allclose(act(other.get_observations(), other).numpy(), net(obs).numpy(), atol=1e-6)
     if settings:  # the paper's actor cannot read this checkpoint: a clear error, not a wrong policy
         with pytest.raises(ValueError, match="does not match"):
             load_policy(ck, env)

@@ -226,7 +226,8 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
     from .train import rsl_rl_config
 
     cfg = rsl_rl_config(settings)
-    if "height_scan" in cfg["obs_groups"]["actor"]:
+    reads_scan = "height_scan" in cfg["obs_groups"]["actor"]
+    if reads_scan:
         env.height_scan_obs = True  # the env computes the group only for a policy that reads it
     with contextlib.redirect_stdout(io.StringIO()):
         runner = VwarpRunner(env, cfg, log_dir=None, device=str(env.device), meta={})
@@ -234,7 +235,17 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
         runner.alg.load({"actor_state_dict": blob["actor_state_dict"]}, {"actor": True}, True)
     except (RuntimeError, KeyError, TypeError) as e:
         raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {str(e).splitlines()[0]}") from None
-    return policy_actor(runner.get_inference_policy(device=str(env.device)))
+    act = policy_actor(runner.get_inference_policy(device=str(env.device)))
+    if not reads_scan:
+        return act
+
+    def act_with_scan(obs, env):
+        if not env.height_scan_obs:  # another env than the one loaded on (e.g. the viewer's live env of another size)
+            env.height_scan_obs = True
+            obs = env.get_observations()
+        return act(obs, env)
+
+    return act_with_scan
 
 
 # ---------------------------------------------------------------------------------------------- evaluation

@@ -9,7 +9,8 @@ four central pixels). Cell ``(i, j)`` covers rows ``i k .. (i + 1) k - 1`` and c
 (``k = pixels / cells``) of the patch's layout (:mod:`vwarp.env.patch`: rows forward, columns left); flattened
 row-major, ``(N, cells * cells)``.
 
-Torch only (no Warp), so that the env, the exported policy and the onboard helper compute the same numbers.
+Torch only (no Warp): the env computes it, and an exported policy computes it inside the model from the patch and its
+height range, so that a robot's onboard helper (:class:`vwarp.learn.export.OnboardPolicy`) gets the same numbers.
 """
 
 from __future__ import annotations

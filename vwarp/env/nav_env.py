@@ -16,9 +16,9 @@ Observation groups (TensorDict):
     ``"relief"``: ``(N, 1)`` the patch's height range before normalisation (m): the amplitude the min-max
         patch hides (a 5 cm and a 2 m rock give the same normalised patch); an optional actor input
         (``vwarp.train --relief-obs``), beyond the paper's observation.
-    ``"height_scan"``: ``(N, 64)`` the patch averaged over 8 x 8 cells, in metres relative to the patch centre
-        (:mod:`vwarp.env.height_scan`): a metric, coarse view of the terrain ahead; an optional actor input
-        (``vwarp.train --height-scan-obs``), beyond the paper's observation.
+    ``"height_scan"`` (only with ``height_scan_obs``): ``(N, 64)`` the patch averaged over 8 x 8 cells, in metres
+        relative to the patch centre (:mod:`vwarp.env.height_scan`): a metric, coarse view of the terrain ahead; an
+        optional actor input (``vwarp.train --height-scan-obs``), beyond the paper's observation.
 Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + = left), speed x max_speed (m/s).
 Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from vwarp.env.height_scan import SCAN_CELLS
 from vwarp.env.height_scan import height_scan as scan_of_patches
 from vwarp.env.patch import FLAT_EPS, flat_threshold
 
@@ -119,7 +120,8 @@ def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, 
     files = {"torchscript": str(export_torchscript(model, out / "policy.pt"))}
     if onnx:
         files["onnx"] = str(export_onnx(model, out / "policy.onnx"))
-    meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=input_names(model))
+    meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=input_names(model),
+                relief_obs=model.relief, height_scan_cells=SCAN_CELLS if model.height_scan else 0)
     (out / "policy.json").write_text(json.dumps(meta, indent=2))
     files["meta"] = str(out / "policy.json")
     return files

@@ -1,8 +1,9 @@
 """The paper's actor-critic network (Sec. IV-A) as an rsl-rl model class.
 
-Input: the env's ``"policy"`` group ``[z (64), heading error, speed]``. The 64-d SWAE latent goes through
+Input: the env's ``"policy"`` group ``[z (64), heading error, speed]`` (followed by the groups a run adds beyond the
+paper: ``"relief"`` (1), ``"height_scan"`` (64), the critic's ``"privileged"`` (5)). The 64-d SWAE latent goes through
 a *trainable* ``Linear(64, 16)`` (the original code left this mapper random and frozen, a defect), is
-concatenated with the two scalars (18-d), then a feature extractor ``18 -> 64 -> 128 -> 64 -> 32`` (ReLU)
+concatenated with the two scalars (18-d; plus the added inputs), then a feature extractor ``18 -> 64 -> 128 -> 64 -> 32`` (ReLU)
 and a head of two 64-unit ReLU layers produce the output (action mean, or the value).
 
 Actor and critic are two instances (rsl-rl builds them separately), each with its own feature
