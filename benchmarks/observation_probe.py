@@ -54,9 +54,10 @@ SUBSETS = {
 }
 
 
-def collect(levels, num_envs: int, device: str, layout_seed: int | None = None):
+def collect(levels, num_envs: int, device: str, layout_seed: int | None = None, scan_cells=(SCAN_CELLS,)):
     """Straight-to-goal rollouts, one episode per env and level on the hmmwv training map (``layout_seed``: on that rock
-    layout of its recipe instead); returns ``(features, labels, episode ids)``."""
+    layout of its recipe instead); returns ``(features, labels, episode ids)``: features are heading error, speed,
+    relief, roll, pitch, the latent, then a height scan of each of ``scan_cells`` cells per side, in that order."""
     import torch
     import warp as wp
 
@@ -71,8 +72,8 @@ def collect(levels, num_envs: int, device: str, layout_seed: int | None = None):
         rec = {k: [] for k in ("f", "dist", "speed", "done", "flip", "success")}
         active = torch.ones(num_envs, dtype=torch.bool, device=env.device)
         for _ in range(env.max_episode_length):
-            scan = height_scan(env.patches.out_torch, 0.5 * env.relief)  # min-max patches: half the range per unit
-            rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent, scan], 1).cpu().numpy())
+            scans = [height_scan(env.patches.out_torch, 0.5 * env.relief, c) for c in scan_cells]  # min-max patches: half the range per unit
+            rec["f"].append(torch.cat([env.heading_error[:, None], env.speed_obs[:, None], env.relief[:, None], env.rpy[:, :2], env.latent, *scans], 1).cpu().numpy())
             rec["dist"].append(env.dist.cpu().numpy().copy())  # on the CPU numpy() is a view of the live buffer
             rec["speed"].append(env.speed_obs.cpu().numpy().copy())
             steer = (3.0 * env.heading_error).clamp(-1.0, 1.0)
@@ -148,8 +149,14 @@ def main(argv=None) -> int:
                     help="rock layouts (seeds of the training recipe; 0 = the training map) the probes learn from (default 0)")
     ap.add_argument("--held-out-layout", type=int, default=None, metavar="SEED",
                     help="also score the probes (fitted on --train-layouts) on this rock layout of the training recipe")
+    ap.add_argument("--scan-cells", default=str(SCAN_CELLS), metavar="C1,C2,...",
+                    help=f"height scans of these cells per side (each a divisor of 64); the table's scan rows use the first, and a row per other one is added (default {SCAN_CELLS})")
     ap.add_argument("--json", default=None, help="write the result here")
     args = ap.parse_args(argv)
+    cells = [int(v) for v in args.scan_cells.split(",")]
+    if not cells or any(c < 1 or 64 % c for c in cells):
+        print(f"observation_probe: --scan-cells {args.scan_cells!r}: each must divide the patch's 64 pixels", file=sys.stderr)
+        return 2
     levels = [int(v) for v in args.levels.split(",")]
     import warp as wp
 
@@ -159,7 +166,7 @@ def main(argv=None) -> int:
     if args.held_out_layout is not None and args.held_out_layout in layouts:
         print(f"observation_probe: --held-out-layout {args.held_out_layout} is one of --train-layouts", file=sys.stderr)
         return 2
-    parts = [collect(levels, args.envs, args.device, layout_seed=None if s == 0 else s) for s in layouts]
+    parts = [collect(levels, args.envs, args.device, layout_seed=None if s == 0 else s, scan_cells=cells) for s in layouts]
     # episode ids unique over the layouts (the held-out fifth is chosen by episode)
     x, y = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     ep = np.concatenate([p[2] + k * len(levels) * args.envs for k, p in enumerate(parts)])
@@ -168,20 +175,26 @@ def main(argv=None) -> int:
         return 1
     x_new = y_new = None
     if args.held_out_layout is not None:
-        x_new, y_new, _ = collect(levels, args.envs, args.device, layout_seed=args.held_out_layout)
+        x_new, y_new, _ = collect(levels, args.envs, args.device, layout_seed=args.held_out_layout, scan_cells=cells)
         if len(y_new) == 0 or y_new.min() == y_new.max():
             print(f"observation_probe: layout {args.held_out_layout} gave no samples of both kinds; try other levels", file=sys.stderr)
             return 1
     test = ep % 5 == 0
     rows = []
-    for name, cols in SUBSETS.items():
-        latent_end = x.shape[1] - SCAN_CELLS * SCAN_CELLS
-        idx = [c for c in cols if isinstance(c, int)] + (list(range(5, latent_end)) if "latent" in cols else []) + (list(range(latent_end, x.shape[1])) if "scan" in cols else [])
+    # column ranges: the scans come last, in the order of --scan-cells
+    starts = np.cumsum([0] + [c * c for c in cells])
+    latent_end = x.shape[1] - int(starts[-1])
+    scan_cols = {c: list(range(latent_end + int(starts[k]), latent_end + int(starts[k + 1]))) for k, c in enumerate(cells)}
+    subsets = {name.replace("8 x 8", f"{cells[0]} x {cells[0]}"): cols for name, cols in SUBSETS.items()}
+    subsets.update({f"heading error, speed + {c} x {c} height scan (m)": [0, 1, ("scan", c)] for c in cells[1:]})
+    for name, cols in subsets.items():
+        scan_of = [cells[0] if c == "scan" else c[1] for c in cols if c == "scan" or isinstance(c, tuple)]
+        idx = [c for c in cols if isinstance(c, int)] + (list(range(5, latent_end)) if "latent" in cols else []) + [i for c in scan_of for i in scan_cols[c]]
         scores = fit_probe(x[~test][:, idx], y[~test], x[test][:, idx], x_other=None if x_new is None else x_new[:, idx])
         rows.append(dict(features=name, auc_held_out=auc(scores[1], y[test]), auc_train=auc(scores[0], y[~test])))
         if x_new is not None:
             rows[-1]["auc_new_layout"] = auc(scores[2], y_new)
-    result = dict(levels=levels, envs_per_level=args.envs, train_layouts=layouts, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)
+    result = dict(levels=levels, envs_per_level=args.envs, train_layouts=layouts, scan_cells=cells, samples=int(len(y)), held_out_samples=int(test.sum()), positive_share=float(y.mean()), horizon_s=HORIZON_STEPS * 0.1, wall_s=time.time() - t0, probes=rows)
     if x_new is not None:
         result.update(held_out_layout=args.held_out_layout, new_layout_samples=int(len(y_new)), new_layout_positive_share=float(y_new.mean()))
     print(f"straight-to-goal on hmmwv train levels {levels}, rock layouts {layouts}: {len(y)} moving samples ({100 * y.mean():.0f} % with trouble within {HORIZON_STEPS * 0.1:g} s), {int(test.sum())} held out")
