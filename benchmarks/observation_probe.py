@@ -1,7 +1,7 @@
 """What the policy's observation foresees: can it tell, while the car drives, that straight-to-goal is about
 to fail?
 
-    python benchmarks/observation_probe.py [--levels 25,30,35] [--envs 256] [--train-layouts 0] [--held-out-layout SEED] [--json PATH]
+    python benchmarks/observation_probe.py [--levels 25,30,35] [--envs 256] [--train-layouts 0] [--held-out-layout SEED] [--scan-cells 8] [--json PATH]
 
 Straight-to-goal (steering 3 x heading error, full speed) drives one episode per env on each training level
 (hmmwv, the final evaluation's kind of start/goal pairs, a seed per level). Every control step at which the car
@@ -12,7 +12,8 @@ observation and scored by the area under the ROC curve on held-out episodes (one
 no foresight. Subsets: heading error and speed; plus the SWAE latent (the paper's observation); plus the
 patch's height range (``--relief-obs``); heading error, speed, roll and pitch (privileged); heading error and speed with an
 8 x 8 height scan (the patch averaged over 8 x 8 cells, in metres relative to the patch centre), with and without the
-latent; all.
+latent; all. ``--scan-cells C1,C2,...``: scans of several resolutions from the same rollouts (the scan rows use the
+first; a row "heading error, speed + C x C height scan" per further one).
 
 ``--held-out-layout SEED``: the same rollouts also on another rock layout of the training recipe (``named_terrain("train",
 seed=SEED)``, the same level weights); the probes fitted on the training map (or ``--train-layouts``) are scored there too (``auc_new_layout``):
@@ -36,13 +37,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vwarp.env.height_scan import SCAN_CELLS  # noqa: E402  the scan: the patch averaged over SCAN_CELLS x SCAN_CELLS cells
+from vwarp.env.patch import PATCH_PIXELS  # noqa: E402
 
 HORIZON_STEPS = 20  # trouble within the next 2 s counts
 STUCK_WINDOW = 30  # 3 s ...
 STUCK_PROGRESS_M = 1.0  # ... bringing less than 1 m of progress = stuck
 MOVING_SPEED = 0.5  # speed observation (fraction of max speed) at which a step is a sample
 
-#: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), then the latent, then the scan
+#: feature columns: 0 heading error, 1 speed, 2 relief (m), 3 roll, 4 pitch (rad), then the latent, then the scans (in --scan-cells order)
 SUBSETS = {
     "heading error, speed": [0, 1],
     "+ SWAE latent (the paper's observation)": [0, 1, "latent"],
@@ -150,12 +152,15 @@ def main(argv=None) -> int:
     ap.add_argument("--held-out-layout", type=int, default=None, metavar="SEED",
                     help="also score the probes (fitted on --train-layouts) on this rock layout of the training recipe")
     ap.add_argument("--scan-cells", default=str(SCAN_CELLS), metavar="C1,C2,...",
-                    help=f"height scans of these cells per side (each a divisor of 64); the table's scan rows use the first, and a row per other one is added (default {SCAN_CELLS})")
+                    help=f"height scans of these cells per side (each a divisor of the patch's 64 pixels); the table's scan rows use the first, and a row per other one is added (default {SCAN_CELLS})")
     ap.add_argument("--json", default=None, help="write the result here")
     args = ap.parse_args(argv)
-    cells = [int(v) for v in args.scan_cells.split(",")]
-    if not cells or any(c < 1 or 64 % c for c in cells):
-        print(f"observation_probe: --scan-cells {args.scan_cells!r}: each must divide the patch's 64 pixels", file=sys.stderr)
+    try:
+        cells = [int(v) for v in args.scan_cells.split(",")]
+    except ValueError:
+        cells = []
+    if not cells or any(c < 1 or PATCH_PIXELS % c for c in cells) or len(set(cells)) != len(cells):
+        print(f"observation_probe: --scan-cells {args.scan_cells!r}: distinct integers, each dividing the patch's {PATCH_PIXELS} pixels", file=sys.stderr)
         return 2
     levels = [int(v) for v in args.levels.split(",")]
     import warp as wp
