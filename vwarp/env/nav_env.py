@@ -445,13 +445,8 @@ class TerrainNavEnv(_VecEnvBase):
             self.latent.copy_(encode(self._inference_encoder, self.patches.out_torch, bf16=self.encoder_precision == "bf16"))
 
     def _observe_height_scan(self) -> None:
-        """The height scan of the current patches (m): their values times metres per unit, i.e. half the height
-        range (min-max), the relative scale, or 1 (raw heights)."""
-        if self.normalisation == "minmax":
-            per_unit = 0.5 * self.relief
-        else:
-            per_unit = self.patches.scale if self.normalisation == "relative" else 1.0
-        self.height_scan.copy_(height_scan(self.patches.out_torch, per_unit))
+        """The height scan (m) of the current patches (their height range is :attr:`relief`)."""
+        self.height_scan.copy_(height_scan(self.patches.out_torch, self.patches.metres_per_unit(self.relief)))
 
     @property
     def height_scan_obs(self) -> bool:

@@ -362,8 +362,14 @@ class PatchSampler:
             lo, hi = self._row_stats_torch
             return hi.amax(dim=1) - lo.amin(dim=1)
         flat = self.out_torch.flatten(1)
-        k = self.scale if self.normalisation == "relative" else 1.0
-        return (flat.amax(dim=1) - flat.amin(dim=1)) * k
+        return (flat.amax(dim=1) - flat.amin(dim=1)) * self.metres_per_unit()
+
+    def metres_per_unit(self, height_range=None):
+        """Metres per unit of :attr:`out`'s values: half the height range (``"minmax"``, whose patches span [-1, 1]; a
+        ``(num_envs,)`` tensor, ``height_range`` if given, else :meth:`height_range`), the scale (``"relative"``) or 1."""
+        if self.normalisation == "minmax":
+            return 0.5 * (self.height_range() if height_range is None else height_range)
+        return self.scale if self.normalisation == "relative" else 1.0
 
     def __call__(self, x, y, yaw, w, z=None, out=None):
         """Cut the patches of robots at ``(x, y, yaw)`` (m, m, rad; ``(num_envs,)`` each) on levels ``w``.

@@ -41,12 +41,16 @@ class DeployedPolicy(nn.Module):
         self.obs_normalizer = obs_normalizer if obs_normalizer is not None else nn.Identity()
         self.clip = clip
 
+    @property
+    def reads_relief(self) -> bool:
+        """Whether the model takes the height range (m) as its fourth input (for the relief or the height scan)."""
+        return self.relief or self.height_scan
+
     def forward(self, patch: torch.Tensor, heading_error: torch.Tensor, speed: torch.Tensor, relief: torch.Tensor | None = None) -> torch.Tensor:
         z = self.encoder(patch)
         parts = [z, heading_error, speed]
-        if self.relief or self.height_scan:
-            if relief is None:
-                raise ValueError("this policy reads the patch's height range: pass relief (B, 1) in metres")
+        if self.reads_relief and relief is None:
+            raise ValueError("this policy reads the patch's height range: pass relief (B, 1) in metres")
         if self.relief:
             parts.append(relief)
         if self.height_scan:
@@ -77,7 +81,7 @@ def deployed_from_runner(runner, encoder: nn.Module, relief: bool = False, heigh
 
 def input_names(model: DeployedPolicy) -> list[str]:
     """Names of the model's inputs, in order."""
-    return ["patch", "heading_error", "speed"] + (["relief"] if model.relief or model.height_scan else [])
+    return ["patch", "heading_error", "speed"] + (["relief"] if model.reads_relief else [])
 
 
 def _dummy(model: DeployedPolicy, batch: int = 2):
