@@ -394,3 +394,64 @@ def test_height_scan_of_a_plane_is_its_closed_form(normalisation):
     later._observe()
     later.height_scan_obs = True
     torch.testing.assert_close(later.get_observations()["height_scan"], env.height_scan, atol=1e-5, rtol=0)
+
+
+def _steer_to_goal(obs, env):
+    """A deterministic controller of the observation alone: steer on the heading error, half speed."""
+    he = obs["policy"][:, -2]
+    return torch.stack([(2.0 * he).clamp(-1.0, 1.0), torch.full_like(he, 0.5)], dim=1)
+
+
+def test_action_repeat_equals_held_actions_one_control_step_at_a_time():
+    """``action_repeat=3``: one step is three control steps with the action held. An env stepping one control step at a
+    time under :func:`held_actor` (decisions at control steps 0, 3, 6, ...) passes through the same states and
+    observations, and its three rewards sum to the repeated step's; a bad count is refused."""
+    from vwarp.eval.trials import held_actor
+
+    env3 = TerrainNavEnv(num_envs=9, preset="v4w", device="cpu", seed=5, encoder=False, action_repeat=3)
+    env1 = TerrainNavEnv(num_envs=9, preset="v4w", device="cpu", seed=5, encoder=False)
+    act1 = held_actor(_steer_to_goal, 3)
+    obs3, obs1 = env3.get_observations(), env1.get_observations()
+    for _ in range(8):
+        obs3, r3, d3, _ = env3.step(_steer_to_goal(obs3, env3))
+        total = torch.zeros(9)
+        for _ in range(3):
+            obs1, r1, d1, _ = env1.step(act1(obs1, env1))
+            total = total + r1
+        assert not bool(d3.any()) and not bool(d1.any())  # compared before any episode ends
+        assert torch.equal(obs3["policy"], obs1["policy"])
+        assert torch.equal(r3, total)
+    s3, s1 = env3.state.numpy(), env1.state.numpy()
+    assert all(np.array_equal(s3[k], s1[k]) for k in s3)
+    assert int(env3.episode_length_buf[0]) == 24
+    assert float(torch.linalg.norm(env3.goals - wp.to_torch(env3.state.pos)[:, :2], dim=1).min()) < float(env3.start_dist.min()) - 0.05  # it moved
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="action_repeat"):
+            TerrainNavEnv(num_envs=2, preset="v4w", device="cpu", encoder=False, action_repeat=bad)
+        if not isinstance(bad, bool):
+            with pytest.raises(ValueError, match="action_repeat"):
+                held_actor(_steer_to_goal, bad)
+
+
+def test_an_episode_ending_within_a_repeated_step_stops_there():
+    """Every episode times out at the second of three held control steps: the step's reward is that of the first two
+    control steps, its flags, end angles and episode statistics those of the end (the same as an env stepping one control
+    step at a time), and the new episodes start alike."""
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=10, device="cpu")
+    env3 = TerrainNavEnv(N, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3, action_repeat=3)
+    env1 = TerrainNavEnv(N, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3)
+    for env in (env3, env1):
+        env.episode_length_buf = torch.full((N,), env.max_episode_length - 2, dtype=torch.int64)
+    a = torch.tensor([[0.3, 0.8]]).repeat(N, 1)
+    obs3, r3, d3, x3 = env3.step(a)
+    _, ra, da, _ = env1.step(a)
+    obs1, rb, db, x1 = env1.step(a)
+    assert not bool(da.any()) and bool(db.all()) and bool(d3.all())
+    assert torch.equal(r3, ra + rb)
+    assert bool(env3.timeout_buf.all()) and not bool(env3.success_buf.any() | env3.flipped_buf.any())
+    assert torch.equal(env3.last_rpy, env1.last_rpy)
+    for k in ("length_s", "return", "progress", "abs_roll_deg"):
+        assert torch.equal(x3["log"][f"/episode/{k}"], x1["log"][f"/episode/{k}"]), k
+    assert float(x3["log"]["/episode/length_s"]) == pytest.approx(env1.max_episode_length * env1.dt)
+    assert int(env3.episode_length_buf.max()) == 0  # new episodes (their draws follow the env's step count, not shown here)

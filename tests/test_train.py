@@ -421,6 +421,35 @@ def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+def test_action_repeat_reaches_training_export_and_evaluation(tmp_path, capsys):
+    """--action-repeat 4: the training env holds each action for 4 control steps, the export records the 0.4 s decision
+    period, and evaluation rebuilds a policy that decides only at control steps 0, 4, 8, ... of an episode."""
+    from vwarp import evaluate
+    from vwarp.env.nav_env import TerrainNavEnv
+    from vwarp.learn.export import OnboardPolicy
+
+    run = tmp_path / "repeat"
+    assert train.main(TINY + ["--sampler", "uniform", "--iterations", "1", "--steps-per-env", "8", "--action-repeat", "4", "--run-dir", str(run)]) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["settings"]["action_repeat"] == 4
+    assert json.loads((run / "export" / "policy.json").read_text())["decision_period_s"] == pytest.approx(0.4)
+    assert OnboardPolicy(run / "export" / "policy.pt").decision_period == pytest.approx(0.4)
+    ck, run_cfg = evaluate.resolve_policy(str(run))
+    blob = load_checkpoint(ck)
+    env = TerrainNavEnv(6, preset="v4w", device="cpu", seed=2)
+    act = evaluate.load_policy_actor(env, ck, evaluate.policy_settings(blob, run_cfg), blob)
+    obs, actions = env.get_observations(), []
+    for _ in range(9):
+        a = act(obs, env).clone()
+        actions.append(a)
+        obs, _, _, _ = env.step(a)
+    for k in (1, 2, 3, 5, 6, 7):
+        assert torch.equal(actions[k], actions[4 * (k // 4)])
+    assert not torch.equal(actions[4], actions[0]) and not torch.equal(actions[8], actions[4])  # new decisions
+    assert train.main(TINY + ["--run-dir", str(run), "--resume", "--action-repeat", "2"]) == 2
+    assert "--action-repeat 2 (the run's: 4)" in capsys.readouterr().err
+
+
 def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(["--sampler", "curious"]) == 2
     assert "unknown sampler" in capsys.readouterr().err
@@ -430,6 +459,10 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "unknown preset" in capsys.readouterr().err
     assert train.main(["--warm-start-teacher", "lookahead"]) == 2
     assert "needs --warm-start-steps" in capsys.readouterr().err
+    assert train.main(["--action-repeat", "0"]) == 2
+    assert "--action-repeat must be a positive integer" in capsys.readouterr().err
+    assert train.main(["--action-repeat", "3", "--warm-start-steps", "10"]) == 2
+    assert "cannot be combined with --action-repeat" in capsys.readouterr().err
     assert train.main(["--distributed", "--max-minutes", "5"]) == 2
     assert "cannot be combined with --distributed" in capsys.readouterr().err
     for flag, value, says in (("--eval-terrain", "rocks", "unknown evaluation terrain 'rocks'"), ("--eval-terrain", "test:10", "level 10 outside [0, 9]"),

@@ -235,7 +235,7 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
         runner.alg.load({"actor_state_dict": blob["actor_state_dict"]}, {"actor": True}, True)
     except (RuntimeError, KeyError, TypeError) as e:
         raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {str(e).splitlines()[0]}") from None
-    act = policy_actor(runner.get_inference_policy(device=str(env.device)))
+    act = policy_actor(runner.get_inference_policy(device=str(env.device)), settings.action_repeat)
     if not reads_scan:
         return act
 

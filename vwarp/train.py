@@ -93,6 +93,10 @@ class TrainSettings:
     # in m relative to the patch centre: vwarp.env.height_scan), a metric view of the terrain ahead that the
     # observation probe found to carry over to new rock layouts better than the latent. False: the paper's observation.
     height_scan_obs: bool = False
+    # beyond the paper: the policy decides every this many control steps (0.1 s each) and its action is held in between
+    # (TerrainNavEnv's action_repeat; evaluation holds it with vwarp.eval.trials.held_actor). One env-step of such a run
+    # is that many control steps. 1: the paper's 10 Hz decisions.
+    action_repeat: int = 1
     # beyond the paper: "goal" makes the actor residual over straight-to-goal (vwarp.learn.policy.GoalPriorNet):
     # its action mean is the network's output plus steering 3 x heading error at full speed. None: the paper's.
     action_prior: str | None = None
@@ -218,7 +222,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "height_scan_obs": False, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "height_scan_obs": False, "action_repeat": 1, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -337,6 +341,9 @@ def parse_args(argv=None):
     ap.add_argument("--relief-obs", action=argparse.BooleanOptionalAction, default=None, help="beyond the paper: the policy also sees the patch's height range in m (the min-max normalised patch hides it)")
     ap.add_argument("--height-scan-obs", action=argparse.BooleanOptionalAction, default=None,
                     help="beyond the paper: the policy also sees an 8 x 8 height scan of the patch in m relative to the patch centre (vwarp.env.height_scan)")
+    ap.add_argument("--action-repeat", type=int, default=None, metavar="K",
+                    help="beyond the paper: the policy decides every K control steps (K x 0.1 s) and holds its action in between; "
+                         "an env-step is then K control steps (default 1: the paper's 10 Hz)")
     ap.add_argument("--stuck-end", type=float, default=None, metavar="SECONDS",
                     help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
                          "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
@@ -376,7 +383,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "height_scan_obs", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "height_scan_obs", "action_repeat", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -536,7 +543,7 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
         encoder=settings.policy_encoder(),
         reward_scale=settings.reward_scale, record_draws=world == 1, patch_obs=patch_obs, encoder_precision=settings.encoder_precision,
         validate_actions=settings.check_for_nan,  # both checks cost a device sync per step
-        height_scan_obs=settings.height_scan_obs,
+        height_scan_obs=settings.height_scan_obs, action_repeat=settings.action_repeat,
     )
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
@@ -635,6 +642,10 @@ def main(argv=None) -> int:
         err = stuck_end_error(args.stuck_end, vehicle_preset(args.preset).control_dt, task_config(args.preset).episode_time)
         if err:
             return _fail(f"--stuck-end: {err}")
+    if args.action_repeat is not None and args.action_repeat < 1:
+        return _fail(f"--action-repeat must be a positive integer (control steps per decision), got {args.action_repeat}")
+    if args.action_repeat is not None and args.action_repeat > 1 and args.warm_start_steps:
+        return _fail("--warm-start-steps clones a teacher that decides every control step; it cannot be combined with --action-repeat > 1")
     if args.train_tiles is not None and args.train_tiles < 1:
         return _fail(f"--train-tiles must be a positive integer, got {args.train_tiles}")
     if args.train_tiles is not None and args.train_tiles > 1 and args.train_map is not None:
@@ -751,7 +762,7 @@ def main(argv=None) -> int:
             num_mini_batches=mini_batches,
             num_learning_epochs=epochs,
             world_size=world,
-            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "height_scan_obs", "stuck_end", "train_tiles", "select_on", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
+            **{k: getattr(args, k) for k in ("encoder", "easy_level", "easy_trials", "warm_start_steps", "warm_start_teacher", "goal_bonus", "privileged_critic", "relief_obs", "height_scan_obs", "action_repeat", "stuck_end", "train_tiles", "select_on", "action_prior", "init_std", "learning_rate", "lr_schedule", "desired_kl", "vs_alpha", "vs_beta", "vs_rank_form") if getattr(args, k) is not None},
         )
     if map_record is not None:
         settings.train_map = map_record.to_dict()
@@ -1042,7 +1053,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
             it += chunk
             te = time.time()
             policy = runner.get_inference_policy(device=str(env.device))
-            act = policy_actor(policy)
+            act = policy_actor(policy, settings.action_repeat)
             res = evaluator(act)
             if selector is not None:
                 selector(runner, act, it, it * steps_per_iter, res)
@@ -1075,7 +1086,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     policy = runner.get_inference_policy(device=str(env.device))
     # 50 trials by default (the paper's count): with 20, a 55 % and a 60 % controller are indistinguishable
     easy = Evaluator(settings, terrain_name="train", level=settings.easy_level, trials=settings.easy_trials, terrain=env.terrain)
-    res_easy = easy(policy_actor(policy), "policy")
+    res_easy = easy(policy_actor(policy, settings.action_repeat), "policy")
     res_easy_op = easy(straight_to_goal, "straight-to-goal")
     res_test_op = evaluator(straight_to_goal, "straight-to-goal")
     paired = paired_comparison(res_easy, res_easy_op)  # the same trials: which ones only one of them reached
@@ -1092,7 +1103,8 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     from .learn.export import export_policy
 
     try:
-        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size, relief=settings.relief_obs, height_scan=settings.height_scan_obs)
+        summary["export"] = export_policy(runner, env.encoder, run_dir / "export", env.params.max_speed, env.params.max_steer, env.patch_size, relief=settings.relief_obs, height_scan=settings.height_scan_obs,
+                                           decision_period=env.dt * env.action_repeat)
     except Exception as e:  # export is a convenience: report, never lose the trained run over it
         summary["export"] = {"error": f"{type(e).__name__}: {e}"}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

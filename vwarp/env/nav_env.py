@@ -116,6 +116,11 @@ class TerrainNavEnv(_VecEnvBase):
         backend_options: keyword arguments of the newton backend (``solver``, ``hfield_cell``, ...).
         height_scan_obs: include the ``"height_scan"`` group (computed only then; settable later through
             :attr:`height_scan_obs`, e.g. when a policy that reads it is loaded onto an env).
+        action_repeat: control steps (0.1 s each) one :meth:`step` holds its action for (1: the paper's 10 Hz
+            decisions). An env whose episode ends within them stops there: its reward sums the control steps up to
+            the end, its flags and statistics are those of the end, and it is reset after the last of them. The
+            observation is taken once, after the last. Evaluation keeps ``action_repeat=1`` and holds the policy's
+            action with :func:`vwarp.eval.trials.held_actor` (the same decisions at the same control steps).
         cpu_threads: CPU only: threads for the simulator's fused step and the patch cutter, each a
             single-threaded Warp kernel otherwise (:mod:`vwarp.cpu_shards`; the same results for any
             count). Default: torch's thread count (:func:`vwarp.cpu_shards.default_cpu_threads`).
@@ -146,6 +151,7 @@ class TerrainNavEnv(_VecEnvBase):
         backend_options: dict | None = None,
         cpu_threads: int | None = None,
         height_scan_obs: bool = False,
+        action_repeat: int = 1,
     ):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -153,6 +159,9 @@ class TerrainNavEnv(_VecEnvBase):
             raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
         if backend_options and backend != "newton":
             raise ValueError(f"backend_options are options of the newton backend, not of {backend!r}")
+        if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
+            raise ValueError(f"action_repeat must be a positive integer (control steps per decision), got {action_repeat!r}")
+        self.action_repeat = int(action_repeat)
         self.backend = backend
         self.num_envs = int(num_envs)
         self.preset = preset
@@ -303,7 +312,8 @@ class TerrainNavEnv(_VecEnvBase):
         return self.get_observations()
 
     def step(self, actions: torch.Tensor):
-        """Advance all envs by one control step (0.1 s). Returns ``(obs, rewards, dones, extras)``."""
+        """Advance all envs by :attr:`action_repeat` control steps (0.1 s each) with ``actions`` (N, 2) in [-1, 1]
+        (steering, speed). Returns ``(obs, rewards, dones, extras)``."""
         a = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
         if a.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(a.shape)}")
@@ -316,16 +326,17 @@ class TerrainNavEnv(_VecEnvBase):
         p = self.params
         self._steer_t.copy_(a[:, 0] * p.max_steer)
         self._speed_t.copy_(a[:, 1] * p.max_speed)
-        self.sim.step(self.state, self._next, self.control)
-        self.state, self._next = self._next, self.state
-        self.episode_length_buf += 1
-        self._evaluate_step()
-        self.last_rpy.copy_(self.rpy)  # roll, pitch, yaw at the end of the step (before any reset)
-        self._sum_abs_roll += self.rpy[:, 0].abs()
-        self._sum_abs_pitch += self.rpy[:, 1].abs()
-        self.episode_return += self.reward_buf
+        if self.action_repeat == 1:
+            self._control_step()
+            self.last_rpy.copy_(self.rpy)  # roll, pitch, yaw at the end of the step (before any reset)
+            self._sum_abs_roll += self.rpy[:, 0].abs()
+            self._sum_abs_pitch += self.rpy[:, 1].abs()
+            self.episode_return += self.reward_buf
+            reward = self.reward_buf
+        else:
+            reward = self._repeated_control_steps()
         done = self.done_buf.clone()
-        rewards = self.reward_buf * self.reward_scale
+        rewards = reward * self.reward_scale
         extras = self._finish_episodes(done)
         self._reset_where(done)
         extras["next_level"] = self.levels.clone()  # the levels of the new episodes (where terminated)
@@ -333,6 +344,42 @@ class TerrainNavEnv(_VecEnvBase):
         return self.get_observations(), rewards, done.to(torch.long), extras
 
     # ------------------------------------------------------------------ internals
+    def _control_step(self) -> None:
+        """One control step of the simulator with the current controls, then its reward and flags."""
+        self.sim.step(self.state, self._next, self.control)
+        self.state, self._next = self._next, self.state
+        self.episode_length_buf += 1
+        self._evaluate_step()
+
+    def _repeated_control_steps(self) -> torch.Tensor:
+        """:attr:`action_repeat` control steps with the current controls; each env counts only those up to the end of
+        its episode (its reward, flags, distance, angles and length are then held). Returns the summed rewards (N,)."""
+        flags = (self.done_buf, self.success_buf, self.timeout_buf, self.flipped_buf, self.out_buf, self.stuck_buf)
+        ended = [torch.zeros_like(f) for f in flags]
+        alive = torch.ones_like(self.done_buf)
+        total = torch.zeros_like(self.reward_buf)
+        end_dist = self.dist.clone()
+        for _ in range(self.action_repeat):
+            self.sim.step(self.state, self._next, self.control)
+            self.state, self._next = self._next, self.state
+            self.episode_length_buf += alive.long()  # an ended episode's length stays that of its end
+            self._evaluate_step()
+            live = alive.float()
+            reward = self.reward_buf * live
+            total += reward
+            self.episode_return += reward
+            self._sum_abs_roll += self.rpy[:, 0].abs() * live
+            self._sum_abs_pitch += self.rpy[:, 1].abs() * live
+            self.last_rpy.copy_(torch.where(alive[:, None], self.rpy, self.last_rpy))
+            end_dist = torch.where(alive, self.dist, end_dist)
+            for e, f in zip(ended, flags):
+                e |= f & alive
+            alive &= ~self.done_buf
+        for e, f in zip(ended, flags):
+            f.copy_(e)
+        self.dist.copy_(end_dist)
+        return total
+
     def _evaluate_step(self) -> None:
         """Reward, termination flags, and the step-end observables (rpy, distance) of the current state."""
         dev, w = self.wp_device, self._w

@@ -159,10 +159,35 @@ def run_trials(env, act: Callable, method: str = "policy", record: Callable | No
     )
 
 
-def policy_actor(policy) -> Callable:
-    """Wrap an rsl-rl inference policy (``policy(obs) -> actions``) as an ``act(obs, env)`` function."""
+def policy_actor(policy, action_repeat: int = 1) -> Callable:
+    """Wrap an rsl-rl inference policy (``policy(obs) -> actions``) as an ``act(obs, env)`` function; a policy trained
+    with ``action_repeat`` > 1 decides every that many control steps (:func:`held_actor`)."""
 
     def act(obs, env):
         return policy(obs)
 
-    return act
+    return held_actor(act, action_repeat)
+
+
+def held_actor(act: Callable, action_repeat: int) -> Callable:
+    """``act(obs, env)`` deciding only at the control steps ``0, k, 2k, ...`` of each env's episode (``k =
+    action_repeat``; the env's :attr:`episode_length_buf`) and holding that action in between: on an env that steps one
+    control step at a time, the decisions of a policy trained on ``TerrainNavEnv(action_repeat=k)``, at the same control
+    steps and from the same observations. ``action_repeat`` 1 returns ``act`` itself."""
+    if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
+        raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+    k = int(action_repeat)
+    if k == 1:
+        return act
+    held: dict = {}
+
+    def act_held(obs, env):
+        a = act(obs, env)
+        decide = (env.episode_length_buf % k == 0)[:, None]
+        prev = held.get("a")
+        if prev is None or prev.shape != a.shape or prev.device != a.device:
+            prev = a  # a new env (e.g. the viewer's, of another size): decide now
+        held["a"] = torch.where(decide, a, prev)
+        return held["a"]
+
+    return act_held

@@ -117,15 +117,21 @@ def export_onnx(model: DeployedPolicy, path) -> Path:
 
 
 def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True, relief: bool = False,
-                  height_scan: bool = False) -> dict:
-    """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``."""
+                  height_scan: bool = False, decision_period: float = 0.1) -> dict:
+    """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``.
+
+    ``decision_period``: seconds between the policy's decisions, its action held in between (the control step, 0.1 s,
+    times the run's ``action_repeat``); ``policy.json`` records it as ``decision_period_s`` (:attr:`OnboardPolicy.decision_period`).
+    """
+    if not (math.isfinite(decision_period) and decision_period > 0):
+        raise ValueError(f"decision_period must be a positive number of seconds, got {decision_period}")
     out = Path(out_dir)
     model = deployed_from_runner(runner, encoder, relief=relief, height_scan=height_scan)
     files = {"torchscript": str(export_torchscript(model, out / "policy.pt"))}
     if onnx:
         files["onnx"] = str(export_onnx(model, out / "policy.onnx"))
     meta = dict(max_speed=max_speed, max_steer=max_steer, patch_size=patch_size, pixels=64, normalisation="minmax", inputs=input_names(model),
-                relief_obs=model.relief, height_scan_cells=SCAN_CELLS if model.height_scan else 0)
+                relief_obs=model.relief, height_scan_cells=SCAN_CELLS if model.height_scan else 0, decision_period_s=float(decision_period))
     (out / "policy.json").write_text(json.dumps(meta, indent=2))
     files["meta"] = str(out / "policy.json")
     return files
@@ -198,6 +204,12 @@ class OnboardPolicy:
         meta_path = Path(meta_path) if meta_path else model_path.with_name("policy.json")
         self.meta = json.loads(meta_path.read_text())
         self.model = torch.jit.load(str(model_path), map_location="cpu").eval()
+
+    @property
+    def decision_period(self) -> float:
+        """Seconds between two calls the policy was trained for (its action held in between; 0.1 s: the paper's 10 Hz,
+        also for exports from before it was recorded)."""
+        return float(self.meta.get("decision_period_s", 0.1))
 
     def __call__(self, elevation_map: np.ndarray, heading_error: float, speed: float) -> tuple[float, float]:
         """Returns ``(steering_rad, speed_m_per_s)`` for one robot.
