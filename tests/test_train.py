@@ -214,6 +214,8 @@ def test_stuck_end_setting_reaches_the_training_task_only(tmp_path):
     s = train.TrainSettings(preset="hmmwv", stuck_end=4.0, gamma=0.98)
     r = s.task().reward
     assert (r.stuck_end_time, r.stuck_end_discount, r.goal_bonus) == (4.0, 0.98, 3000.0)
+    # with --action-repeat K PPO discounts by gamma per K control steps: the charge, per control step, by gamma^(1/K)
+    assert train.TrainSettings(preset="hmmwv", stuck_end=4.0, gamma=0.98, action_repeat=4).task().reward.stuck_end_discount == pytest.approx(0.98 ** 0.25)
     assert train.TrainSettings(preset="hmmwv").task().reward.stuck_end_time == 0.0  # off by default
     assert train.parse_args(["--stuck-end", "3"]).stuck_end == 3.0
     for bad in ("-1", "0.01", "20"):  # negative, under one control step, not shorter than the episode

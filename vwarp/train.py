@@ -148,7 +148,9 @@ class TrainSettings:
             sx, sy = self._tile_spread()
             t = t.replace(centre_spread_x=sx, centre_spread_y=sy)
         if self.stuck_end:
-            t = t.replace(reward=replace(t.reward, stuck_end_time=float(self.stuck_end), stuck_end_discount=float(self.gamma)))
+            # PPO discounts by gamma per env-step, i.e. per action_repeat control steps; the charge counts control steps
+            per_control_step = float(self.gamma) if self.action_repeat == 1 else float(self.gamma) ** (1.0 / self.action_repeat)
+            t = t.replace(reward=replace(t.reward, stuck_end_time=float(self.stuck_end), stuck_end_discount=per_control_step))
         if self.goal_bonus is None:
             return t
         err = _goal_bonus_error(self.goal_bonus)
