@@ -436,7 +436,7 @@ def test_action_repeat_equals_held_actions_one_control_step_at_a_time():
 def test_an_episode_ending_within_a_repeated_step_stops_there():
     """Every episode times out at the second of three held control steps: the step's reward is that of the first two
     control steps, its flags, end angles and episode statistics those of the end (the same as an env stepping one control
-    step at a time), and the new episodes start alike."""
+    step at a time), and new episodes start (at control step 0)."""
     fm = flat(40.0, 40.0, 41, 41)
     ts = TerrainSet.from_maps(fm, fm, num_levels=10, device="cpu")
     env3 = TerrainNavEnv(N, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3, action_repeat=3)
@@ -455,3 +455,21 @@ def test_an_episode_ending_within_a_repeated_step_stops_there():
         assert torch.equal(x3["log"][f"/episode/{k}"], x1["log"][f"/episode/{k}"]), k
     assert float(x3["log"]["/episode/length_s"]) == pytest.approx(env1.max_episode_length * env1.dt)
     assert int(env3.episode_length_buf.max()) == 0  # new episodes (their draws follow the env's step count, not shown here)
+
+
+def test_a_flag_raised_within_a_repeated_step_is_kept():
+    """Cars that cross into the goal circle at the first of three held control steps and out of it at the second (a
+    tangent 3.95 m from the goal at 4 m/s: 3.97 m, then 4.03 m, the radius 4 m) end as successes, as one control step
+    at a time says, though the control steps after the end no longer see them in the circle."""
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=10, device="cpu")
+    envs = [TerrainNavEnv(4, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=3, action_repeat=k) for k in (3, 1)]
+    for env in envs:
+        pos = env.state.pos.numpy().copy()
+        _place(env, pos, np.tile(_quat_yaw(0.0), (4, 1)), vel=np.tile(np.array([4.0, 0.0, 0.0], np.float32), (4, 1)), goals=pos[:, :2] + np.array([0.0, 3.95], np.float32))
+    a = torch.tensor([[0.0, 1.0]]).repeat(4, 1)
+    _, r3, d3, x3 = envs[0].step(a)
+    _, r1, d1, x1 = envs[1].step(a)
+    assert bool(d1.all()) and bool(x1["success"].all())
+    assert bool(d3.all()) and bool(x3["success"].all()) and torch.equal(r3, r1)  # the goal bonus once, nothing after
+    assert torch.equal(envs[0].reward_buf * envs[0].reward_scale, r3)  # the step's reward, as the env reports it

@@ -438,6 +438,7 @@ def test_action_repeat_reaches_training_export_and_evaluation(tmp_path, capsys):
     assert OnboardPolicy(run / "export" / "policy.pt").decision_period == pytest.approx(0.4)
     ck, run_cfg = evaluate.resolve_policy(str(run))
     blob = load_checkpoint(ck)
+    assert evaluate.policy_settings(blob, None).action_repeat == 4  # a checkpoint without its run's config.json too
     env = TerrainNavEnv(6, preset="v4w", device="cpu", seed=2)
     act = evaluate.load_policy_actor(env, ck, evaluate.policy_settings(blob, run_cfg), blob)
     obs, actions = env.get_observations(), []

@@ -208,7 +208,7 @@ def policy_settings(blob: dict, cfg: dict | None):
         s = TrainSettings(**{**LEGACY_SETTINGS, **{k: v for k, v in cfg["settings"].items() if k in names}})
     else:
         meta = blob.get("meta") or {}
-        s = TrainSettings(preset=meta.get("preset", "hmmwv"), sampler=meta.get("sampler", "vs"))
+        s = TrainSettings(preset=meta.get("preset", "hmmwv"), sampler=meta.get("sampler", "vs"), action_repeat=int(meta.get("action_repeat", 1)))
     return s
 
 

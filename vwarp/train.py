@@ -345,7 +345,8 @@ def parse_args(argv=None):
                     help="beyond the paper: the policy also sees an 8 x 8 height scan of the patch in m relative to the patch centre (vwarp.env.height_scan)")
     ap.add_argument("--action-repeat", type=int, default=None, metavar="K",
                     help="beyond the paper: the policy decides every K control steps (K x 0.1 s) and holds its action in between; "
-                         "an env-step is then K control steps (default 1: the paper's 10 Hz)")
+                         "an env-step (--env-steps, metrics.csv) is then K control steps and PPO's gamma and lambda are per decision "
+                         "(default 1: the paper's 10 Hz)")
     ap.add_argument("--stuck-end", type=float, default=None, metavar="SECONDS",
                     help="beyond the paper: end a training episode once the car has gained less than 0.5 m on its best distance to the goal for "
                          "this long, charged the discounted cost of staying stuck to the timeout (default 0: off; evaluation keeps the 20 s episodes)")
@@ -550,6 +551,8 @@ def build(settings: TrainSettings, run_dir: Path | None, patch_obs: bool = False
     cfg = rsl_rl_config(settings)
     log_dir = str(run_dir) if run_dir is not None else None
     meta = dict(config_id=settings.config_id(), preset=settings.preset, sampler=settings.sampler, swae_id=(getattr(env.encoder, "meta", {}) or {}).get("id"), seed=int(settings.seed))
+    if settings.action_repeat != 1:  # a checkpoint evaluated without its run's config.json must still hold its actions
+        meta["action_repeat"] = int(settings.action_repeat)
     runner = VwarpRunner(env, cfg, log_dir=log_dir, device=str(env.device), meta=meta)
     if world > 1:  # the networks are built alike; from here each rank explores with its own noise
         from .learn.distributed import rank_seed

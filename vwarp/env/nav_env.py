@@ -353,23 +353,24 @@ class TerrainNavEnv(_VecEnvBase):
 
     def _repeated_control_steps(self) -> torch.Tensor:
         """:attr:`action_repeat` control steps with the current controls; each env counts only those up to the end of
-        its episode (its reward, flags, distance, angles and length are then held). Returns the summed rewards (N,)."""
+        its episode (its reward, flags, distance, end angles :attr:`last_rpy`, roll/pitch sums and length are then held;
+        the simulator steps it on until the reset). Returns the summed rewards (N,), also left in :attr:`reward_buf`."""
         flags = (self.done_buf, self.success_buf, self.timeout_buf, self.flipped_buf, self.out_buf, self.stuck_buf)
         ended = [torch.zeros_like(f) for f in flags]
         alive = torch.ones_like(self.done_buf)
         total = torch.zeros_like(self.reward_buf)
         end_dist = self.dist.clone()
+        zero = torch.zeros_like(self.reward_buf)
         for _ in range(self.action_repeat):
             self.sim.step(self.state, self._next, self.control)
             self.state, self._next = self._next, self.state
             self.episode_length_buf += alive.long()  # an ended episode's length stays that of its end
             self._evaluate_step()
-            live = alive.float()
-            reward = self.reward_buf * live
+            reward = torch.where(alive, self.reward_buf, zero)  # where, not a product: a state gone wild after the end stays out
             total += reward
             self.episode_return += reward
-            self._sum_abs_roll += self.rpy[:, 0].abs() * live
-            self._sum_abs_pitch += self.rpy[:, 1].abs() * live
+            self._sum_abs_roll += torch.where(alive, self.rpy[:, 0].abs(), zero)
+            self._sum_abs_pitch += torch.where(alive, self.rpy[:, 1].abs(), zero)
             self.last_rpy.copy_(torch.where(alive[:, None], self.rpy, self.last_rpy))
             end_dist = torch.where(alive, self.dist, end_dist)
             for e, f in zip(ended, flags):
@@ -378,6 +379,7 @@ class TerrainNavEnv(_VecEnvBase):
         for e, f in zip(ended, flags):
             f.copy_(e)
         self.dist.copy_(end_dist)
+        self.reward_buf.copy_(total)
         return total
 
     def _evaluate_step(self) -> None:

@@ -29,8 +29,8 @@ Beyond the paper, ``stuck_end_time`` > 0 (s; 0, the default, is off) also ends a
 car has not come ``stuck_end_progress`` (m) closer to the goal than its best distance so far for that long: a stuck car
 otherwise sits out the rest of the 20 s, and those steps teach nothing. The step that ends it is charged what the
 paper's episode would still cost a car that stays where it is, discounted as PPO discounts it
-(``stuck_end_discount``, gamma): ``w2 * sum_{k=1..R} gamma^k + gamma^R * (w4 * d_remain + c)`` for the ``R`` steps
-left, so the return of a car that stays stuck is the paper's. For training only (evaluation keeps the paper's
+(``stuck_end_discount``, gamma per control step; a run with ``--action-repeat K`` gives gamma^(1/K)):
+``w2 * sum_{k=1..R} gamma^k + gamma^R * (w4 * d_remain + c)`` for the ``R`` control steps left, so the return of a car that stays stuck is the paper's. For training only (evaluation keeps the paper's
 timeout).
 The paper's timeout penalty is applied at the last step and the episode ends there
 as in the original code (a terminal outcome, not a truncation): with ``timeout_is_terminal=True``
@@ -76,7 +76,7 @@ class RewardConfig:
     early_end: str = "timeout"
     stuck_end_time: float = 0.0  # s without stuck_end_progress of new progress that end an episode as stuck; 0: off
     stuck_end_progress: float = 0.5  # m closer to the goal than the best distance so far that count as progress
-    stuck_end_discount: float = 0.99  # gamma with which the rest of a stuck episode is charged
+    stuck_end_discount: float = 0.99  # gamma per control step with which the rest of a stuck episode is charged
 
     def __post_init__(self):
         if self.rollover not in ("paper", "original"):

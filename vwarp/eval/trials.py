@@ -185,9 +185,9 @@ def held_actor(act: Callable, action_repeat: int) -> Callable:
         a = act(obs, env)
         decide = (env.episode_length_buf % k == 0)[:, None]
         prev = held.get("a")
-        if prev is None or prev.shape != a.shape or prev.device != a.device:
-            prev = a  # a new env (e.g. the viewer's, of another size): decide now
-        held["a"] = torch.where(decide, a, prev)
+        if prev is None or held.get("env") is not env or prev.shape != a.shape or prev.device != a.device:
+            prev = a  # another env than the last call's (e.g. the viewer's live env): decide now
+        held["a"], held["env"] = torch.where(decide, a, prev), env
         return held["a"]
 
     return act_held
