@@ -149,7 +149,8 @@ class TrainSettings:
             t = t.replace(centre_spread_x=sx, centre_spread_y=sy)
         if self.stuck_end:
             # PPO discounts by gamma per env-step, i.e. per action_repeat control steps; the charge counts control steps
-            per_control_step = float(self.gamma) if self.action_repeat == 1 else float(self.gamma) ** (1.0 / self.action_repeat)
+            # (gamma ** 1.0 is gamma exactly)
+            per_control_step = float(self.gamma) ** (1.0 / self.action_repeat)
             t = t.replace(reward=replace(t.reward, stuck_end_time=float(self.stuck_end), stuck_end_discount=per_control_step))
         if self.goal_bonus is None:
             return t

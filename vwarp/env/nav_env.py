@@ -82,6 +82,13 @@ def _make_simulator(backend: str, model: Model, level: int | None, options: dict
     return Simulator(model, cpu_threads=cpu_threads)
 
 
+def check_action_repeat(action_repeat) -> int:
+    """``action_repeat`` (control steps per decision) as an int; ``ValueError`` unless it is a positive integer."""
+    if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
+        raise ValueError(f"action_repeat must be a positive integer (control steps per decision), got {action_repeat!r}")
+    return int(action_repeat)
+
+
 class TerrainNavEnv(_VecEnvBase):
     """Batched navigation on vertically challenging terrain (rsl-rl ``VecEnv``).
 
@@ -159,9 +166,7 @@ class TerrainNavEnv(_VecEnvBase):
             raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
         if backend_options and backend != "newton":
             raise ValueError(f"backend_options are options of the newton backend, not of {backend!r}")
-        if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
-            raise ValueError(f"action_repeat must be a positive integer (control steps per decision), got {action_repeat!r}")
-        self.action_repeat = int(action_repeat)
+        self.action_repeat = check_action_repeat(action_repeat)
         self.backend = backend
         self.num_envs = int(num_envs)
         self.preset = preset
@@ -344,11 +349,12 @@ class TerrainNavEnv(_VecEnvBase):
         return self.get_observations(), rewards, done.to(torch.long), extras
 
     # ------------------------------------------------------------------ internals
-    def _control_step(self) -> None:
-        """One control step of the simulator with the current controls, then its reward and flags."""
+    def _control_step(self, advance=1) -> None:
+        """One control step of the simulator with the current controls, then its reward and flags; the episode lengths
+        grow by ``advance`` (1, or per env: 0 where an episode has already ended)."""
         self.sim.step(self.state, self._next, self.control)
         self.state, self._next = self._next, self.state
-        self.episode_length_buf += 1
+        self.episode_length_buf += advance
         self._evaluate_step()
 
     def _repeated_control_steps(self) -> torch.Tensor:
@@ -362,10 +368,7 @@ class TerrainNavEnv(_VecEnvBase):
         end_dist = self.dist.clone()
         zero = torch.zeros_like(self.reward_buf)
         for _ in range(self.action_repeat):
-            self.sim.step(self.state, self._next, self.control)
-            self.state, self._next = self._next, self.state
-            self.episode_length_buf += alive.long()  # an ended episode's length stays that of its end
-            self._evaluate_step()
+            self._control_step(alive.long())  # an ended episode's length stays that of its end
             reward = torch.where(alive, self.reward_buf, zero)  # where, not a product: a state gone wild after the end stays out
             total += reward
             self.episode_return += reward

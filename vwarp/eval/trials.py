@@ -174,9 +174,9 @@ def held_actor(act: Callable, action_repeat: int) -> Callable:
     action_repeat``; the env's :attr:`episode_length_buf`) and holding that action in between: on an env that steps one
     control step at a time, the decisions of a policy trained on ``TerrainNavEnv(action_repeat=k)``, at the same control
     steps and from the same observations. ``action_repeat`` 1 returns ``act`` itself."""
-    if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
-        raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-    k = int(action_repeat)
+    from ..env.nav_env import check_action_repeat
+
+    k = check_action_repeat(action_repeat)
     if k == 1:
         return act
     held: dict = {}
