@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/sim_throughput.py [--device cpu|cuda] [--envs 1,64,1024,4096] [--preset v4w|hmmwv]
         [--steps N] [--min-time S] [--json] [--no-mujoco] [--no-graph] [--flops] [--profile] [--threads K]
+        [--chassis-groups auto|on|off] [--spatial-order]
 
 What is timed
 -------------
@@ -84,12 +85,12 @@ def log(*a) -> None:
 class Batch:
     """One Model with double-buffered states, pose pools and command pools."""
 
-    def __init__(self, preset: str, ts, n: int, device, seed: int, vary_commands: bool, pose_sets: int = 4, chassis_groups: bool | None = None):
+    def __init__(self, preset: str, ts, n: int, device, seed: int, vary_commands: bool, pose_sets: int = 4, chassis_groups: bool | None = None, spatial_order: bool = False):
         self.model = Model(preset, ts, n, device=device)
         p = self.model.params
         rng = np.random.default_rng(seed)
         self.model.set_levels(rng.integers(0, ts.num_levels, n))
-        self.sim = Simulator(self.model, chassis_groups=chassis_groups)
+        self.sim = Simulator(self.model, chassis_groups=chassis_groups, spatial_order=spatial_order)
         self.s0, self.s1 = self.model.state(), self.model.state()
         self.ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=device)
         self.poses = []
@@ -593,6 +594,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--profile", action="store_true", help="launch overhead vs kernel time, terrain lookup cost")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chassis-groups", choices=sorted(CHASSIS_GROUPS), default="auto", help="cull the chassis rays in groups: auto (the Simulator's default: on the CPU, not on CUDA), on, off")
+    ap.add_argument("--spatial-order", action="store_true", help="Simulator(spatial_order=True): sort the envs by level and position before each step")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -607,7 +609,7 @@ def main(argv=None) -> dict:
     profile_batch = None
     load0 = os.getloadavg()
     for n in envs:
-        b = Batch(args.preset, ts, n, dev, args.seed + n, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups])
+        b = Batch(args.preset, ts, n, dev, args.seed + n, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups], spatial_order=args.spatial_order)
         r = time_vwarp([b], dev, args.reset_every, args.steps, args.min_time, graph=not args.no_graph, stats_cb=stats)
         log(f"  envs {n:6d}: {r['env_steps_per_s']:12,.0f} env-steps/s" + (f", graph {r['graph_env_steps_per_s']:12,.0f}" if "graph_env_steps_per_s" in r else ""))
         results.append(r)
@@ -615,7 +617,7 @@ def main(argv=None) -> dict:
             profile_batch = b
     if args.threads > 1:
         n = max(envs)
-        bs = [Batch(args.preset, ts, n // args.threads, dev, args.seed + 7 * k, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups]) for k in range(args.threads)]
+        bs = [Batch(args.preset, ts, n // args.threads, dev, args.seed + 7 * k, args.vary_commands, chassis_groups=CHASSIS_GROUPS[args.chassis_groups], spatial_order=args.spatial_order) for k in range(args.threads)]
         r = time_vwarp(bs, dev, args.reset_every, args.steps, args.min_time, graph=not args.no_graph)
         log(f"  envs {r['envs']:6d} over {args.threads} threads: {r['env_steps_per_s']:12,.0f} env-steps/s")
         results.append(r)
@@ -666,6 +668,7 @@ def main(argv=None) -> dict:
         report["mujoco_version"] = mujoco.__version__
     report["cpu_cores_used"] = max(1, args.threads) if dev.is_cpu else 1  # Warp CPU kernels and mj_step: one thread each
     report["warp_version"] = wp.config.version
+    report["spatial_order"] = b.sim.spatial_order
     report["chassis_groups"] = b.sim.chassis_groups  # culled in groups (the CPU's default) or one bound test per ray
     report["host"] = dict(cpu=platform.processor() or platform.machine(), logical_cpus=os.cpu_count(), loadavg_start=[round(x, 2) for x in load0],
                           loadavg_end=[round(x, 2) for x in os.getloadavg()])

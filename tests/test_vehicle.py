@@ -104,6 +104,40 @@ def test_cpu_shards_give_the_same_states():
         Simulator(model, cpu_threads=0)
 
 
+def _grid_bin(u, half, bins):
+    """numpy (float32) twin of ``vwarp.vehicle.kernels.grid_bin``."""
+    f = (np.float32(u) + np.float32(half)) / (np.float32(2.0) * np.float32(half)) * np.float32(bins)
+    return np.where(~(f > 0), 0, np.where(f >= bins - 1, bins - 1, np.floor(np.nan_to_num(f)).astype(np.int64)))
+
+
+def _morton12(x, y):
+    return sum((((x >> b) & 1) << (2 * b)) | (((y >> b) & 1) << (2 * b + 1)) for b in range(12))
+
+
+def test_spatial_order_steps_the_same_states():
+    """``Simulator(spatial_order=True)`` (thread i steps the i-th env in level-then-Morton order) gives the plain
+    step's states bit for bit; the order is a permutation that sorts the envs by level bin, then by the Morton code of
+    their position (stable in the env id), recomputed here in numpy; it refuses CPU shards."""
+    p, ts, model, plain = _scene("hmmwv", 40, "cpu")
+    rng = np.random.default_rng(4)
+    model.set_levels(rng.integers(0, ts.num_levels, 40))
+    ordered = Simulator(model, spatial_order=True)
+    start, sa, sb = _lockstep(model, p, ts, plain, ordered, rng)
+    for k in sa:
+        assert np.array_equal(sa[k], sb[k]), k
+    assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
+    st = model.state()
+    ordered.reset(st, np.arange(40), np.stack([rng.uniform(-0.3, 0.3, 40) * ts.size_x, rng.uniform(-0.3, 0.3, 40) * ts.size_y, np.zeros(40)], 1))
+    order = ordered.spatial_order_of(st).numpy()
+    pos = st.pos.numpy()
+    level = _grid_bin(model.level_weight.numpy() - np.float32(0.5), 0.5, 64)
+    keys = (level << 24) | _morton12(_grid_bin(pos[:, 0], ts.data.half_x, 4096), _grid_bin(pos[:, 1], ts.data.half_y, 4096))
+    assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    assert not np.array_equal(order, np.arange(40))
+    with pytest.raises(ValueError, match="spatial_order"):
+        Simulator(model, spatial_order=True, cpu_threads=2)
+
+
 def test_reset_touches_only_the_given_envs(device):
     p, ts, model, sim = _scene("v4w", 4, device)
     s0, s1, c = model.state(), model.state(), model.control()

@@ -16,6 +16,8 @@ Inspect the register and stack use without a GPU (needs ``ptxas`` of a CUDA tool
 
 from __future__ import annotations
 
+import functools
+
 import warp as wp
 
 from ..terrain.device import TerrainData
@@ -24,14 +26,13 @@ from .kernels import RAY_CAST_FUNCS, SUBSTEPS, ControlArrays, ModelArrays, State
 wp.set_module_options({"max_unroll": 1})
 
 
-def _make_step_fused(substep_func):
-    """The fused kernel's function with ``substep_func`` as its substep."""
+def _make_control_step(substep_func):
+    """All ``vc.num_substeps`` substeps of one control step of env ``e`` with ``substep_func`` as its substep."""
 
-    def _step_fused(
-        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
+    @wp.func
+    def control_step(
+        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays, e: int
     ):
-        """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
-        e = wp.tid()
         v = load_vars(state_in, e)
         w = model.level_weight[e]
         ms = model.mass_scale[e]
@@ -43,7 +44,39 @@ def _make_step_fused(substep_func):
             v = substep_func(vc, t, w, ms, fs, mo, v, sp, st)
         store_vars(state_out, e, v)
 
+    return control_step
+
+
+def _make_step_fused(substep_func):
+    """The fused kernel's function with ``substep_func`` as its substep: thread ``i`` steps env ``i``."""
+    control_step = _make_control_step(substep_func)
+
+    def _step_fused(
+        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
+    ):
+        """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
+        control_step(vc, t, model, control, state_in, state_out, wp.tid())
+
     return _step_fused
+
+
+def _make_step_fused_ordered(substep_func):
+    """:func:`_make_step_fused` with thread ``i`` stepping env ``order[i]`` (a permutation of the envs)."""
+    control_step = _make_control_step(substep_func)
+
+    def _step_fused_ordered(
+        vc: VehicleConst,
+        t: TerrainData,
+        model: ModelArrays,
+        control: ControlArrays,
+        state_in: StateArrays,
+        state_out: StateArrays,
+        order: wp.array(dtype=wp.int32),
+    ):
+        """All ``vc.num_substeps`` substeps of one control step of env ``order[tid]`` (forward only)."""
+        control_step(vc, t, model, control, state_in, state_out, order[wp.tid()])
+
+    return _step_fused_ordered
 
 
 #: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (205 on sm_90)
@@ -78,6 +111,22 @@ def _fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
 #: allocation, the order of memory reads and the chassis rays' culling differ. All but the CPU's (cap 0, march,
 #: groups) live in modules of their own, so they are compiled only when used.
 FUSED_KERNELS = {(cap, rc, g): _fused_kernel(cap, rc, g) for cap in REGISTER_CAPS for rc in RAY_CASTS for g in (True, False)}
+
+@functools.cache
+def ordered_fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
+    """The fused kernel of ``FUSED_KERNELS[(cap, ray_cast, chassis_groups)]`` whose thread ``i`` steps env ``order[i]``
+    (its last argument: an int32 permutation of the envs, e.g. sorted by :data:`~vwarp.vehicle.kernels.spatial_key_kernel`).
+    Each env's state is computed exactly as by the plain kernel; only which thread computes it differs. Built on first
+    use, in a module of its own."""
+    return wp.kernel(
+        _make_step_fused_ordered(SUBSTEPS[(ray_cast, chassis_groups)]),
+        enable_backward=False,
+        name=_fused_name(cap, ray_cast, chassis_groups) + "_ordered",
+        cuda_max_registers=cap or None,
+        module="unique",
+        module_options={"max_unroll": 1},
+    )
+
 
 #: the CPU's fused kernel (compiler's register choice, chassis rays culled in groups)
 step_fused_kernel = FUSED_KERNELS[(0, "march", True)]

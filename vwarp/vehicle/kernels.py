@@ -740,6 +740,45 @@ def monitor_kernel(
         min_clearance[e] = lowest
 
 
+#: bits of the spatial sort key (:func:`spatial_key_kernel`): 6 for the level weight, then 12 + 12 for x and y
+SPATIAL_KEY_BITS = 30
+
+
+@wp.func
+def spread_bits_12(v: int):
+    """The low 12 bits of ``v`` spread to the even bits 0, 2, ..., 22 (one half of a Morton code)."""
+    x = v & 0xFFF
+    x = (x | (x << 8)) & 0x00FF00FF
+    x = (x | (x << 4)) & 0x0F0F0F0F
+    x = (x | (x << 2)) & 0x33333333
+    x = (x | (x << 1)) & 0x55555555
+    return x
+
+
+@wp.func
+def grid_bin(u: float, half: float, bins: int):
+    """Bin (0 .. bins - 1) of coordinate ``u`` (m) on ``[-half, half]``, clamped; a non-finite ``u`` gives bin 0."""
+    f = (u + half) / (2.0 * half) * float(bins)
+    if not (f > 0.0):  # also NaN
+        return 0
+    if f >= float(bins - 1):
+        return bins - 1
+    return int(f)
+
+
+@wp.kernel(enable_backward=False)
+def spatial_key_kernel(t: TerrainData, model: ModelArrays, state: StateArrays, keys: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.int32)):
+    """Sort key of env ``e`` (its level weight in 64 bins, then the Morton code of its position on a 4096 x 4096 grid
+    over the map; :data:`SPATIAL_KEY_BITS` bits) and ``values[e] = e``, for ordering the envs so that the threads of a
+    GPU warp step cars on the same level and near each other (the same branches, the same cached heights)."""
+    e = wp.tid()
+    p = state.pos[e]
+    level = grid_bin(model.level_weight[e] - 0.5, 0.5, 64)
+    code = spread_bits_12(grid_bin(p[0], t.half_x, 4096)) | (spread_bits_12(grid_bin(p[1], t.half_y, 4096)) << 1)
+    keys[e] = (level << 24) | code
+    values[e] = e
+
+
 @wp.func
 def quat_to_rpy(q: wp.quat):
     """Roll, pitch, yaw (rad, Z-Y-X convention) of a body -> world quaternion (x, y, z, w)."""

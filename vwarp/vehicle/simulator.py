@@ -17,7 +17,7 @@ from ..cpu_shards import ShardLauncher, check_cpu_threads, shard_ranges, shardin
 from ..terrain.terrain_set import TerrainSet
 from . import kernels as K
 from .differentiable import place_kernel, place_masked_kernel, substep_kernel
-from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, RAY_CASTS, REGISTER_CAPS
+from .fused import CUDA_DEFAULT_REGISTER_CAP, FUSED_KERNELS, RAY_CASTS, REGISTER_CAPS, ordered_fused_kernel
 from .hostmath import ackermann, quat_axis_angle, quat_mul, quat_rotate
 from .params import GRAVITY, VehicleParams, vehicle_preset
 
@@ -225,9 +225,14 @@ class Simulator:
         cpu_threads: CPU only: the fused step's envs are cut into this many contiguous shards launched
             from as many threads (:mod:`vwarp.cpu_shards`; Warp runs a CPU kernel on one thread). The
             states are bit for bit the same for any count; 1 (default) launches once.
+        spatial_order: before each fused step, sort the envs by level weight and then by position on the map (a Morton
+            code; :data:`vwarp.vehicle.kernels.spatial_key_kernel`, Warp's radix sort) and let thread ``i`` step the
+            ``i``-th env of that order, so that a GPU warp's 32 cars are on one level and near each other. The states
+            are bit for bit those of the plain step (each env is computed alike; only the thread differs). Off by
+            default; not with ``cpu_threads`` > 1 (the shards are contiguous ranges of envs).
     """
 
-    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march", chassis_groups: bool | None = None):
+    def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march", chassis_groups: bool | None = None, spatial_order: bool = False):
         if register_cap is None:
             register_cap = CUDA_DEFAULT_REGISTER_CAP if wp.get_device(model.device).is_cuda else 0
         if register_cap not in REGISTER_CAPS:
@@ -243,6 +248,10 @@ class Simulator:
         self.ray_cast = ray_cast
         self.chassis_groups = (not wp.get_device(model.device).is_cuda) if chassis_groups is None else bool(chassis_groups)
         self.cpu_threads = check_cpu_threads(cpu_threads)
+        self.spatial_order = bool(spatial_order)
+        if self.spatial_order and self.cpu_threads > 1:
+            raise ValueError("spatial_order needs cpu_threads=1: the CPU shards are contiguous ranges of envs, not an order")
+        self._sort_keys = self._sort_values = None  # (2 * num_envs,) int32 each: the radix sort's keys and env ids
         self._scratch: list[State] = []
         self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
         self._launch_shards = ShardLauncher()
@@ -284,6 +293,15 @@ class Simulator:
         if not self.differentiable and sharding_applies(m.device, self.cpu_threads, m.num_envs):
             self._launch_shards(self._launch_shard, self._step_shards(state_in, state_out, control))
             return
+        if not self.differentiable and self.spatial_order:
+            wp.launch(
+                ordered_fused_kernel(self.register_cap, self.ray_cast, self.chassis_groups),
+                m.num_envs,
+                inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays, self.spatial_order_of(state_in)],
+                device=m.device,
+                block_dim=self.block_dim,
+            )
+            return
         if not self.differentiable:
             wp.launch(
                 FUSED_KERNELS[(self.register_cap, self.ray_cast, self.chassis_groups)],
@@ -305,6 +323,19 @@ class Simulator:
                 device=m.device,
             )
             prev = nxt
+
+    def spatial_order_of(self, state: State) -> wp.array:
+        """The envs sorted by level weight (64 bins), then by the Morton code of their position (x, y) on a 4096 x 4096
+        grid over the map (:data:`vwarp.vehicle.kernels.spatial_key_kernel`): an int32 array whose first ``num_envs``
+        entries are the env ids in that order (a view of the sort's buffer: the next call overwrites it)."""
+        m = self.model
+        n = m.num_envs
+        if self._sort_keys is None:
+            self._sort_keys = wp.empty(2 * n, dtype=wp.int32, device=m.device)
+            self._sort_values = wp.empty(2 * n, dtype=wp.int32, device=m.device)
+        wp.launch(K.spatial_key_kernel, n, inputs=[m.terrain.data, m.arrays, state.arrays, self._sort_keys, self._sort_values], device=m.device)
+        wp.utils.radix_sort_pairs(self._sort_keys, self._sort_values, n, end_bit=K.SPATIAL_KEY_BITS)
+        return self._sort_values[:n]
 
     def _step_shards(self, state_in: State, state_out: State, control: Control) -> list:
         """Launch arguments of the fused step per env shard (views of the arrays; built once per
