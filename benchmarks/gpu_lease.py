@@ -17,8 +17,8 @@ Sections:
              maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
              the default since session 7), alternated three times in one run, and whether the states agree
     sim_order  the fused step (hmmwv, v4w; 16,384 / 65,536 / 262,144 envs, --quick 65,536, ``VWARP_SIM_DEVICE=cpu``
-             1,024) with and without ``Simulator(spatial_order=True)``, alternated three times, and whether the
-             states agree bit for bit
+             1,024) plain, with ``Simulator(spatial_order=True)`` and with the order and ``chassis_groups=True``,
+             each timed three times in turn, and whether the states agree bit for bit
     sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
              ray_cast="march"|"batched")``, each chassis ray tested alone as CUDA runs it) and, at cap 128 with the march,
              with the chassis rays culled in groups (``chassis_groups=True``, the CPU's default), 65,536 envs (and 262,144 without --quick), and whether every
@@ -432,38 +432,41 @@ def section_sim_variants(quick, device="cuda:0", counts=None):
 
 
 def section_sim_order(quick, device="cuda:0"):
-    """The fused step with and without ``Simulator(spatial_order=True)`` (the envs sorted by level, then by the Morton
-    code of their position, before each step; the sort is inside the clock), alternated three times on the same model
-    (CUDA's default register cap, chassis rays per ray), after the same 10 steps from the same start compared bit for
-    bit. ``VWARP_SIM_DEVICE=cpu`` for a smoke run (1,024 envs)."""
+    """The fused step plain, with ``Simulator(spatial_order=True)`` (the envs sorted by level, then by the Morton code
+    of their position, before each step; the sort is inside the clock) and with the order and the chassis rays culled
+    in groups (``chassis_groups=True``: slower on a GPU without the order, lease 6, as a warp's cars diverge), each
+    timed three times in turn on the same model (CUDA's default register cap), and whether their states after the same
+    10 steps from the same start agree bit for bit. ``VWARP_SIM_DEVICE=cpu`` for a smoke run (1,024 envs)."""
     import numpy as np
 
     from vwarp.vehicle import Simulator
 
     device = os.environ.get("VWARP_SIM_DEVICE", device)
     counts = [1024] if device == "cpu" else ([65536] if quick else [16384, 65536, 262144])
+    variants = {"plain": dict(chassis_groups=False), "ordered": dict(chassis_groups=False, spatial_order=True), "ordered_groups": dict(chassis_groups=True, spatial_order=True)}
     out = []
     for preset in ("hmmwv", "v4w"):
         for n in counts:
             model, poses, c = _sim_scene(preset, n, device=device)
-            sims = {False: Simulator(model), True: Simulator(model, spatial_order=True)}
+            sims = {name: Simulator(model, **kw) for name, kw in variants.items()}
             finals = {}
-            for flag in (False, True, False, True, False, True):
-                sim = sims[flag]
+            for name in list(variants) * 3:
+                sim = sims[name]
                 s0, s1 = model.state(), model.state()
                 sim.reset(s0, np.arange(n), poses)
                 step = _two_steps(sim, s0, s1, c)
-                if flag not in finals:
+                if name not in finals:
                     for _ in range(5):
                         step()
-                    finals[flag] = {k: v.copy() for k, v in s0.numpy().items()}
+                    finals[name] = {k: v.copy() for k, v in s0.numpy().items()}
                     sim.reset(s0, np.arange(n), poses)
                 rate = n / (_timeit(step) / 2)
-                out.append(dict(preset=preset, envs=n, device=device, spatial_order=flag, env_steps_per_s=rate))
-                print(f"sim_order {preset} {n} spatial_order={flag}: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
-            same = all(np.array_equal(finals[False][k], finals[True][k]) for k in finals[False])
-            out.append(dict(preset=preset, envs=n, identical=bool(same)))
-            print(f"sim_order {preset} {n}: states identical with and without the order: {same}", file=sys.stderr, flush=True)
+                out.append(dict(preset=preset, envs=n, device=device, variant=name, env_steps_per_s=rate))
+                print(f"sim_order {preset} {n} {name}: {rate:,.0f} env-steps/s", file=sys.stderr, flush=True)
+            for name in variants:
+                same = all(np.array_equal(finals["plain"][k], finals[name][k]) for k in finals["plain"])
+                out.append(dict(preset=preset, envs=n, variant=name, identical_to_plain=bool(same)))
+                print(f"sim_order {preset} {n} {name}: states identical to plain: {same}", file=sys.stderr, flush=True)
             del model, sims
     return out
 
