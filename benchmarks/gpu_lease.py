@@ -17,8 +17,8 @@ Sections:
              maps against reading only the rugged one where the flat map is zero (``TerrainData.flat_zero``,
              the default since session 7), alternated three times in one run, and whether the states agree
     sim_order  the fused step (hmmwv, v4w; 16,384 / 65,536 / 262,144 envs, --quick 65,536, ``VWARP_SIM_DEVICE=cpu``
-             1,024) plain, with ``Simulator(spatial_order=True)`` and with the order and ``chassis_groups=True``,
-             each timed three times in turn, and whether the states agree bit for bit
+             1,024) plain, with ``Simulator(spatial_order=True)``, with the order and ``chassis_groups=True``, and
+             with ``ray_cast="culled_first"``, each timed three times in turn, and whether the states agree bit for bit
     sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
              ray_cast="march"|"batched")``, each chassis ray tested alone as CUDA runs it) and, at cap 128 with the march,
              with the chassis rays culled in groups (``chassis_groups=True``, the CPU's default), 65,536 envs (and 262,144 without --quick), and whether every
@@ -434,8 +434,8 @@ def section_sim_variants(quick, device="cuda:0", counts=None):
 def section_sim_order(quick, device="cuda:0"):
     """The fused step plain, with ``Simulator(spatial_order=True)`` (the envs sorted by level, then by the Morton code
     of their position, before each step; the sort is inside the clock) and with the order and the chassis rays culled
-    in groups (``chassis_groups=True``: slower on a GPU without the order, lease 6, as a warp's cars diverge), each
-    timed three times in turn on the same model (CUDA's default register cap), and whether their states after the same
+    in groups (``chassis_groups=True``: slower on a GPU without the order, lease 6, as a warp's cars diverge), and without
+    the order with ``ray_cast="culled_first"`` (the march's inner lookups in one batch), each timed three times in turn on the same model (CUDA's default register cap), and whether their states after the same
     10 steps from the same start agree bit for bit. ``VWARP_SIM_DEVICE=cpu`` for a smoke run (1,024 envs)."""
     import numpy as np
 
@@ -443,7 +443,12 @@ def section_sim_order(quick, device="cuda:0"):
 
     device = os.environ.get("VWARP_SIM_DEVICE", device)
     counts = [1024] if device == "cpu" else ([65536] if quick else [16384, 65536, 262144])
-    variants = {"plain": dict(chassis_groups=False), "ordered": dict(chassis_groups=False, spatial_order=True), "ordered_groups": dict(chassis_groups=True, spatial_order=True)}
+    variants = {
+        "plain": dict(chassis_groups=False),
+        "ordered": dict(chassis_groups=False, spatial_order=True),
+        "ordered_groups": dict(chassis_groups=True, spatial_order=True),
+        "culled_first": dict(chassis_groups=False, ray_cast="culled_first"),
+    }
     out = []
     for preset in ("hmmwv", "v4w"):
         for n in counts:

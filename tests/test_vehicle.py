@@ -10,7 +10,7 @@ from vwarp import validate
 from vwarp.terrain import TerrainSet, flat, named_terrain
 from vwarp.terrain.device import TerrainData as TerrainDataT
 from vwarp.vehicle import GRAVITY, Model, Simulator, VehicleParams, vehicle_preset
-from vwarp.vehicle.kernels import ray_cast_terrain, ray_cast_terrain_batched
+from vwarp.vehicle.kernels import ray_cast_terrain, ray_cast_terrain_batched, ray_cast_terrain_culled_first
 
 PRESETS = ["v4w", "hmmwv"]
 
@@ -178,16 +178,17 @@ def test_reset_aligns_with_a_slope(device):
 
 
 @wp.kernel(enable_backward=False)
-def _two_ray_casts(t: TerrainDataT, w: float, origins: wp.array(dtype=wp.vec3), dirs: wp.array(dtype=wp.vec3), length: float, out_a: wp.array(dtype=wp.vec4), out_b: wp.array(dtype=wp.vec4)):
+def _three_ray_casts(t: TerrainDataT, w: float, origins: wp.array(dtype=wp.vec3), dirs: wp.array(dtype=wp.vec3), length: float, out_a: wp.array(dtype=wp.vec4), out_b: wp.array(dtype=wp.vec4), out_c: wp.array(dtype=wp.vec4)):
     i = wp.tid()
     out_a[i] = ray_cast_terrain(t, w, origins[i], dirs[i], length)
     out_b[i] = ray_cast_terrain_batched(t, w, origins[i], dirs[i], length)
+    out_c[i] = ray_cast_terrain_culled_first(t, w, origins[i], dirs[i], length)
 
 
-def test_batched_ray_cast_is_the_march_bit_for_bit():
-    """``ray_cast_terrain_batched`` (independent lookups) returns the marching ray cast's depth and hit point
-    bit for bit on rays of every kind: culled, ending above ground, crossing in each of the four segments,
-    starting below ground; and the fused kernel built with it steps the same states."""
+def test_batched_ray_casts_are_the_march_bit_for_bit():
+    """``ray_cast_terrain_batched`` and ``ray_cast_terrain_culled_first`` (independent lookups) return the marching
+    ray cast's depth and hit point bit for bit on rays of every kind: culled, ending above ground, crossing in each of
+    the four segments, starting below ground; and the fused kernels built with them step the same states."""
     ts = named_terrain("train", "hmmwv", device="cpu")
     n = 20000
     rng = np.random.default_rng(3)
@@ -202,22 +203,25 @@ def test_batched_ray_cast_is_the_march_bit_for_bit():
     down = rng.uniform(0.2, 1.0, n)
     dirs = np.stack([np.cos(a) * np.sqrt(1 - down**2), np.sin(a) * np.sqrt(1 - down**2), -down], 1).astype(np.float32)
     arr = lambda x, dt: wp.array(x, dtype=dt, device="cpu")
-    out_a, out_b = wp.zeros(n, dtype=wp.vec4, device="cpu"), wp.zeros(n, dtype=wp.vec4, device="cpu")
+    out_a, out_b, out_c = (wp.zeros(n, dtype=wp.vec4, device="cpu") for _ in range(3))
     length = 1.0
-    wp.launch(_two_ray_casts, n, inputs=[ts.data, w, arr(origins, wp.vec3), arr(dirs, wp.vec3), length, out_a, out_b], device="cpu")
-    ra, rb = out_a.numpy(), out_b.numpy()
-    assert np.array_equal(ra, rb)
+    wp.launch(_three_ray_casts, n, inputs=[ts.data, w, arr(origins, wp.vec3), arr(dirs, wp.vec3), length, out_a, out_b, out_c], device="cpu")
+    ra, rb, rc = out_a.numpy(), out_b.numpy(), out_c.numpy()
+    assert np.array_equal(ra, rb) and np.array_equal(ra, rc)
     depth = ra[:, 0]
     # every kind of ray occurred: no contact, a crossing in each quarter of the ray, the origin below ground
     s_hit = 1.0 - depth / length
     kinds = [np.sum(depth == 0.0), np.sum(depth == length)] + [np.sum((depth > 0) & (depth < length) & (s_hit > q) & (s_hit <= q + 0.25)) for q in (0.0, 0.25, 0.5, 0.75)]
     assert min(kinds) > 20, kinds
-    # the whole fused step with either ray cast
-    p, ts, model, march = _scene("hmmwv", 6, "cpu")
-    start, sa, sb = _lockstep(model, p, ts, march, Simulator(model, ray_cast="batched"), rng)
-    for k in sa:
-        assert np.array_equal(sa[k], sb[k]), k
-    assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
+    # the whole fused step with each ray cast (CUDA's per-ray chassis contact, where the wheels' and the chassis' rays
+    # all go through the ray cast)
+    p, ts, model, _ = _scene("hmmwv", 6, "cpu")
+    march = Simulator(model, chassis_groups=False)
+    for name in ("batched", "culled_first"):
+        start, sa, sb = _lockstep(model, p, ts, march, Simulator(model, ray_cast=name, chassis_groups=False), np.random.default_rng(5))
+        for k in sa:
+            assert np.array_equal(sa[k], sb[k]), (name, k)
+        assert np.abs(sa["pos"] - start["pos"]).max() > 0.1
     with pytest.raises(ValueError, match="ray_cast"):
         Simulator(model, ray_cast="fast")
 

@@ -26,13 +26,41 @@ from .kernels import RAY_CAST_FUNCS, SUBSTEPS, ControlArrays, ModelArrays, State
 wp.set_module_options({"max_unroll": 1})
 
 
-def _make_control_step(substep_func):
-    """All ``vc.num_substeps`` substeps of one control step of env ``e`` with ``substep_func`` as its substep."""
+def _make_step_fused(substep_func, ordered: bool = False):
+    """The fused kernel's function with ``substep_func`` as its substep: thread ``i`` steps env ``i``, or with
+    ``ordered`` env ``order[i]`` (its last argument, a permutation of the envs). The body is written out in the kernel
+    itself: moved into a ``@wp.func`` of its own, the kernel took 40 more bytes of stack and spills on sm_90."""
+    if ordered:
 
-    @wp.func
-    def control_step(
-        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays, e: int
+        def _step_fused_ordered(
+            vc: VehicleConst,
+            t: TerrainData,
+            model: ModelArrays,
+            control: ControlArrays,
+            state_in: StateArrays,
+            state_out: StateArrays,
+            order: wp.array(dtype=wp.int32),
+        ):
+            """All ``vc.num_substeps`` substeps of one control step of env ``order[tid]`` (forward only)."""
+            e = order[wp.tid()]
+            v = load_vars(state_in, e)
+            w = model.level_weight[e]
+            ms = model.mass_scale[e]
+            fs = model.friction_scale[e]
+            mo = model.motor_scale[e]
+            sp = control.speed[e]
+            st = control.steer[e]
+            for _k in range(vc.num_substeps):
+                v = substep_func(vc, t, w, ms, fs, mo, v, sp, st)
+            store_vars(state_out, e, v)
+
+        return _step_fused_ordered
+
+    def _step_fused(
+        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
     ):
+        """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
+        e = wp.tid()
         v = load_vars(state_in, e)
         w = model.level_weight[e]
         ms = model.mass_scale[e]
@@ -44,48 +72,18 @@ def _make_control_step(substep_func):
             v = substep_func(vc, t, w, ms, fs, mo, v, sp, st)
         store_vars(state_out, e, v)
 
-    return control_step
-
-
-def _make_step_fused(substep_func):
-    """The fused kernel's function with ``substep_func`` as its substep: thread ``i`` steps env ``i``."""
-    control_step = _make_control_step(substep_func)
-
-    def _step_fused(
-        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
-    ):
-        """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
-        control_step(vc, t, model, control, state_in, state_out, wp.tid())
-
     return _step_fused
-
-
-def _make_step_fused_ordered(substep_func):
-    """:func:`_make_step_fused` with thread ``i`` stepping env ``order[i]`` (a permutation of the envs)."""
-    control_step = _make_control_step(substep_func)
-
-    def _step_fused_ordered(
-        vc: VehicleConst,
-        t: TerrainData,
-        model: ModelArrays,
-        control: ControlArrays,
-        state_in: StateArrays,
-        state_out: StateArrays,
-        order: wp.array(dtype=wp.int32),
-    ):
-        """All ``vc.num_substeps`` substeps of one control step of env ``order[tid]`` (forward only)."""
-        control_step(vc, t, model, control, state_in, state_out, order[wp.tid()])
-
-    return _step_fused_ordered
 
 
 #: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (205 on sm_90)
 REGISTER_CAPS = (0, 168, 128, 96)
 
 #: the substep per terrain ray cast offered for the fused kernel: ``"march"``
-#: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before) and
+#: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before),
 #: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
-#: lookups). The states are bit-identical; only the order and number of memory reads differ.
+#: lookups) and ``"culled_first"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_culled_first`: the march's
+#: bound and end point first, then its inner points in one batch). The states are bit-identical; only the order and
+#: number of memory reads differ.
 RAY_CASTS = tuple(RAY_CAST_FUNCS)
 
 
@@ -119,7 +117,7 @@ def ordered_fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
     Each env's state is computed exactly as by the plain kernel; only which thread computes it differs. Built on first
     use, in a module of its own."""
     return wp.kernel(
-        _make_step_fused_ordered(SUBSTEPS[(ray_cast, chassis_groups)]),
+        _make_step_fused(SUBSTEPS[(ray_cast, chassis_groups)], ordered=True),
         enable_backward=False,
         name=_fused_name(cap, ray_cast, chassis_groups) + "_ordered",
         cuda_max_registers=cap or None,

@@ -189,6 +189,32 @@ def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
 
 
 @wp.func
+def batched_crossing(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float, g_end: float):
+    """Where (0..1 of ``length``) a ray whose end point lies ``-g_end`` m below ground first crosses the surface: the
+    heights at the origin and at 0.25, 0.5 and 0.75 of the ray read together, then the march's choice (the first of
+    the points 0.25, 0.5, 0.75, 1 at or below ground, the crossing interpolated from the point before it; the origin
+    itself below ground: 0)."""
+    p1 = origin + direction * (0.25 * length)
+    p2 = origin + direction * (0.5 * length)
+    p3 = origin + direction * (0.75 * length)
+    g0 = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
+    g1 = p1[2] - terrain_height_grad(t, w, p1[0], p1[1])[0]
+    g2 = p2[2] - terrain_height_grad(t, w, p2[0], p2[1])[0]
+    g3 = p3[2] - terrain_height_grad(t, w, p3[0], p3[1])[0]
+    s_hit = float(0.0)
+    if g0 > 0.0:
+        if g1 <= 0.0:
+            s_hit = 0.0 + (0.25 - 0.0) * g0 / (g0 - g1)
+        elif g2 <= 0.0:
+            s_hit = 0.25 + (0.5 - 0.25) * g1 / (g1 - g2)
+        elif g3 <= 0.0:
+            s_hit = 0.5 + (0.75 - 0.5) * g2 / (g2 - g3)
+        else:
+            s_hit = 0.75 + (1.0 - 0.75) * g3 / (g3 - g_end)
+    return s_hit
+
+
+@wp.func
 def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """:func:`ray_cast_terrain` with its height lookups issued in two independent batches (the same result, bit for bit).
 
@@ -209,25 +235,31 @@ def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, directio
     if extent <= t.block and wp.min(origin[2], end[2]) > bound:
         return wp.vec4(depth, hit[0], hit[1], hit[2])
     if g_end < 0.0:
-        p1 = origin + direction * (0.25 * length)
-        p2 = origin + direction * (0.5 * length)
-        p3 = origin + direction * (0.75 * length)
-        g0 = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
-        g1 = p1[2] - terrain_height_grad(t, w, p1[0], p1[1])[0]
-        g2 = p2[2] - terrain_height_grad(t, w, p2[0], p2[1])[0]
-        g3 = p3[2] - terrain_height_grad(t, w, p3[0], p3[1])[0]
-        # the march's choice: the first of the points 0.25, 0.5, 0.75, 1 at or below ground, the crossing
-        # interpolated from the point before it (the origin itself below ground: s = 0)
-        s_hit = float(0.0)
-        if g0 > 0.0:
-            if g1 <= 0.0:
-                s_hit = 0.0 + (0.25 - 0.0) * g0 / (g0 - g1)
-            elif g2 <= 0.0:
-                s_hit = 0.25 + (0.5 - 0.25) * g1 / (g1 - g2)
-            elif g3 <= 0.0:
-                s_hit = 0.5 + (0.75 - 0.5) * g2 / (g2 - g3)
-            else:
-                s_hit = 0.75 + (1.0 - 0.75) * g3 / (g3 - g_end)
+        s_hit = batched_crossing(t, w, origin, direction, length, g_end)
+        depth = (1.0 - s_hit) * length
+        hit = origin + direction * (s_hit * length)
+    return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
+def ray_cast_terrain_culled_first(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """:func:`ray_cast_terrain` with its march's height lookups issued in one batch (the same result, bit for bit).
+
+    As :func:`ray_cast_terrain`, the block bound is read first and a ray above it is skipped, then the end point's
+    height; a ray whose end point lies below ground then reads the origin's and the three inner points' heights
+    together (as :func:`ray_cast_terrain_batched` does) instead of one after another. A ray that crosses near its end
+    (a tyre on the ground) so waits on three round trips to memory instead of six, with the march's reads; a culled or
+    untouching ray reads what the march reads. Same arguments and return value (m) as :func:`ray_cast_terrain`.
+    """
+    end = origin + direction * length
+    depth = float(0.0)
+    hit = end
+    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
+    if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
+        return wp.vec4(depth, hit[0], hit[1], hit[2])
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
+    if g_end < 0.0:
+        s_hit = batched_crossing(t, w, origin, direction, length, g_end)
         depth = (1.0 - s_hit) * length
         hit = origin + direction * (s_hit * length)
     return wp.vec4(depth, hit[0], hit[1], hit[2])
@@ -545,7 +577,7 @@ def make_substep(ray_cast, chassis_groups: bool):
 
 
 #: the terrain ray casts a substep can use, by name: the same results, another order of memory reads
-RAY_CAST_FUNCS = {"march": ray_cast_terrain, "batched": ray_cast_terrain_batched}
+RAY_CAST_FUNCS = {"march": ray_cast_terrain, "batched": ray_cast_terrain_batched, "culled_first": ray_cast_terrain_culled_first}
 #: the substep per (ray cast, chassis groups): the variants of the fused kernel (CUDA's default: ("march", False))
 SUBSTEPS = {(name, groups): make_substep(func, groups) for name, func in RAY_CAST_FUNCS.items() for groups in (True, False)}
 #: the marching substep with the chassis rays culled in groups: the CPU's fused kernel and the differentiable kernel

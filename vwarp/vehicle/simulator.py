@@ -215,8 +215,8 @@ class Simulator:
             :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 22-26 % faster than 0 on an H100)
             on CUDA, 0 on the CPU.
         block_dim: CUDA threads per block of the fused kernel.
-        ray_cast: the fused kernel's terrain ray cast, ``"march"`` (default) or ``"batched"`` (the same
-            states bit for bit; height lookups issued in independent batches, more reads but fewer waits
+        ray_cast: the fused kernel's terrain ray cast, ``"march"`` (default), ``"batched"`` or ``"culled_first"`` (the
+            same states bit for bit; height lookups issued in independent batches, more reads but fewer waits
             on memory, see :data:`vwarp.vehicle.fused.RAY_CASTS`). The differentiable path always marches.
         chassis_groups: the fused kernel skips a group of chassis rays at once while the group's box clears the
             terrain's block bound (the same states bit for bit; :func:`vwarp.vehicle.kernels.make_substep`). ``None``
