@@ -20,7 +20,7 @@ Sections:
              1,024) plain, with ``Simulator(spatial_order=True)``, with the order and ``chassis_groups=True``, and
              with ``ray_cast="culled_first"``, each timed three times in turn, and whether the states agree bit for bit
     sim_variants  the fused step per register cap and terrain ray cast (``Simulator(register_cap=...,
-             ray_cast="march"|"batched")``, each chassis ray tested alone as CUDA runs it) and, at cap 128 with the march,
+             ray_cast="march"|"batched"|"culled_first")``, each chassis ray tested alone as CUDA runs it) and, at cap 128 with the march,
              with the chassis rays culled in groups (``chassis_groups=True``, the CPU's default), 65,536 envs (and 262,144 without --quick), and whether every
              variant's states equal the default's bit for bit
     train_throughput   benchmarks/train_throughput.py: rollout and training env-steps/s, phases, variants

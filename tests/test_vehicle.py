@@ -114,11 +114,11 @@ def _morton12(x, y):
     return sum((((x >> b) & 1) << (2 * b)) | (((y >> b) & 1) << (2 * b + 1)) for b in range(12))
 
 
-def test_spatial_order_steps_the_same_states():
+def test_spatial_order_steps_the_same_states(device):
     """``Simulator(spatial_order=True)`` (thread i steps the i-th env in level-then-Morton order) gives the plain
     step's states bit for bit; the order is a permutation that sorts the envs by level bin, then by the Morton code of
     their position (stable in the env id), recomputed here in numpy; it refuses CPU shards."""
-    p, ts, model, plain = _scene("hmmwv", 40, "cpu")
+    p, ts, model, plain = _scene("hmmwv", 40, device)
     rng = np.random.default_rng(4)
     model.set_levels(rng.integers(0, ts.num_levels, 40))
     ordered = Simulator(model, spatial_order=True)
@@ -135,7 +135,10 @@ def test_spatial_order_steps_the_same_states():
     assert np.array_equal(order, np.argsort(keys, kind="stable"))
     assert not np.array_equal(order, np.arange(40))
     with pytest.raises(ValueError, match="spatial_order"):
-        Simulator(model, spatial_order=True, cpu_threads=2)
+        Simulator(model, spatial_order=True, differentiable=True)
+    if device == "cpu":
+        with pytest.raises(ValueError, match="spatial_order"):
+            Simulator(model, spatial_order=True, cpu_threads=2)
 
 
 def test_reset_touches_only_the_given_envs(device):

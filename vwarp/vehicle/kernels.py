@@ -202,7 +202,7 @@ def batched_crossing(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
     g2 = p2[2] - terrain_height_grad(t, w, p2[0], p2[1])[0]
     g3 = p3[2] - terrain_height_grad(t, w, p3[0], p3[1])[0]
     s_hit = float(0.0)
-    if g0 > 0.0:
+    if not (g0 <= 0.0):  # (the march's test: a NaN origin gap marches on, as there)
         if g1 <= 0.0:
             s_hit = 0.0 + (0.25 - 0.0) * g0 / (g0 - g1)
         elif g2 <= 0.0:
@@ -789,7 +789,8 @@ def spread_bits_12(v: int):
 
 @wp.func
 def grid_bin(u: float, half: float, bins: int):
-    """Bin (0 .. bins - 1) of coordinate ``u`` (m) on ``[-half, half]``, clamped; a non-finite ``u`` gives bin 0."""
+    """Bin (0 .. bins - 1) of ``u`` on ``[-half, half]`` (same unit as ``half``: m for a position), clamped; a NaN
+    ``u`` gives bin 0."""
     f = (u + half) / (2.0 * half) * float(bins)
     if not (f > 0.0):  # also NaN
         return 0

@@ -229,7 +229,8 @@ class Simulator:
             code; :data:`vwarp.vehicle.kernels.spatial_key_kernel`, Warp's radix sort) and let thread ``i`` step the
             ``i``-th env of that order, so that a GPU warp's 32 cars are on one level and near each other. The states
             are bit for bit those of the plain step (each env is computed alike; only the thread differs). Off by
-            default; not with ``cpu_threads`` > 1 (the shards are contiguous ranges of envs).
+            default; not with ``differentiable`` nor, on the CPU, with ``cpu_threads`` > 1 (the shards are contiguous
+            ranges of envs).
     """
 
     def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march", chassis_groups: bool | None = None, spatial_order: bool = False):
@@ -249,8 +250,10 @@ class Simulator:
         self.chassis_groups = (not wp.get_device(model.device).is_cuda) if chassis_groups is None else bool(chassis_groups)
         self.cpu_threads = check_cpu_threads(cpu_threads)
         self.spatial_order = bool(spatial_order)
-        if self.spatial_order and self.cpu_threads > 1:
-            raise ValueError("spatial_order needs cpu_threads=1: the CPU shards are contiguous ranges of envs, not an order")
+        if self.spatial_order and self.differentiable:
+            raise ValueError("spatial_order applies to the fused forward step only, not to differentiable=True")
+        if self.spatial_order and self.cpu_threads > 1 and not wp.get_device(model.device).is_cuda:
+            raise ValueError("spatial_order needs cpu_threads=1 on the CPU: the CPU shards are contiguous ranges of envs, not an order")
         self._sort_keys = self._sort_values = None  # (2 * num_envs,) int32 each: the radix sort's keys and env ids
         self._scratch: list[State] = []
         self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
