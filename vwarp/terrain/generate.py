@@ -75,7 +75,7 @@ def _rock_profile(dx, dy, radius_a, radius_b, height, exponent):
     """Height of one super-ellipsoid rock over local coordinates (dx, dy); 0 outside its footprint."""
     r = (np.abs(dx / radius_a) ** exponent + np.abs(dy / radius_b) ** exponent) ** (1.0 / exponent)
     inside = r < 1.0
-    z = np.zeros_like(dx)
+    z = np.zeros(r.shape)
     z[inside] = height * (1.0 - r[inside] ** exponent) ** (1.0 / exponent)
     return z
 
@@ -134,7 +134,7 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, tiles: int = 1, **overrides
         i1, j1 = min(i1 + 1, p.nx), min(j1 + 1, p.ny)
         if i1 <= i0 or j1 <= j0:
             continue
-        gx, gy = np.meshgrid(xs[i0:i1] - cx, ys[j0:j1] - cy, indexing="ij")
+        gx, gy = (xs[i0:i1] - cx)[:, None], (ys[j0:j1] - cy)[None, :]  # broadcast to the (i, j) patch
         c, s = np.cos(theta), np.sin(theta)
         lx, ly = c * gx + s * gy, -s * gx + c * gy
         z = _rock_profile(lx, ly, a, b, height, exponent)
