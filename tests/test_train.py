@@ -127,6 +127,23 @@ def test_train_efficiency_averages_only_where_every_seed_was_evaluated(monkeypat
     assert t["iterations"] == [10, 20, 42, 52, 62] and t["complete"].all()
 
 
+def test_paper_table_rows_show_the_paper_and_the_authors_logged_runs(monkeypatch):
+    """A Table I row holds the paper's figure, the three VS runs the authors' code logged (0.26 / 0.44 / 0.30 of 50
+    trials: 13, 22, 15, mean 16.7), and ours per seed with their mean; methods without logged runs show a dash."""
+    import types
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import paper_table as P
+
+    args = types.SimpleNamespace(preset="hmmwv", terrain="test", trials=50, eval_seed=12345, checkpoint="latest")
+    row = lambda k: dict(successes=k, trials=50, time_mean=9.0, time_std=3.0, roll_mean=10.0, roll_var=5.0, pitch_mean=5.0, pitch_var=3.0)
+    md = P.table_markdown(args, {"VS": [row(18), row(21)], "OP": [row(11)]})
+    vs = next(ln for ln in md.splitlines() if ln.startswith("| VS |")).split(" | ")
+    op = next(ln for ln in md.splitlines() if ln.startswith("| OP |")).split(" | ")
+    assert vs[1:5] == ["32/50", "13, 22, 15 (16.7)", "18/50, 21/50", "19.5/50 (+-1.5)"]
+    assert op[1:4] == ["14/50", "-", "11/50"]
+
+
 def test_paper_table_curves_average_only_where_every_seed_was_evaluated(tmp_path, monkeypatch):
     """paper_table.py's training curves use the same per-seed table: the mean covers the evaluations every seed made, a
     run without metrics is left out, and no evaluations at all give no plot."""
