@@ -436,7 +436,8 @@ def section_sim_order(quick, device="cuda:0"):
     of their position, before each step; the sort is inside the clock) and with the order and the chassis rays culled
     in groups (``chassis_groups=True``: slower on a GPU without the order, lease 6, as a warp's cars diverge), and without
     the order with ``ray_cast="culled_first"`` (the march's inner lookups in one batch), each timed three times in turn on the same model (CUDA's default register cap), and whether their states after the same
-    10 steps from the same start agree bit for bit. ``VWARP_SIM_DEVICE=cpu`` for a smoke run (1,024 envs)."""
+    10 steps from the same start agree bit for bit. ``VWARP_SIM_DEVICE=cpu`` for a smoke run (1,024 envs);
+    ``VWARP_SIM_PRESETS`` names the presets (default ``hmmwv,v4w``)."""
     import numpy as np
 
     from vwarp.vehicle import Simulator
@@ -450,7 +451,7 @@ def section_sim_order(quick, device="cuda:0"):
         "culled_first": dict(chassis_groups=False, ray_cast="culled_first"),
     }
     out = []
-    for preset in ("hmmwv", "v4w"):
+    for preset in os.environ.get("VWARP_SIM_PRESETS", "hmmwv,v4w").split(","):
         for n in counts:
             model, poses, c = _sim_scene(preset, n, device=device)
             sims = {name: Simulator(model, **kw) for name, kw in variants.items()}
