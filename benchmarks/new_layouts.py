@@ -67,15 +67,17 @@ def _row(pol, level, terrain: str, results: list[tuple], outcomes: bool = False,
     return row
 
 
-def compare(policies, levels, layouts, trials: int = 50, device: str = "cpu", log=print) -> list[dict]:
+def compare(policies, levels, layouts, trials: int = 50, device: str = "cpu", log=print, rows: list | None = None) -> list[dict]:
     """Rows of ``{policy, level, terrain, trials, policy_successes, op_successes, a_only, b_only, p_value, policy_outcomes,
     op_outcomes}`` per policy, level and terrain; per level a ``"new layouts"`` row pooling the layouts (paired test over
     their trials) and, per policy, ``level == "all"`` rows summing the training terrain's and the new layouts' counts
-    over the levels (``p_value`` None: see the module docstring)."""
+    over the levels (``p_value`` None: see the module docstring). ``rows``: a list the rows are appended to as they are
+    made (so that the ones done survive an error, e.g. a checkpoint that vanished or is damaged)."""
     from vwarp import evaluate as E
     from vwarp.eval.trials import paired_comparison
 
-    rows, op_cache = [], {}
+    rows = [] if rows is None else rows
+    op_cache = {}
     with tempfile.TemporaryDirectory() as tmp:
         for pol in policies:
             pooled = {TRAINING: [], "new layouts": []}
@@ -140,14 +142,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from vwarp.evaluate import EvaluateError
 
+    rows: list[dict] = []
+    error = None
     try:
-        rows = compare(args.policies, args.levels, args.layouts, args.trials, args.device)
+        compare(args.policies, args.levels, args.layouts, args.trials, args.device, rows=rows)
     except EvaluateError as e:
-        print(f"new_layouts: {e}", file=sys.stderr)
+        error = str(e)
+    if rows:
+        print(table(rows))
+    if args.json and (rows or error is None):
+        Path(args.json).write_text(json.dumps(rows if error is None else {"rows": rows, "error": error}, indent=1))
+    if error is not None:
+        print(f"new_layouts: {error}" + (f" (stopped; the {len(rows)} rows above are the ones done" + (f", also in {args.json})" if args.json else ")") if rows else ""), file=sys.stderr)
         return 2
-    print(table(rows))
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
 
 

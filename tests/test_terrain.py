@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -1184,3 +1185,32 @@ def test_new_layout_maps_are_the_training_recipe_on_other_rocks(tmp_path, monkey
     assert extent == (own.size_x, own.size_y)
     other = np.load(layout_map_file("v4w", 7, level, tmp_path)[0])
     assert other.shape == own.heights.shape and np.abs(other - own.heights).max() > 0.05
+
+
+def test_new_layouts_keeps_the_rows_done_when_a_policy_fails(tmp_path, monkeypatch, capsys):
+    """benchmarks/new_layouts.py: an evaluation error part way (e.g. a checkpoint that vanished) still prints and saves
+    the rows made before it, with the error, and exits 2; without an error the JSON holds the plain list of rows."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import new_layouts as NL
+    from vwarp.evaluate import EvaluateError
+
+    done = dict(policy="runA", level=20, terrain="training terrain", trials=50, policy_successes=30, op_successes=25, a_only=8, b_only=3, p_value=0.23)
+
+    def failing(policies, levels, layouts, trials, device, rows):
+        rows.append(dict(done))
+        raise EvaluateError("cannot read checkpoint runB/model.pt: no such file")
+
+    monkeypatch.setattr(NL, "compare", failing)
+    out = tmp_path / "rows.json"
+    assert NL.main(["runA", "runB", "--json", str(out)]) == 2
+    cap = capsys.readouterr()
+    assert "runA" in cap.out and " 30 " in cap.out and "no such file" in cap.err and "1 rows" in cap.err
+    saved = json.loads(out.read_text())
+    assert saved["rows"] == [done] and "no such file" in saved["error"]
+
+    def fine(policies, levels, layouts, trials, device, rows):
+        rows.append(dict(done))
+
+    monkeypatch.setattr(NL, "compare", fine)
+    assert NL.main(["runA", "--json", str(out)]) == 0
+    assert json.loads(out.read_text()) == [done]
