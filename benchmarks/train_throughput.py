@@ -33,6 +33,9 @@ every variant above. Encoder variants of ``tuned``:
 * ``tuned_compiled``: the folded encoder through ``torch.compile`` (mode ``max-autotune-no-cudagraphs``;
   its compilation falls in the warm-up iteration).
 
+``tuned_ordered`` is ``tuned`` with the simulator's ``spatial_order`` on (the envs sorted by level and position before
+each fused step; the same states).
+
 ``--json`` prints ``{"device", "preset", "results": [{variant, envs, rollout_env_steps_per_s,
 train_env_steps_per_s, ...}], "phases": {"<variant>/<envs>": {phase: s}}}``; ``--out`` also writes it to a file.
 """
@@ -58,6 +61,7 @@ VARIANTS = {
     "tuned_unfused": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="unfused"),
     "tuned_nchw": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="nchw"),
     "tuned_compiled": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="compiled"),
+    "tuned_ordered": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, spatial_order=True),
 }
 
 
@@ -173,6 +177,8 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
         _swap_encoder(env, v.get("encoder", "fused"))
     if "cpu_threads" in v:  # CPU: the simulator's and patch cutter's Warp threads (default: torch's count)
         env.sim.cpu_threads = env.patches.cpu_threads = v["cpu_threads"]
+    if v.get("spatial_order"):  # the simulator sorts the envs by level and position before each step (same states)
+        env.sim.spatial_order = True
     with contextlib.redirect_stdout(sink):
         runner.learn(num_learning_iterations=1)  # warm-up: compilation, autotuning, allocator
     steps_per_iter = num_envs * steps_per_env
