@@ -28,23 +28,39 @@ wp.set_module_options({"max_unroll": 1})
 
 def _make_step_fused(substep_func, ordered: bool = False):
     """The fused kernel's function with ``substep_func`` as its substep: thread ``i`` steps env ``i``, or with
-    ``ordered`` env ``order[i]`` (``order``: a permutation of the envs; the plain kernel takes ``None`` there). The body
-    stays in the kernel itself: moved into a ``@wp.func`` of its own, the kernel took 40 more bytes of stack and spills
-    on sm_90."""
+    ``ordered`` env ``order[i]`` (its last argument, a permutation of the envs). The body is written out in the kernel
+    itself: moved into a ``@wp.func`` of its own, the kernel took 40 more bytes of stack and spills on sm_90."""
+    if ordered:
+
+        def _step_fused_ordered(
+            vc: VehicleConst,
+            t: TerrainData,
+            model: ModelArrays,
+            control: ControlArrays,
+            state_in: StateArrays,
+            state_out: StateArrays,
+            order: wp.array(dtype=wp.int32),
+        ):
+            """All ``vc.num_substeps`` substeps of one control step of env ``order[tid]`` (forward only)."""
+            e = order[wp.tid()]
+            v = load_vars(state_in, e)
+            w = model.level_weight[e]
+            ms = model.mass_scale[e]
+            fs = model.friction_scale[e]
+            mo = model.motor_scale[e]
+            sp = control.speed[e]
+            st = control.steer[e]
+            for _k in range(vc.num_substeps):
+                v = substep_func(vc, t, w, ms, fs, mo, v, sp, st)
+            store_vars(state_out, e, v)
+
+        return _step_fused_ordered
 
     def _step_fused(
-        vc: VehicleConst,
-        t: TerrainData,
-        model: ModelArrays,
-        control: ControlArrays,
-        state_in: StateArrays,
-        state_out: StateArrays,
-        order: wp.array(dtype=wp.int32),
+        vc: VehicleConst, t: TerrainData, model: ModelArrays, control: ControlArrays, state_in: StateArrays, state_out: StateArrays
     ):
         """All ``vc.num_substeps`` substeps of one control step; one vehicle per thread (forward only)."""
         e = wp.tid()
-        if wp.static(ordered):
-            e = order[e]
         v = load_vars(state_in, e)
         w = model.level_weight[e]
         ms = model.mass_scale[e]

@@ -145,30 +145,47 @@ def ackermann_angle(steer: float, wheel: int, wheelbase: float, track: float):
 
 
 @wp.func
-def marched_crossing(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float, g_end: float):
-    """Where (0..1 of ``length``) a ray whose end point lies ``-g_end`` m below ground first crosses the surface: walking
-    from the origin towards the end in 4 segments, the first segment that crosses, the crossing interpolated linearly
-    in the vertical gap (the origin itself below ground: 0). Each height lookup waits for the one before."""
-    g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
-    s_prev = float(0.0)
-    found = int(0)
-    s_hit = float(0.0)
-    if g_prev <= 0.0:
-        found = 1
-    for k in range(1, 5):
-        if found == 0:
-            s = float(k) * 0.25
-            g = g_end
-            if k < 4:
-                p = origin + direction * (s * length)
-                g = p[2] - terrain_height_grad(t, w, p[0], p[1])[0]
-            if g <= 0.0:
-                s_hit = s_prev + (s - s_prev) * g_prev / (g_prev - g)
-                found = 1
-            else:
-                g_prev = g
-                s_prev = s
-    return s_hit
+def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
+
+    A ray that lies entirely above the terrain's block bound is skipped without a height lookup.
+    Otherwise, when the end point lies below the surface, the ray is marched in 4 segments from the
+    origin and the crossing interpolated linearly in the vertical gap. Returns
+    ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end
+    point is above ground) and the crossing point. A ray whose origin is already below ground reports
+    depth = length at the origin.
+    """
+    end = origin + direction * length
+    depth = float(0.0)
+    hit = end
+    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
+    if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
+        return wp.vec4(depth, hit[0], hit[1], hit[2])
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
+    if g_end < 0.0:
+        # walk from the origin towards the end and find the first segment that crosses the surface
+        g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
+        s_prev = float(0.0)
+        found = int(0)
+        s_hit = float(0.0)
+        if g_prev <= 0.0:
+            found = 1
+        for k in range(1, 5):
+            if found == 0:
+                s = float(k) * 0.25
+                g = g_end
+                if k < 4:
+                    p = origin + direction * (s * length)
+                    g = p[2] - terrain_height_grad(t, w, p[0], p[1])[0]
+                if g <= 0.0:
+                    s_hit = s_prev + (s - s_prev) * g_prev / (g_prev - g)
+                    found = 1
+                else:
+                    g_prev = g
+                    s_prev = s
+        depth = (1.0 - s_hit) * length
+        hit = origin + direction * (s_hit * length)
+    return wp.vec4(depth, hit[0], hit[1], hit[2])
 
 
 @wp.func
@@ -197,44 +214,6 @@ def batched_crossing(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
     return s_hit
 
 
-def _culled_ray_cast(crossing):
-    """The terrain ray cast with ``crossing`` (:func:`marched_crossing` or :func:`batched_crossing`) locating the surface."""
-
-    @wp.func
-    def ray_cast(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
-        """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
-
-        A ray that lies entirely above the terrain's block bound is skipped without a height lookup. Otherwise, when
-        the end point lies below the surface, the crossing is found between origin and end. Returns
-        ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end point is
-        above ground) and the crossing point. A ray whose origin is already below ground reports depth = length at the
-        origin.
-        """
-        end = origin + direction * length
-        depth = float(0.0)
-        hit = end
-        extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
-        if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
-            return wp.vec4(depth, hit[0], hit[1], hit[2])
-        g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
-        if g_end < 0.0:
-            s_hit = crossing(t, w, origin, direction, length, g_end)
-            depth = (1.0 - s_hit) * length
-            hit = origin + direction * (s_hit * length)
-        return wp.vec4(depth, hit[0], hit[1], hit[2])
-
-    return ray_cast
-
-
-#: the terrain ray cast (see :func:`_culled_ray_cast`'s ray_cast): the block bound, the end point's height, then a march
-#: from the origin in 4 segments, each lookup waiting for the one before (:func:`marched_crossing`)
-ray_cast_terrain = _culled_ray_cast(marched_crossing)
-#: :data:`ray_cast_terrain` with the march's lookups (origin and inner points) issued in one batch once the end point is
-#: below ground (:func:`batched_crossing`): the same result bit for bit; a tyre ray that crosses near its end waits on
-#: three round trips to memory instead of six, and a culled or untouching ray reads what the march reads
-ray_cast_terrain_culled_first = _culled_ray_cast(batched_crossing)
-
-
 @wp.func
 def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """:func:`ray_cast_terrain` with its height lookups issued in two independent batches (the same result, bit for bit).
@@ -255,6 +234,33 @@ def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, directio
     extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
     if extent <= t.block and wp.min(origin[2], end[2]) > bound:
         return wp.vec4(depth, hit[0], hit[1], hit[2])
+    if g_end < 0.0:
+        s_hit = batched_crossing(t, w, origin, direction, length, g_end)
+        depth = (1.0 - s_hit) * length
+        hit = origin + direction * (s_hit * length)
+    return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
+def ray_cast_terrain_culled_first(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """:func:`ray_cast_terrain` with its march's height lookups issued in one batch (the same result, bit for bit).
+
+    (Its first lines repeat :func:`ray_cast_terrain`'s on purpose: built from one shared factory, the default march's
+    CPU kernel became other C++ code, a separate crossing function taking the terrain struct by value.)
+
+    As :func:`ray_cast_terrain`, the block bound is read first and a ray above it is skipped, then the end point's
+    height; a ray whose end point lies below ground then reads the origin's and the three inner points' heights
+    together (as :func:`ray_cast_terrain_batched` does) instead of one after another. A ray that crosses near its end
+    (a tyre on the ground) so waits on three round trips to memory instead of six, with the march's reads; a culled or
+    untouching ray reads what the march reads. Same arguments and return value (m) as :func:`ray_cast_terrain`.
+    """
+    end = origin + direction * length
+    depth = float(0.0)
+    hit = end
+    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
+    if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
+        return wp.vec4(depth, hit[0], hit[1], hit[2])
+    g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
     if g_end < 0.0:
         s_hit = batched_crossing(t, w, origin, direction, length, g_end)
         depth = (1.0 - s_hit) * length

@@ -309,7 +309,7 @@ class Simulator:
             wp.launch(
                 FUSED_KERNELS[(self.register_cap, self.ray_cast, self.chassis_groups)],
                 m.num_envs,
-                inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays, None],
+                inputs=[m.const, m.terrain.data, m.arrays, control.arrays, state_in.arrays, state_out.arrays],
                 device=m.device,
                 block_dim=self.block_dim,
             )
@@ -362,7 +362,7 @@ class Simulator:
         wp.launch(
             FUSED_KERNELS[(self.register_cap, self.ray_cast, self.chassis_groups)],
             n,
-            inputs=[m.const, m.terrain.data, model_arrays, control_arrays, arrays_in, arrays_out, None],
+            inputs=[m.const, m.terrain.data, model_arrays, control_arrays, arrays_in, arrays_out],
             device=m.device,
         )
 
