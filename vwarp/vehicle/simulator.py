@@ -293,9 +293,8 @@ class Simulator:
         if state_in is state_out:
             raise ValueError("state_in and state_out must be different State objects (double buffering)")
         m = self.model
-        if not self.differentiable and sharding_applies(m.device, self.cpu_threads, m.num_envs):
-            self._launch_shards(self._launch_shard, self._step_shards(state_in, state_out, control))
-            return
+        # the order before the CPU shards: one ordered launch over every env (same states), also where spatial_order was
+        # switched on after construction, so it is never silently skipped
         if not self.differentiable and self.spatial_order:
             wp.launch(
                 ordered_fused_kernel(self.register_cap, self.ray_cast, self.chassis_groups),
@@ -304,6 +303,9 @@ class Simulator:
                 device=m.device,
                 block_dim=self.block_dim,
             )
+            return
+        if not self.differentiable and sharding_applies(m.device, self.cpu_threads, m.num_envs):
+            self._launch_shards(self._launch_shard, self._step_shards(state_in, state_out, control))
             return
         if not self.differentiable:
             wp.launch(
