@@ -50,6 +50,24 @@ def test_planner_json_and_rollouts(tmp_path, capsys):
     assert np.isfinite(r.speed).all() and (np.abs(r.actions) <= 1).all()
 
 
+def test_a_write_that_fails_after_the_trials_keeps_the_results(tmp_path, capsys, monkeypatch):
+    """The output paths are checked before the trials; should a write still fail at the end (a full disk), the table
+    and the JSON's content are printed, the error is one line and the exit code 1."""
+    from vwarp.rollout import Rollout
+
+    def no_space(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Rollout, "save", no_space)
+    monkeypatch.setattr(E.Path, "write_text", no_space)
+    js = tmp_path / "op.json"
+    rc, out, err = _run(["--planner", "op", "--preset", "v4w", "--trials", "2", "--device", "cpu", "--json", str(js), "--save-rollouts", str(tmp_path / "r.npz")], capsys)
+    assert rc == 1 and "Traceback" not in err and not js.exists()
+    assert "op " in out and json.loads(out[out.index("{"): out.rindex("}") + 1])["trials"] == 2
+    assert f"error: cannot write --json {js} (No space left on device); its content is printed above" in err
+    assert "error: cannot write --save-rollouts" in err
+
+
 def test_map_file_terrain(tmp_path, capsys):
     h = np.zeros((63, 27), np.float32)
     h[30:33, 12:15] = 0.05
@@ -79,6 +97,8 @@ def test_map_file_terrain(tmp_path, capsys):
         (["--planner", "op", "--json", "/"], "--json / is a directory"),
         (["--planner", "op", "--save-rollouts", "/"], "--save-rollouts / is a directory"),
         (["--planner", "op", "--json", f"{__file__}/x.json"], f"{__file__} is a file, not a directory"),
+        (["--planner", "op", "--json", "/proc/vwarp.json"], "--json /proc/vwarp.json: cannot write in /proc"),  # (Linux) a folder nothing is written in
+        (["--planner", "op", "--save-rollouts", "/proc/vwarp"], "--save-rollouts /proc/vwarp.npz: cannot write in /proc"),
     ],
 )
 def test_bad_input_is_reported_without_traceback(argv, message, capsys):

@@ -501,6 +501,23 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     (other / "notes.txt").write_text("mine")
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(other), "--overwrite"]) == 2
     assert (other / "notes.txt").read_text() == "mine"
+    # --overwrite deletes a vwarp run only: not a folder with some other config.json, nor files put beside a run
+    (other / "config.json").write_text('{"name": "my project"}')
+    (other / "src").mkdir()
+    (other / "src" / "main.c").write_text("int main;")
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(other), "--overwrite"]) == 2
+    assert "a config.json that is not a vwarp run's; refusing to delete" in capsys.readouterr().err
+    assert (other / "src" / "main.c").read_text() == "int main;" and (other / "notes.txt").read_text() == "mine"
+    import shutil
+
+    beside = tmp_path / "beside"
+    shutil.copytree(vs_run, beside)
+    (beside / "notes.txt").write_text("mine")
+    assert train.main(TINY + ["--iterations", "1", "--run-dir", str(beside), "--overwrite"]) == 2
+    assert "files a run does not write (notes.txt); refusing" in capsys.readouterr().err
+    assert (beside / "notes.txt").read_text() == "mine" and train.latest_checkpoint(beside) is not None
+    (beside / "notes.txt").unlink()
+    assert train._prepare_run_dir(beside, resume=False, overwrite=True) is None and not any(beside.iterdir())  # a run alone: emptied
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
     # a resumed run keeps its settings: a flag that would change them is refused, not silently dropped
@@ -523,7 +540,6 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert train.main(TINY + ["--iterations", "1", "--run-dir", str(vs_run), "--overwrite", "--num-envs", "1", "--steps-per-env", "2"]) == 2
     assert "cannot be cut into PPO's 16 minibatches" in capsys.readouterr().err and (vs_run / "config.json").read_text() == before
     # a damaged run directory: a clear message on resume; a checkpoint of another name is not taken for one
-    import shutil
 
     broken = tmp_path / "broken"
     shutil.copytree(vs_run, broken)

@@ -17,32 +17,57 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 
+def _dir_write_error(d, p, option: str) -> str | None:
+    """Why nothing can be created in the existing directory ``d`` (for ``p``), found by creating and removing a
+    scratch file there; None if something can."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".vwarp-write-check-"):
+            pass
+    except OSError as e:
+        return f"{option} {p}: cannot write in {d} ({e.strerror or e})"
+    return None
+
+
 def _parent_file_error(p, option: str) -> str | None:
-    """The error if the nearest existing parent of ``p`` is a file (so ``p`` cannot be created), else None."""
+    """The error if ``p`` cannot be created: its nearest existing parent is a file, or a directory nothing can be
+    written in. None otherwise."""
     for parent in p.parents:
         if parent.exists():
-            return None if parent.is_dir() else f"{option} {p}: {parent} is a file, not a directory"
+            return _dir_write_error(parent, p, option) if parent.is_dir() else f"{option} {p}: {parent} is a file, not a directory"
     return None
 
 
 def output_file_error(path, option: str) -> str | None:
     """Why ``path`` cannot be written as a file (checked before long work, so that no result is lost at the
-    end): an existing directory, or a file where a parent directory would have to be. None if it can."""
+    end): an existing directory, an existing file that cannot be written, or a place where it cannot be created
+    (a file where a parent directory would have to be, a directory without write access). None if it can."""
     from pathlib import Path
 
     p = Path(path)
     if p.is_dir():
         return f"{option} {path} is a directory; give a file name (e.g. {p / 'out'}{p.suffix or ''})"
+    if p.exists():
+        try:
+            with open(p, "ab"):  # opened for appending: the file stays as it is
+                pass
+        except OSError as e:
+            return f"{option} {path} cannot be written ({e.strerror or e})"
+        return None
     return _parent_file_error(p, option)
 
 
 def output_dir_error(path, option: str) -> str | None:
-    """Why ``path`` cannot be (or become) a directory: an existing file, or a file among its parents. None if it can."""
+    """Why ``path`` cannot be (or become) a directory to write in: an existing file, a directory without write
+    access, or a file among its parents. None if it can."""
     from pathlib import Path
 
     p = Path(path)
     if p.exists() and not p.is_dir():
         return f"{option} {path} is a file, not a directory"
+    if p.is_dir():
+        return _dir_write_error(p, p, option)
     return _parent_file_error(p, option)
 
 

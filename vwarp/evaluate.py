@@ -392,7 +392,10 @@ def run_evaluation(
             rec.detach()
     wall = time.time() - t0
     if rec is not None:
-        info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
+        try:
+            info["rollouts"] = str(rec.save(save_rollouts, res, method=name, terrain=desc))
+        except OSError as e:  # checked before the trials; the disk filled or the folder went since: keep the results
+            info["rollouts_error"] = f"cannot write --save-rollouts {save_rollouts} ({e.strerror or e})"
     info.update(result=res, preset=preset, terrain=desc, level=level, seed=int(seed), device=dev, backend=backend, wall_s=wall, terrain_spec=str(terrain), train_map=train_map, train_tiles=train_tiles)
     return info
 
@@ -500,14 +503,23 @@ def main(argv=None) -> int:
         print(_outcome_line(b))
         print("paired: " + describe_paired(paired, res.method, b.method))
         out["compare"] = dict(result_json(base), paired=paired)
+    code = 0
     if args.json:
         p = Path(args.json)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(out, indent=2))
-        print(f"metrics  : {p}")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(out, indent=2))
+            print(f"metrics  : {p}")
+        except OSError as e:  # checked before the trials; the disk filled or the folder went since: print what it would hold
+            print(json.dumps(out, indent=2))
+            print(f"error: cannot write --json {p} ({e.strerror or e}); its content is printed above", file=sys.stderr)
+            code = 1
     if info.get("rollouts"):
         print(f"rollouts : {info['rollouts']}  (python -m vwarp.view --rollout {info['rollouts']})")
-    return 0
+    if info.get("rollouts_error"):
+        print(f"error: {info['rollouts_error']}", file=sys.stderr)
+        code = 1
+    return code
 
 
 if __name__ == "__main__":

@@ -448,8 +448,31 @@ def _check_new_run_files(args):
     return record, None
 
 
+# what a run writes into its directory (vwarp's files and rsl-rl's logger's): --overwrite deletes these and nothing else
+RUN_DIR_ENTRIES = ("config.json", "checkpoints", "export", "git", "metrics.csv", "selection.csv", "summary.json", "summary_at_*.json",
+                   "rsl_rl.log", "rsl_rl_rank*.log", "rank*.json", "events.out.tfevents.*")
+
+
+def _is_run_config(path: Path) -> bool:
+    """Whether ``path`` is a file holding a vwarp run's configuration (a JSON object with its ``settings`` and
+    ``rsl_rl`` sections), not just any ``config.json``."""
+    try:
+        cfg = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(cfg, dict) and isinstance(cfg.get("settings"), dict) and isinstance(cfg.get("rsl_rl"), dict)
+
+
+def _foreign_entries(run_dir: Path) -> list[str]:
+    """The names in ``run_dir`` that no run writes (:data:`RUN_DIR_ENTRIES`), sorted."""
+    from fnmatch import fnmatchcase
+
+    return sorted(p.name for p in run_dir.iterdir() if not any(fnmatchcase(p.name, pat) for pat in RUN_DIR_ENTRIES))
+
+
 def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None:
-    """Check the run directory; returns an error message or None."""
+    """Check the run directory; returns an error message or None. Under ``overwrite`` an old run's files are deleted,
+    but only those of a vwarp run (its ``config.json`` is one) and only when the directory holds nothing else."""
     from .cli import output_dir_error
 
     if resume and overwrite:
@@ -463,14 +486,25 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
             return f"--resume: {run_dir} holds no run (no config.json)"
         return None
     if run_dir.exists() and any(run_dir.iterdir()):
+        is_run = _is_run_config(cfg)
         if not overwrite:
-            if cfg.is_file() and latest_checkpoint(run_dir) is None:
+            if is_run and latest_checkpoint(run_dir) is None:
                 return f"{run_dir} already holds a run that saved no checkpoint (stopped before its first iteration?); pass --overwrite to start it again"
-            what = "a run" if cfg.is_file() else "other files"
-            return f"{run_dir} already holds {what}; pass --resume to continue it or --overwrite to replace it"
-        if not cfg.is_file():
-            return f"{run_dir} holds files that are not a vwarp run; refusing to delete them (choose another --run-dir)"
-        shutil.rmtree(run_dir)
+            if is_run:
+                return f"{run_dir} already holds a run; pass --resume to continue it or --overwrite to replace it"
+            return f"{run_dir} already holds other files (not a vwarp run); choose another --run-dir"
+        if not is_run:
+            what = "a config.json that is not a vwarp run's" if cfg.exists() else "files that are not a vwarp run"
+            return f"{run_dir} holds {what}; refusing to delete them (choose another --run-dir)"
+        foreign = _foreign_entries(run_dir)
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            return f"{run_dir} holds a run and also files a run does not write ({shown}); refusing to delete them with it (move them away or choose another --run-dir)"
+        for entry in run_dir.iterdir():
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
     return None
 
 
