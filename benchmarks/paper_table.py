@@ -70,7 +70,7 @@ def parse_args(argv=None):
     ap.add_argument("--num-envs", type=int, default=None, help="parallel envs per run (default: vwarp.train's)")
     ap.add_argument("--eval-every", type=int, default=None, help="iterations between test evaluations during training")
     ap.add_argument("--device", default=None, help="cpu, cuda:0 (default: CUDA if available)")
-    ap.add_argument("--trials", type=int, default=50, help="evaluation trials per method")
+    ap.add_argument("--trials", type=int, default=None, help="evaluation trials per method (default 50; --quick: 4)")
     ap.add_argument("--terrain", default="test", help="evaluation terrain spec (see python -m vwarp.evaluate)")
     ap.add_argument("--eval-seed", type=int, default=12345)
     ap.add_argument("--mppi-opt", action="append", default=[], metavar="KEY=VALUE", help="MPPI option (repeatable), e.g. samples=256")
@@ -136,7 +136,7 @@ def train_runs(args, log=print) -> dict:
 
 def evaluate_all(args, runs: dict, log=print) -> dict:
     """Evaluate the runs and planners; returns ``{method: [result dict, ...]}`` (one per seed for RL)."""
-    from vwarp.evaluate import parse_planner_options, result_json, run_evaluation
+    from vwarp.evaluate import result_json, run_evaluation
 
     results: dict[str, list[dict]] = {}
     common = dict(terrain=args.terrain, trials=args.trials, seed=args.eval_seed, device=args.device)
@@ -153,9 +153,7 @@ def evaluate_all(args, runs: dict, log=print) -> dict:
             r["checkpoint"] = str(info.get("checkpoint", policy))
             results.setdefault(key, []).append(r)
             log(f"[{key}] {d.name}: {info['result'].row()}")
-    mppi_opts = parse_planner_options(args.mppi_opt)
-    if args.quick:
-        mppi_opts = {"samples": 4, "horizon": 3, **mppi_opts}
+    mppi_opts = mppi_options(args)
     for p in args.planners:
         name = PLANNER_NAMES.get(p.lower())
         if name is None:
@@ -257,14 +255,55 @@ def resolve_defaults(args):
     """Fill in the defaults that depend on ``--quick`` (seeds, budgets, trials, runs directory); returns ``args``."""
     if args.seeds is None:
         args.seeds = [0] if args.quick else [0, 1, 2]
+    if args.trials is None and not args.quick:
+        args.trials = 50
     if args.quick:
         args.iterations = args.iterations or 2
         args.num_envs = args.num_envs or 8
         args.eval_every = args.eval_every or 1
-        args.trials = 4 if args.trials == 50 else args.trials
+        args.trials = args.trials or 4
         if args.runs_dir == "runs/paper_table":
             args.runs_dir = "runs/paper_table_quick"
     return args
+
+
+def mppi_options(args) -> dict:
+    """The MPPI planner's options: ``--mppi-opt`` over ``--quick``'s small budget."""
+    from vwarp.evaluate import parse_planner_options
+
+    opts = parse_planner_options(args.mppi_opt)
+    return {"samples": 4, "horizon": 3, **opts} if args.quick else opts
+
+
+def check_args(args) -> str | None:
+    """What is wrong with the arguments, found before any training or evaluation (so that no result is lost to a typo
+    at the end); None if nothing is."""
+    from vwarp.cli import output_dir_error
+    from vwarp.evaluate import EvaluateError, build_terrain
+    from vwarp.planners import make_planner
+
+    if args.trials < 1:
+        return f"--trials must be a positive integer, got {args.trials}"
+    for option, names, valid in (("--methods", [m.upper() for m in args.methods], RL_METHODS), ("--planners", [p.lower() for p in args.planners], PLANNER_NAMES)):
+        bad = [n for n in names if n not in valid]
+        if bad:
+            return f"{option}: unknown {', '.join(map(repr, bad))}; choose from {', '.join(valid)}"
+        if len(set(names)) < len(names):
+            return f"{option} names one more than once: {' '.join(names)}"
+    if len(set(args.seeds)) < len(args.seeds):
+        return f"--seeds names one more than once: {' '.join(map(str, args.seeds))} (a run would count several times)"
+    err = output_dir_error(args.out, "--out")
+    if err:
+        return err
+    try:
+        make_planner("mppi", **mppi_options(args))
+    except ValueError as e:  # EvaluateError is one too
+        return f"--mppi-opt: {e}"
+    try:
+        build_terrain(args.terrain, args.preset, "cpu")
+    except EvaluateError as e:
+        return f"--terrain: {e}"
+    return None
 
 
 def main(argv=None) -> int:
@@ -274,9 +313,19 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
+    from vwarp.evaluate import EvaluateError
+
+    err = check_args(args)
+    if err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     t0 = time.time()
-    runs = train_runs(args)
-    results = evaluate_all(args, runs)
+    try:
+        runs = train_runs(args)
+        results = evaluate_all(args, runs)
+    except EvaluateError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     md = table_markdown(args, results)

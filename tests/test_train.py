@@ -923,6 +923,31 @@ def test_paper_table_resume_continues_runs_with_a_checkpoint(tmp_path, monkeypat
     assert "--resume" not in by_seed["1"]
 
 
+def test_paper_table_refuses_bad_arguments_before_training(tmp_path, monkeypatch, capsys):
+    """paper_table.py checks names, counts, the terrain, MPPI's options and the output folder before it trains
+    anything (a typo is one line at the start, not a traceback after hours); --quick keeps an explicit --trials."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import paper_table as P
+
+    from vwarp import train as vtrain
+
+    calls = []
+    monkeypatch.setattr(vtrain, "main", lambda argv: calls.append(list(argv)) or 0)
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    base = ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--methods", "VS", "--seeds", "0"]
+    for extra, says in ((["--planners", "bogus"], "--planners: unknown 'bogus'"), (["--trials", "0"], "--trials must be a positive integer"),
+                        (["--terrain", "bogus"], "--terrain: unknown terrain 'bogus'"), (["--mppi-opt", "samples=-3"], "--mppi-opt: samples must be a positive integer"),
+                        (["--mppi-opt", "samplez=3"], "--mppi-opt: unknown option(s) samplez"), (["--seeds", "0", "0"], "--seeds names one more than once"),
+                        (["--methods", "VS", "vs"], "--methods names one more than once"), (["--out", str(afile)], "is a file, not a directory")):
+        assert P.main(base + extra) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.startswith("error: ") and "Traceback" not in err
+    assert calls == [] and afile.read_text() == "mine"
+    assert P.resolve_defaults(P.parse_args(["--quick", "--trials", "50"])).trials == 50
+    assert P.resolve_defaults(P.parse_args(["--quick"])).trials == 4 and P.resolve_defaults(P.parse_args([])).trials == 50
+
+
 def test_train_tiles_setting_reaches_terrain_and_task(tmp_path):
     s = train.TrainSettings(preset="hmmwv", train_tiles=3)
     t = s.task()
