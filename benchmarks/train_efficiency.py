@@ -49,19 +49,36 @@ def train_runs(samplers, seeds, out: Path, preset: str, num_envs: int, iteration
     from vwarp import train
 
     runs = {}
+    wanted = dict(preset=preset, num_envs=num_envs, iterations=iterations, eval_every=eval_every, eval_trials=eval_trials)
     for sampler in samplers:
         for seed in seeds:
             run = out / f"{preset}_{sampler}_s{seed}"
-            if not (run / "summary.json").is_file():
+            if (run / "summary.json").is_file():  # a finished run is reused only where it is the run asked for
+                st = _run_settings(run)
+                differ = [f"{k} {st.get(k)} (asked: {v})" for k, v in wanted.items() if st.get(k) != v]
+                if differ:
+                    raise SystemExit(f"error: {run} holds a finished run of other settings: {'; '.join(differ)}; use another --out (or move the run away)")
+            else:
                 argv = ["--sampler", sampler, "--preset", preset, "--seed", str(seed), "--num-envs", str(num_envs), "--iterations", str(iterations),
                         "--eval-every", str(eval_every), "--eval-trials", str(eval_trials), "--device", device, "--run-dir", str(run), "--quiet", *extra_args]
                 if run.exists():
                     argv.append("--overwrite")
                 rc = train.main(argv)
                 if rc != 0:
-                    raise RuntimeError(f"training {sampler} seed {seed} failed with exit code {rc}")
-            runs[(run_label(json.loads((run / "config.json").read_text())["settings"]), seed)] = run
+                    raise SystemExit(f"error: training {sampler} seed {seed} failed (exit code {rc}; vwarp.train's message is above)")
+            runs[(run_label(_run_settings(run)), seed)] = run
     return runs
+
+
+def _run_settings(run: Path) -> dict:
+    """The ``settings`` of the run in ``run`` (its ``config.json``); ``SystemExit`` with a clear message if unreadable."""
+    try:
+        st = json.loads((run / "config.json").read_text())["settings"]
+        if not isinstance(st, dict):
+            raise TypeError("settings is not an object")
+        return st
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"error: {run / 'config.json'} is not a readable vwarp run configuration ({type(e).__name__}: {e})") from None
 
 
 #: run settings that do not change what a run learns (budget, device, bookkeeping, evaluation): not part of its label.
@@ -112,7 +129,7 @@ def find_runs(root) -> tuple[dict, dict]:
     for d in dirs:
         if not ((d / "config.json").is_file() and ((d / "summary.json").is_file() or (d / "metrics.csv").is_file())):
             continue
-        st = json.loads((d / "config.json").read_text())["settings"]
+        st = _run_settings(d)
         if st.get("train_map"):
             raise SystemExit(f"error: {d} trained on the map file {st['train_map'].get('path')}, not the paper's training set: its curve does not "
                              "compare with the paper's")
@@ -248,11 +265,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samplers", default="vs,uniform,manual")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--preset", default="hmmwv")
-    ap.add_argument("--num-envs", type=int, default=4096)
-    ap.add_argument("--iterations", type=int, default=300)
-    ap.add_argument("--eval-every", type=int, default=10)
-    ap.add_argument("--eval-trials", type=int, default=50)
+    ap.add_argument("--preset", default=None, choices=("hmmwv", "v4w"), help="vehicle preset (default hmmwv; --quick: v4w)")
+    ap.add_argument("--num-envs", type=int, default=None, help="envs per run (default 4096; --quick: 16)")
+    ap.add_argument("--iterations", type=int, default=None, help="PPO iterations per run (default 300; --quick: 4)")
+    ap.add_argument("--eval-every", type=int, default=None, help="iterations between evaluations (default 10; --quick: 2)")
+    ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default 50; --quick: 8)")
     ap.add_argument("--target", type=int, default=32, help="successes out of 50 (the paper's VS: 32)")
     ap.add_argument("--device", default=None)
     ap.add_argument("--out", default="benchmarks/results/train_efficiency")
@@ -274,9 +291,30 @@ def main(argv=None) -> int:
         runs, info = find_runs(args.from_runs)
         source = args.from_runs[0] if len(args.from_runs) == 1 else args.from_runs
         return write_results(runs, Path(args.out), args.target, dict(source=source, concurrent_runs=args.concurrent_runs, **info))
-    if args.quick:
-        args.num_envs, args.iterations, args.eval_every, args.eval_trials, args.preset = 16, 4, 2, 8, "v4w"
-    from vwarp.train import default_device, device_name
+    budget = dict(num_envs=(4096, 16), iterations=(300, 4), eval_every=(10, 2), eval_trials=(50, 8), preset=("hmmwv", "v4w"))
+    for name, (full, quick) in budget.items():  # --quick shrinks what was not given
+        if getattr(args, name) is None:
+            setattr(args, name, quick if args.quick else full)
+    for name in ("num_envs", "iterations", "eval_every", "eval_trials"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(args, name)}")
+    from vwarp.train import SAMPLER_CHOICES, default_device, device_name
+
+    samplers = [x.strip() for x in args.samplers.split(",") if x.strip()]
+    bad = [x for x in samplers if x not in SAMPLER_CHOICES]
+    if bad or not samplers:
+        ap.error(f"--samplers: unknown {', '.join(map(repr, bad)) or 'none given'}; choose from {', '.join(SAMPLER_CHOICES)} (comma-separated)")
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--seeds takes comma-separated integers (e.g. 0,1,2), got {args.seeds!r}")
+    if not seeds or len(set(seeds)) < len(seeds) or len(set(samplers)) < len(samplers):
+        ap.error(f"--samplers and --seeds must name each one once, got {args.samplers!r} and {args.seeds!r}")
+    from vwarp.cli import output_dir_error
+
+    err = output_dir_error(args.out, "--out")
+    if err:
+        ap.error(err)
 
     device = args.device or default_device()
     out = Path(args.out)
@@ -285,7 +323,7 @@ def main(argv=None) -> int:
     extra += ["--no-nan-check"] if args.no_nan_check else []
     extra += ["--goal-bonus", str(args.goal_bonus)] if args.goal_bonus is not None else []
     extra += shlex.split(args.train_args)
-    runs = train_runs(args.samplers.split(","), [int(s) for s in args.seeds.split(",")], out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
+    runs = train_runs(samplers, seeds, out, args.preset, args.num_envs, args.iterations, args.eval_every, device, args.eval_trials, extra)
     return write_results(runs, out, args.target, dict(device=device, device_name=device_name(device), preset=args.preset, extra_train_args=extra, num_envs=args.num_envs, iterations=args.iterations))
 
 

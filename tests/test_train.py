@@ -227,6 +227,35 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     assert train_efficiency.run_label({"sampler": "vs", "device": "cpu"}) == "vs goal_bonus=None num_learning_epochs=5 num_mini_batches=4"
 
 
+def test_train_efficiency_reuses_only_the_runs_it_was_asked_for(vs_run, tmp_path, monkeypatch):
+    """A finished run in --out is reused only when its settings are the ones asked for (else a clear error, not a summary
+    that names settings the runs did not have); --quick shrinks only what was not given; bad names are refused up front."""
+    import shutil
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import train_efficiency
+
+    st = json.loads((vs_run / "config.json").read_text())["settings"]
+    out = tmp_path / "eff"
+    shutil.copytree(vs_run, out / "v4w_vs_s0")
+    same = ["--samplers", "vs", "--seeds", "0", "--preset", "v4w", "--num-envs", str(st["num_envs"]), "--iterations", str(st["iterations"]),
+            "--eval-every", str(st["eval_every"]), "--eval-trials", str(st["eval_trials"]), "--device", "cpu", "--out", str(out)]
+    calls = []
+    monkeypatch.setattr(train, "main", lambda argv: calls.append(list(argv)) or 2)
+    with pytest.raises(SystemExit, match=r"holds a finished run of other settings: num_envs 16 \(asked: 8\)"):
+        train_efficiency.main(same[:7] + ["8"] + same[8:])
+    assert train_efficiency.main(same) == 0 and calls == []  # reused, nothing trained
+    assert json.loads((out / "summary.json").read_text())["num_envs"] == st["num_envs"]
+    with pytest.raises(SystemExit, match="training vs seed 1 failed"):  # (the fake training fails: its argv is what counts)
+        train_efficiency.main(["--quick", "--preset", "hmmwv", "--eval-trials", "50", "--samplers", "vs", "--seeds", "1", "--out", str(out)])
+    argv = calls[-1]
+    assert argv[argv.index("--preset") + 1] == "hmmwv" and argv[argv.index("--eval-trials") + 1] == "50" and argv[argv.index("--num-envs") + 1] == "16"
+    for bad in (["--samplers", "bogus"], ["--seeds", "a"], ["--seeds", "0,0"]):
+        with pytest.raises(SystemExit):
+            train_efficiency.main(bad + ["--out", str(out)])
+    assert len(calls) == 1
+
+
 def test_stuck_end_setting_reaches_the_training_task_only(tmp_path):
     s = train.TrainSettings(preset="hmmwv", stuck_end=4.0, gamma=0.98)
     r = s.task().reward
