@@ -140,8 +140,16 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--json", default=None, help="write the rows (with per-trial outcomes) here")
     args = ap.parse_args(argv)
+    from vwarp.cli import output_file_error
     from vwarp.evaluate import EvaluateError
 
+    if any(s < 0 for s in args.layouts):
+        ap.error(f"--layouts takes non-negative rock-layout seeds, got {','.join(map(str, args.layouts))}")
+    if not args.layouts or not args.levels:
+        ap.error("--levels and --layouts must each name at least one")
+    err = args.json and output_file_error(args.json, "--json")
+    if err:
+        ap.error(err)
     rows: list[dict] = []
     error = None
     try:
@@ -151,7 +159,13 @@ def main(argv=None) -> int:
     if rows:
         print(table(rows))
     if args.json and (rows or error is None):
-        Path(args.json).write_text(json.dumps(rows if error is None else {"rows": rows, "error": error}, indent=1))
+        text = json.dumps(rows if error is None else {"rows": rows, "error": error}, indent=1)
+        try:
+            Path(args.json).write_text(text)
+        except OSError as e:  # checked before the trials; the disk filled or the folder went since: print what it would hold
+            print(text)
+            print(f"new_layouts: cannot write --json {args.json} ({e.strerror or e}); its content is printed above", file=sys.stderr)
+            return 1
     if error is not None:
         print(f"new_layouts: {error}" + (f" (stopped; the {len(rows)} rows above are the ones done" + (f", also in {args.json})" if args.json else ")") if rows else ""), file=sys.stderr)
         return 2

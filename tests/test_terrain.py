@@ -1214,3 +1214,13 @@ def test_new_layouts_keeps_the_rows_done_when_a_policy_fails(tmp_path, monkeypat
     monkeypatch.setattr(NL, "compare", fine)
     assert NL.main(["runA", "--json", str(out)]) == 0
     assert json.loads(out.read_text()) == [done]
+    # refused before any trial: a --json that cannot be written, a negative layout seed
+    for bad, says in ((["--json", str(tmp_path)], "is a directory"), (["--layouts=-1"], "non-negative rock-layout seeds")):
+        with pytest.raises(SystemExit):
+            NL.main(["runA", *bad])
+        assert says in capsys.readouterr().err
+    # a write that fails after the trials prints the rows' JSON instead of losing it
+    monkeypatch.setattr(NL.Path, "write_text", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "No space left on device")))
+    assert NL.main(["runA", "--json", str(tmp_path / "full.json")]) == 1
+    cap = capsys.readouterr()
+    assert json.loads(cap.out[cap.out.index("["):]) == [done] and "No space left on device" in cap.err
