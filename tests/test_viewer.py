@@ -314,7 +314,9 @@ def test_cli_refuses_bad_input_before_building(tmp_path, capsys):
     afile.write_text("mine")
     for args, says in ((["--demo", "--preset", "tank"], "unknown preset 'tank'"), (["--demo", "--terrain", "test"], "--demo generates its own"),
                        (["--demo", "--save-rollout", str(afile / "x.npz")], "is a file, not a directory"),
-                       (["--demo", "--save-rollout", str(tmp_path)], "is a directory"), (["--demo", "--out-dir", str(afile)], "is a file")):
+                       (["--demo", "--save-rollout", str(tmp_path)], "is a directory"), (["--demo", "--out-dir", str(afile)], "is a file"),
+                       # an address of no interface here (TEST-NET-1, never assigned): viser would try port after port for ever
+                       (["--demo", "--host", "192.0.2.1"], "--host 192.0.2.1: cannot listen there")):
         assert main(args) == 2
         assert says in capsys.readouterr().err
     assert afile.read_text() == "mine"

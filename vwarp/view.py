@@ -211,6 +211,27 @@ def build_app(args):
     return app
 
 
+def host_error(host: str) -> str | None:
+    """Why the viewer cannot listen on ``host`` (a name that does not resolve, or an address of no interface of this
+    machine), found by binding a socket to one of its addresses on a free port; None if it can. (viser takes any bind
+    error for a busy port and tries the next one for ever.)"""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as e:
+        return f"--host {host}: not an address or a name this machine resolves ({e})"
+    err = None
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.bind(addr)
+            return None
+        except OSError as e:
+            err = e
+    return f"--host {host}: cannot listen there ({err.strerror or err}); give an address of this machine, e.g. 127.0.0.1 or 0.0.0.0"
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     if not (args.run or args.rollout or args.checkpoint or args.demo):
@@ -241,7 +262,7 @@ def main(argv=None) -> int:
         return _fail(f"{', '.join(map_flags)} describe an elevation-map file given as --terrain; {args.terrain!r} is a named terrain")
     if args.demo and args.terrain in NAMED_TERRAINS and args.terrain != "train":
         return _fail(f"--terrain {args.terrain} chooses the named terrain of --run/--checkpoint; --demo generates its own (or drives on a map file given as --terrain)")
-    err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir")
+    err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir") or host_error(args.host)
     if err:
         return _fail(err)
     try:
