@@ -439,6 +439,18 @@ def test_relief_observation_and_privileged_critic(tmp_path):
     priv = obs["privileged"]
     assert torch.allclose(priv[:, 0], env.dist) and torch.allclose(priv[:, 4], env.levels.float() / (env.terrain.num_levels - 1))
     assert torch.allclose(priv[:, 1], (env.max_episode_length - env.episode_length_buf).float() * env.dt)
+    # the checkpoint alone (no config.json beside it): the message names the mismatch and why, not just torch's heading
+    import shutil
+
+    from vwarp import evaluate
+
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    shutil.copy(train.latest_checkpoint(run), lone / "relief.pt")
+    with pytest.raises(evaluate.EvaluateError) as e:
+        evaluate.run_evaluation(policy=str(lone / "relief.pt"), trials=2, device="cpu")
+    assert "Missing key(s) in state_dict" in str(e.value) and "no config.json was found beside it" in str(e.value)  # (its actor is residual)
+    assert len(str(e.value)) < 1000
 
 
 class _Evil:
@@ -485,6 +497,11 @@ def test_action_repeat_reaches_training_export_and_evaluation(tmp_path, capsys):
     ck, run_cfg = evaluate.resolve_policy(str(run))
     blob = load_checkpoint(ck)
     assert evaluate.policy_settings(blob, None).action_repeat == 4  # a checkpoint without its run's config.json too
+    # beside another run's config.json (repeat 1, uniform, its own env count) it is refused, not run at 10 Hz
+    other_cfg = json.loads(json.dumps(run_cfg))
+    other_cfg["settings"].update(action_repeat=1, sampler="vs")
+    with pytest.raises(evaluate.EvaluateError, match=r"it records sampler uniform \(config.json: vs\).*action_repeat 4 \(config.json: 1\)"):
+        evaluate.policy_settings(blob, other_cfg)
     env = TerrainNavEnv(6, preset="v4w", device="cpu", seed=2)
     act = evaluate.load_policy_actor(env, ck, evaluate.policy_settings(blob, run_cfg), blob)
     obs, actions = env.get_observations(), []

@@ -200,20 +200,33 @@ def resolve_policy(path) -> tuple[Path, dict | None]:
 
 
 def policy_settings(blob: dict, cfg: dict | None):
-    """The :class:`~vwarp.train.TrainSettings` of a checkpoint (from config.json, else its metadata)."""
+    """The :class:`~vwarp.train.TrainSettings` of a checkpoint (from config.json, else its metadata).
+
+    Raises :class:`EvaluateError` when the checkpoint's metadata contradicts ``cfg`` (a checkpoint copied beside another
+    run's config.json): preset, sampler, action repeat or the run-shape hash its run recorded."""
     from .train import LEGACY_SETTINGS, TrainSettings
 
     names = {f.name for f in fields(TrainSettings)}
+    meta = blob.get("meta") or {}
     if cfg is not None and isinstance(cfg.get("settings"), dict):
         s = TrainSettings(**{**LEGACY_SETTINGS, **{k: v for k, v in cfg["settings"].items() if k in names}})
+        have = dict(preset=s.preset, sampler=s.sampler, action_repeat=int(s.action_repeat), config_id=s.config_id())
+        recorded = {k: meta[k] for k in ("preset", "sampler", "config_id") if k in meta}
+        if meta:  # (a run records its action repeat in its checkpoints only when it is not 1)
+            recorded["action_repeat"] = int(meta.get("action_repeat", 1))
+        differ = [f"{k} {recorded[k]} (config.json: {have[k]})" for k in recorded if recorded[k] != have[k]]
+        if differ:
+            raise EvaluateError(f"the checkpoint is not of the run whose config.json lies beside it: it records {'; '.join(differ)}; "
+                                "keep each checkpoint in its own run directory")
     else:
-        meta = blob.get("meta") or {}
         s = TrainSettings(preset=meta.get("preset", "hmmwv"), sampler=meta.get("sampler", "vs"), action_repeat=int(meta.get("action_repeat", 1)))
     return s
 
 
-def load_policy_actor(env, ckpt: Path, settings, blob: dict):
+def load_policy_actor(env, ckpt: Path, settings, blob: dict, from_config: bool = True):
     """Rebuild the actor with rsl-rl from ``settings`` on ``env`` and load the checkpoint's actor weights.
+    ``from_config``: whether ``settings`` come from the run's config.json (else from the checkpoint's metadata, which
+    does not record the observation options: the error message then says so).
 
     Only ``actor_state_dict`` is loaded (``VwarpRunner.load`` would also restore the training sampler and
     score accumulator, whose shapes follow the training run's env count). Returns ``act(obs, env)``.
@@ -234,7 +247,11 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict):
     try:
         runner.alg.load({"actor_state_dict": blob["actor_state_dict"]}, {"actor": True}, True)
     except (RuntimeError, KeyError, TypeError) as e:
-        raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {str(e).splitlines()[0]}") from None
+        lines = [ln.strip() if len(ln.strip()) <= 160 else ln.strip()[:157] + "..." for ln in str(e).splitlines() if ln.strip()]
+        detail = "; ".join(lines[1:3] if len(lines) > 1 else lines) + (f" (and {len(lines) - 3} more)" if len(lines) > 3 else "")
+        hint = "" if from_config else (" (no config.json was found beside it, so the network was rebuilt from the checkpoint's metadata, which does not "
+                                       "record observation options such as --relief-obs or --height-scan-obs: keep the checkpoint in its run directory)")
+        raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {detail}{hint}") from None
     act = policy_actor(runner.get_inference_policy(device=str(env.device)), settings.action_repeat)
     if not reads_scan:
         return act
@@ -382,7 +399,7 @@ def run_evaluation(
         except (FileNotFoundError, ValueError) as e:
             raise EvaluateError(f"planner {act.name}: {e}") from None
     else:
-        act = load_policy_actor(env, ckpt, settings, blob)
+        act = load_policy_actor(env, ckpt, settings, blob, from_config=cfg is not None)
     rec = RolloutRecorder(env) if save_rollouts else None
     t0 = time.time()
     try:

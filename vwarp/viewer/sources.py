@@ -55,7 +55,7 @@ def load_policy(path, env, run_config: dict | None = None) -> Callable:
     ids = other_encoder(blob, env.encoder)
     if ids:
         raise ValueError(f"{path} was trained with SWAE encoder {ids[0]}, the env's encoder is {ids[1]}: its observations would differ")
-    act = load_policy_actor(env, Path(path), policy_settings(blob, run_config), blob)
+    act = load_policy_actor(env, Path(path), policy_settings(blob, run_config), blob, from_config=run_config is not None)
     act.__name__ = f"policy:{Path(path).name}"
     return act
 
