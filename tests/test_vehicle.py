@@ -27,6 +27,14 @@ def test_validation_check(preset, check, device):
     assert res.passed, f"{preset}/{check}: expected {res.expected}, measured {res.measured} ({res.detail})"
 
 
+def test_validate_cli_refuses_unknown_or_no_checks(capsys):
+    """``--checks ""`` used to run every check; an unknown name is refused by name. Both before any check runs."""
+    assert validate.main(["--checks", "", "--device", "cpu"]) == 2
+    assert "--checks names no check" in capsys.readouterr().err
+    assert validate.main(["--checks", "rest_sag,bogus", "--device", "cpu"]) == 2
+    assert "bogus" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("preset", PRESETS)
 def test_rest_sag_expectation_is_closed_form(preset):
     """The sag the check expects is the per-wheel share of m*g (from the CG position) over k."""

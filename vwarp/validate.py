@@ -547,7 +547,12 @@ def main(argv=None) -> int:
     except Exception:
         print(f"error: unknown or unavailable device {args.device!r} (Warp sees: {', '.join(str(d) for d in wp.get_devices())})", file=sys.stderr)
         return 2
-    names = args.checks.split(",") if args.checks else None
+    names = None
+    if args.checks is not None:
+        names = [n.strip() for n in args.checks.split(",") if n.strip()]
+        if not names:
+            print(f"error: --checks names no check; choose from {','.join(CHECKS)} (or leave it out for all)", file=sys.stderr)
+            return 2
     presets = ["v4w", "hmmwv"] if args.preset == "all" else [args.preset]
     out, ok = [], True
     for pr in presets:

@@ -501,7 +501,7 @@ def coarse_map_warning(m, preset: str, factor: float = 4.0) -> str | None:
     if cell <= factor * pixel * (1.0 + 1e-9):  # round-off of a map built at exactly the limit
         return None
     return (
-        f"the map's cells ({cell:.3g} m) are {cell / pixel:.0f} times the {preset} patch pixels ({pixel:.3g} m): the vehicle and its "
+        f"the map's cells ({cell:.3g} m) are {cell / pixel:.3g} times the {preset} patch pixels ({pixel:.3g} m): the vehicle and its "
         "patches see the bilinear surface between them, smoother than the rock testbed the SWAE encoder was trained on "
         f"(resample the map finer, or choose the preset whose scale it has)"
     )
