@@ -499,6 +499,9 @@ def test_cli_level_with_a_rollout_file_alone_must_be_its_level(rollout, tmp_path
     path = rollout.save(tmp_path / "ro.npz")
     with pytest.raises(ValueError, match=r"--level 999: .* recorded on level 3 \(of 10\)"):
         view.build_app(view.parse_args(["--rollout", str(path), "--level", "999", "--port", "0"]))
+    other = "hmmwv" if rollout.preset == "v4w" else "v4w"  # nor is another vehicle than the one recorded
+    with pytest.raises(ValueError, match=rf"--preset {other} differs from the {rollout.preset} preset of --rollout"):
+        view.build_app(view.parse_args(["--rollout", str(path), "--preset", other, "--port", "0"]))
     args = view.parse_args(["--rollout", str(path), "--level", "3", "--port", "0"])
     a = view.build_app(args)
     try:

@@ -96,14 +96,17 @@ def build_app(args):
         from .evaluate import resolve_policy
 
         cfg = resolve_policy(ckpt)[1]
-    preset = args.preset
-    if preset is None and cfg is not None:
-        preset = cfg.get("settings", {}).get("preset")
-    if preset is None and ckpt:
-        preset = S.checkpoint_preset(ckpt)
-    if preset is None and rollout is not None:
-        preset = rollout.preset or None
-    preset = preset or "v4w"
+    own = None  # the preset of what is shown: the run's, the checkpoint's, else the rollout's
+    if cfg is not None:
+        own = cfg.get("settings", {}).get("preset")
+    if own is None and ckpt:
+        own = S.checkpoint_preset(ckpt)
+    if own is None and rollout is not None:
+        own = rollout.preset or None
+    if args.preset is not None and own is not None and args.preset != own:
+        what = "--run" if args.run else "--checkpoint" if ckpt else "--rollout"
+        raise ValueError(f"--preset {args.preset} differs from the {own} preset of {what} (leave --preset out to take its own)")
+    preset = args.preset or own or "v4w"
 
     terrain, terrain_name, level = None, "", args.level
     if args.terrain not in NAMED_TERRAINS and (args.demo or args.run or ckpt):  # an elevation-map file
