@@ -22,8 +22,8 @@ the batch end (nor on how many there are).
 With the default three offsets and 3 s of lookahead a decision costs ``3 * 30`` control steps of the
 simulator per env, ten times less than :class:`~vwarp.planners.mppi.MPPIPlanner`'s defaults at the same
 replanning rate. Measured (hmmwv, 50 trials each, start/goal seed 12345, ``benchmarks/RESULTS.md``): 34/50 on the
-test terrain as recalibrated in session 22 (OP 14, MPPI 39 on the same trials; the paper's VS 32); session 15: 44/50 on
-train level 30 (OP 28).
+test terrain as recalibrated in session 22 (OP 14, MPPI 39 on the same trials; the paper's VS 32); sessions 15-25: 43-44/50 on
+train level 30 (OP 24-28).
 """
 
 from __future__ import annotations
