@@ -563,7 +563,21 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     assert "files a run does not write (notes.txt); refusing" in capsys.readouterr().err
     assert (beside / "notes.txt").read_text() == "mine" and train.latest_checkpoint(beside) is not None
     (beside / "notes.txt").unlink()
-    assert train._prepare_run_dir(beside, resume=False, overwrite=True) is None and not any(beside.iterdir())  # a run alone: emptied
+    assert train._prepare_run_dir(beside, resume=False, overwrite=True) is None  # a run alone: it may be replaced
+    # and is set aside until the new run has started: put back if it fails to start (here: its build raises)
+    import unittest.mock
+
+    old_files = sorted(p.name for p in beside.rglob("*"))
+    with unittest.mock.patch.object(train, "build", side_effect=MemoryError("out of memory")), pytest.raises(MemoryError):
+        train.main(TINY + ["--iterations", "1", "--run-dir", str(beside), "--overwrite"])
+    assert sorted(p.name for p in beside.rglob("*")) == old_files and "the old run is back" in capsys.readouterr().err
+    assert not list(tmp_path.glob(".beside.replaced-*"))
+    aside = train._set_aside_old_run(beside)  # a new run that started: the old one set aside is deleted
+    assert aside.name.startswith(".beside.replaced-") and (aside / "config.json").is_file() and not beside.exists()
+    beside.mkdir()
+    (beside / "config.json").write_text("new")
+    train._settle_old_run(beside, aside, started=True)
+    assert not aside.exists() and (beside / "config.json").read_text() == "new"
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
     # a resumed run keeps its settings: a flag that would change them is refused, not silently dropped

@@ -329,7 +329,7 @@ def parse_args(argv=None):
     ap.add_argument("--device", default=None, help="Warp/torch device: cpu, cuda, cuda:0 (default: CUDA if available)")
     ap.add_argument("--run-dir", default=None, help="run directory (default: runs/<preset>_<sampler>_s<seed>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
-    ap.add_argument("--overwrite", action="store_true", help="replace a run that already exists in --run-dir")
+    ap.add_argument("--overwrite", action="store_true", help="replace a vwarp run that already exists in --run-dir (only its own files: a folder holding anything else is refused; the old run is deleted once the new one has started)")
     ap.add_argument("--eval-every", type=int, default=None, help="evaluate on the evaluation terrain every N iterations (default: 10 on CUDA, 50 on CPU)")
     ap.add_argument("--eval-terrain", default=None, metavar="SPEC", help="terrain of the periodic evaluation: test (the paper's test terrain, level 4), test:<level>, val[:<level>] (the test recipe on another rock layout), train (the training levels at level 99; with --train-map the map itself) or train:<level> (default: test; train with --train-map)")
     ap.add_argument("--eval-trials", type=int, default=None, help="trials per evaluation (default: 50 on CUDA, 20 on CPU)")
@@ -448,7 +448,7 @@ def _check_new_run_files(args):
     return record, None
 
 
-# what a run writes into its directory (vwarp's files and rsl-rl's logger's): --overwrite deletes these and nothing else
+# what a run writes into its directory (vwarp's files and rsl-rl's logger's): --overwrite replaces these and nothing else
 RUN_DIR_ENTRIES = ("config.json", "checkpoints", "export", "git", "metrics.csv", "selection.csv", "summary.json", "summary_at_*.json",
                    "rsl_rl.log", "rsl_rl_rank*.log", "rank*.json", "events.out.tfevents.*")
 
@@ -471,8 +471,9 @@ def _foreign_entries(run_dir: Path) -> list[str]:
 
 
 def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None:
-    """Check the run directory; returns an error message or None. Under ``overwrite`` an old run's files are deleted,
-    but only those of a vwarp run (its ``config.json`` is one) and only when the directory holds nothing else."""
+    """Check the run directory; returns an error message or None. Under ``overwrite`` an old run may be replaced
+    (by :func:`_set_aside_old_run`) only if it is a vwarp run (its ``config.json`` is one) and the directory holds
+    nothing else; nothing is deleted here."""
     from .cli import output_dir_error
 
     if resume and overwrite:
@@ -500,12 +501,38 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> str | None
         if foreign:
             shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
             return f"{run_dir} holds a run and also files a run does not write ({shown}); refusing to delete them with it (move them away or choose another --run-dir)"
+    return None
+
+
+def _set_aside_old_run(run_dir: Path) -> Path | None:
+    """Under ``--overwrite``, once :func:`_prepare_run_dir` has passed: move the old run out of ``run_dir`` into a hidden
+    sibling folder (returned; deleted by :func:`_settle_old_run` once the new run has started, put back if it fails to),
+    so that a new run that fails to start loses nothing. None when there is no old run. Where the folder cannot be
+    renamed (no write access to its parent), the old run's files are deleted in place."""
+    if not run_dir.is_dir() or not any(run_dir.iterdir()):
+        return None
+    aside = run_dir.parent / f".{run_dir.name}.replaced-{os.getpid()}"
+    try:
+        run_dir.rename(aside)
+        return aside
+    except OSError:
         for entry in run_dir.iterdir():
             if entry.is_dir() and not entry.is_symlink():
                 shutil.rmtree(entry)
             else:
                 entry.unlink()
-    return None
+        return None
+
+
+def _settle_old_run(run_dir: Path, aside: Path, started: bool) -> None:
+    """Delete the old run set aside (``started``: the new run got going), or put it back in ``run_dir`` in place of the
+    new run's first files (it failed to start)."""
+    if started:
+        shutil.rmtree(aside, ignore_errors=True)
+        return
+    shutil.rmtree(run_dir, ignore_errors=True)
+    aside.rename(run_dir)
+    print(f"note: the new run did not start; the old run is back in {run_dir}", file=sys.stderr)
 
 
 def _counted_world_size(run_dir: Path, settings: TrainSettings, default: int) -> int:
@@ -824,20 +851,27 @@ def main(argv=None) -> int:
         except (FileNotFoundError, ValueError) as e:
             return _fail(f"--encoder: {e}" if "encoder" in args.given else f"the run's encoder: {e}")
 
+    aside = _set_aside_old_run(run_dir) if rank == 0 and args.overwrite else None
+    started = False
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return _fail(f"cannot create --run-dir {run_dir}: {e.strerror or e}")
-    if rank == 0 and not args.resume:
-        from .vehicle import vehicle_preset
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            return _fail(f"cannot create --run-dir {run_dir}: {e.strerror or e}")
+        if rank == 0 and not args.resume:
+            from .vehicle import vehicle_preset
 
-        config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": settings.task().to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
-        if world > 1:
-            config["launch"] = launch_token()
-        (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
-    log_name = "rsl_rl.log" if rank == 0 else f"rsl_rl_rank{rank}.log"
-    with (run_dir / log_name).open("a") as log, contextlib.redirect_stdout(log):
-        env, runner = build(settings, run_dir if rank == 0 else None)
+            config = {"settings": settings.__dict__, "rsl_rl": rsl_rl_config(settings), "task": settings.task().to_dict(), "vehicle": vehicle_preset(settings.preset).to_dict()}
+            if world > 1:
+                config["launch"] = launch_token()
+            (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+        log_name = "rsl_rl.log" if rank == 0 else f"rsl_rl_rank{rank}.log"
+        with (run_dir / log_name).open("a") as log, contextlib.redirect_stdout(log):
+            env, runner = build(settings, run_dir if rank == 0 else None)
+        started = True
+    finally:
+        if aside is not None:
+            _settle_old_run(run_dir, aside, started)
     (run_dir / "checkpoints").mkdir(exist_ok=True)
     start_iter = 0
     if args.resume:
