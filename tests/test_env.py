@@ -181,6 +181,20 @@ def test_early_end_none_charges_nothing_extra():
         T.RewardConfig(early_end="sometimes")
 
 
+def test_fixed_level_and_seed_are_checked():
+    """A fractional or boolean fixed level was played as its integer part; a seed beyond int32 wrapped onto another
+    seed's episodes (2**32 gave seed 0's): both are refused or reduced as the samplers reduce theirs."""
+    fm = flat(40.0, 40.0, 41, 41)
+    ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")
+    for bad in (2.5, True):
+        with pytest.raises(TypeError, match="fixed_level must be an integer"):
+            TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=bad)
+    with pytest.raises(TypeError, match="seed must be an integer"):
+        TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=1.5)
+    goals = {sd: TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=np.int64(1), seed=sd).goals.clone() for sd in (0, 2**32, 2)}
+    assert not torch.equal(goals[2**32], goals[0]) and torch.equal(goals[2**32], goals[2])  # 2**32 = 2 modulo 2**31 - 1
+
+
 def test_timeouts_reported_only_when_not_terminal():
     fm = flat(40.0, 40.0, 41, 41)
     ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")

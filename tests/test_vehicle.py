@@ -97,6 +97,47 @@ def _lockstep(model, p, ts, sim_a, sim_b, rng, steps: int = 4):
     return start, a0.numpy(), b0.numpy()
 
 
+def test_bad_batches_are_refused_before_a_kernel_reads_past_them():
+    """The kernels do not check bounds on the CPU: env ids outside the batch (heap corruption, a segfault), a mask
+    taken for ids, poses of another shape, states or controls of another env count (reads of garbage), short arrays
+    for reset_masked or euler are refused with a message; an array assigned to a field rebinds what the kernels read."""
+    ts = TerrainSet.from_maps(flat(3.1, 1.3, 32, 14), flat(3.1, 1.3, 32, 14), 2, device="cpu")
+    m, small = Model("v4w", ts, 4, device="cpu"), Model("v4w", ts, 1, device="cpu")
+    sim = Simulator(m)
+    s0, s1, c = m.state(), m.state(), m.control()
+    z2 = np.zeros((2, 3))
+    for call, error, says in (
+        (lambda: sim.reset(s0, [0, 7], z2), ValueError, r"env_ids must lie in \[0, 4\), got values from 0 to 7"),
+        (lambda: sim.reset(s0, [-1], np.zeros((1, 3))), ValueError, "must lie in"),
+        (lambda: sim.reset(s0, [0.7, 1.9], z2), TypeError, "integer env indices"),
+        (lambda: sim.reset(s0, np.array([False, False, True, True]), z2), TypeError, "boolean mask"),
+        (lambda: sim.reset(s0, [1, 1], z2), ValueError, "more than once"),
+        (lambda: sim.reset(s0, wp.array([0, 4], dtype=int, device="cpu"), z2), ValueError, "must lie in"),
+        (lambda: sim.reset(s0, [0, 1], np.zeros((3, 2))), ValueError, r"shape \(k, 3\), got \(3, 2\)"),
+        (lambda: sim.reset(s0, [0], [[np.nan, 0.0, 0.0]]), ValueError, "non-finite"),
+        (lambda: sim.reset(small.state(), [0], [[0.0, 0.0, 0.0]]), ValueError, "holds 1 envs on cpu, the model 4"),
+        (lambda: sim.step(s0, s1, small.control()), ValueError, "the control holds 1 envs"),
+        (lambda: sim.step(s0, small.state(), c), ValueError, "state_out holds 1 envs"),
+        (lambda: sim.euler(s0, out_rpy=wp.zeros(1, dtype=wp.vec3, device="cpu")), ValueError, "out_rpy must be"),
+        (lambda: sim.reset_masked(s0, wp.ones(4, dtype=bool, device="cpu"), wp.zeros(1, dtype=wp.vec3, device="cpu")), ValueError, "poses must be"),
+        (lambda: setattr(c, "speed", wp.zeros(2, dtype=float, device="cpu")), ValueError, "Control.speed must be .* with 4 entries"),
+        (lambda: setattr(m, "friction_scale", np.ones(4)), ValueError, "Model.friction_scale must be"),
+        (lambda: s0.assign(small.state()), ValueError, "of 1 envs to one of 4"),
+        (lambda: m.set_levels([0, 1]), ValueError, "one per env"),
+    ):
+        with pytest.raises(error, match=says):
+            call()
+    sim.reset(s0, np.arange(4), np.zeros((4, 3)))
+    c.speed = wp.full(4, 0.5, dtype=float, device="cpu")  # a new array is what the kernels read from now on
+    assert c.arrays.speed is c.speed
+    m.friction_scale = wp.zeros(4, dtype=float, device="cpu")
+    assert m.arrays.friction_scale is m.friction_scale
+    for _ in range(5):
+        sim.step(s0, s1, c)
+        s0, s1 = s1, s0
+    assert np.abs(s0.vel.numpy()[:, 0]).max() < 0.05  # no friction: the wheels spin, the cars stay put (were at 1 m/s)
+
+
 def test_cpu_shards_give_the_same_states():
     """The fused step cut into env shards launched from several threads (``cpu_threads``) gives the
     states of one launch bit for bit; the shards cover every env once; bad counts are refused."""

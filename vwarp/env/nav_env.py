@@ -57,6 +57,8 @@ def _torch_device(device: wp.context.Device) -> torch.device:
 
 
 BACKENDS = ("vwarp", "newton")
+#: the modulus of a seed: the kernels take it as an int32 (as the curriculum samplers reduce theirs)
+_INT32_MAX = 2**31 - 1
 
 
 def encoder_channels_last(precision: str, device: torch.device) -> bool:
@@ -103,7 +105,7 @@ class TerrainNavEnv(_VecEnvBase):
             encoder (the latent part of ``"policy"`` is then zeros).
         normalisation: patch normalisation, ``"minmax"`` (the original's) or ``"relative"`` (height
             relative to the vehicle's CG divided by ``relative_scale`` m).
-        seed: seed of start/goal sampling.
+        seed: seed of start/goal sampling (any int; reduced modulo ``2**31 - 1``).
         validate_actions: check actions for NaN/Inf each step (one device sync per step).
         fixed_level: if given, every episode uses this level (evaluation); the sampler is not used.
         vehicle_overrides: changes to the vehicle preset's :class:`~vwarp.vehicle.VehicleParams`.
@@ -177,8 +179,12 @@ class TerrainNavEnv(_VecEnvBase):
         cpu_threads = check_cpu_threads(default_cpu_threads() if cpu_threads is None else cpu_threads)
         self.cpu_threads = cpu_threads if self.wp_device.is_cpu else 1  # CUDA: one launch per kernel
         self.terrain = terrain if terrain is not None else named_terrain("train", preset, device=self.wp_device)
-        if fixed_level is not None and not 0 <= fixed_level < self.terrain.num_levels:
-            raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
+        if fixed_level is not None:
+            if isinstance(fixed_level, (bool, np.bool_)) or not isinstance(fixed_level, (int, np.integer)):
+                raise TypeError(f"fixed_level must be an integer level index, got {fixed_level!r}")
+            if not 0 <= fixed_level < self.terrain.num_levels:
+                raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
+            fixed_level = int(fixed_level)
         self.fixed_level = fixed_level
         if sampler is None and fixed_level is None:
             from ..curriculum import make_sampler
@@ -187,7 +193,9 @@ class TerrainNavEnv(_VecEnvBase):
         if sampler is not None and sampler.num_levels != self.terrain.num_levels:
             raise ValueError(f"sampler has {sampler.num_levels} levels, the terrain {self.terrain.num_levels}")
         self.sampler = sampler
-        self.seed = int(seed)
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+            raise TypeError(f"seed must be an integer, got {seed!r}")
+        self.seed = int(seed) % _INT32_MAX  # the kernels take an int32 (as the samplers: 2**32 would wrap to 0's episodes)
         self.validate_actions = validate_actions
         self.record_draws = bool(record_draws)
         if not (math.isfinite(reward_scale) and reward_scale > 0):

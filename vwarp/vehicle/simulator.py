@@ -91,7 +91,34 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     return vc
 
 
-class Model:
+class _BatchArrays:
+    """Per-env Warp arrays that are also fields of a kernel struct (``self.arrays``): assigning one of ``_BOUND``
+    (e.g. ``control.speed = wp.array(...)``) checks its dtype, length and device and rebinds the struct too, so that the
+    kernels read what the attribute holds (they would otherwise go on reading the array set at construction)."""
+
+    _BOUND: dict = {}
+
+    def __setattr__(self, name, value):
+        dtype = self._BOUND.get(name)
+        if dtype is not None and "arrays" in self.__dict__:
+            n, dev = self.num_envs, wp.get_device(self.device)
+            if not isinstance(value, wp.array) or value.ndim != 1 or value.dtype != dtype or value.shape[0] != n or value.device != dev:
+                got = f"{value.dtype.__name__}[{value.shape[0] if value.ndim == 1 else value.shape}] on {value.device}" if isinstance(value, wp.array) else type(value).__name__
+                raise ValueError(f"{type(self).__name__}.{name} must be a 1-D Warp array of {getattr(dtype, '__name__', dtype)} with {n} entries on {dev}, got {got} "
+                                 f"(or fill the existing one: .{name}.assign(values))")
+            setattr(self.arrays, name, value)
+        object.__setattr__(self, name, value)
+
+
+def _check_batch(obj, what: str, model: "Model") -> None:
+    """Raise ValueError unless ``obj`` (a :class:`State` or :class:`Control`) holds ``model``'s env count on its device
+    (a kernel would read past the end of a smaller one, or write past it)."""
+    n = getattr(obj, "num_envs", None)
+    if n != model.num_envs or wp.get_device(obj.device) != model.device:
+        raise ValueError(f"{what} holds {n} envs on {obj.device}, the model {model.num_envs} on {model.device}: make it with model.state() / model.control()")
+
+
+class Model(_BatchArrays):
     """Static, batched description of ``num_envs`` vehicles on one :class:`TerrainSet`.
 
     Attributes:
@@ -100,8 +127,12 @@ class Model:
         num_envs: batch size.
         level_weight: (num_envs,) float array, weight w = i / N of each env's level (paper Eq. 1).
         mass_scale, friction_scale, motor_scale: (num_envs,) per-env multipliers of mass (and
-            inertia), terrain friction and motor torque, for domain randomisation (default 1).
+            inertia), terrain friction and motor torque, for domain randomisation (default 1). Fill them with
+            ``.assign(values)`` (or assign a new float array of ``num_envs``; another size is refused). Values are not
+            checked on the device: keep the scales positive and finite and the weights in [0, 1].
     """
+
+    _BOUND = {"level_weight": wp.float32, "mass_scale": wp.float32, "friction_scale": wp.float32, "motor_scale": wp.float32}
 
     def __init__(self, params: VehicleParams | str, terrain: TerrainSet, num_envs: int, device=None, requires_grad: bool = False):
         if isinstance(params, str):
@@ -121,15 +152,17 @@ class Model:
         self.mass_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
         self.friction_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
         self.motor_scale = wp.ones(n, dtype=float, device=self.device, requires_grad=requires_grad)
-        self.arrays = K.ModelArrays()
-        self.arrays.level_weight = self.level_weight
-        self.arrays.mass_scale = self.mass_scale
-        self.arrays.friction_scale = self.friction_scale
-        self.arrays.motor_scale = self.motor_scale
+        arrays = K.ModelArrays()
+        for name in self._BOUND:
+            setattr(arrays, name, getattr(self, name))
+        self.arrays = arrays
 
     def set_levels(self, levels) -> None:
-        """Set every env's terrain level from integer level indices (array of ``num_envs``)."""
-        w = self.terrain.level_weight(np.asarray(levels)).astype(np.float32)
+        """Set every env's terrain level from integer level indices (one for all, or an array of ``num_envs``)."""
+        levels = np.asarray(levels)
+        if levels.ndim > 1 or (levels.ndim == 1 and levels.shape[0] != self.num_envs):
+            raise ValueError(f"set_levels takes one level or one per env ({self.num_envs}), got shape {levels.shape}")
+        w = self.terrain.level_weight(levels).astype(np.float32)
         self.level_weight.assign(np.broadcast_to(w, (self.num_envs,)).copy())
 
     def state(self) -> "State":
@@ -141,7 +174,7 @@ class Model:
         return Control(self.num_envs, self.device, self.requires_grad)
 
 
-class State:
+class State(_BatchArrays):
     """Dynamic state of a batch of vehicles (see :class:`vwarp.vehicle.kernels.VehicleVars` for units).
 
     Arrays (num_envs,): ``pos`` (vec3, m), ``rot`` (quat xyzw, body->world), ``vel`` (vec3, m/s),
@@ -165,19 +198,23 @@ class State:
         ("integ", float),
         ("load", wp.vec4),
     )
+    _BOUND = {name: wp.float32 if dtype is float else dtype for name, dtype in _FIELDS}
 
     def __init__(self, num_envs: int, device, requires_grad: bool = False):
         self.num_envs = num_envs
         self.device = device
-        self.arrays = K.StateArrays()
+        arrays = K.StateArrays()
         for name, dtype in self._FIELDS:
             a = wp.zeros(num_envs, dtype=dtype, device=device, requires_grad=requires_grad)
             setattr(self, name, a)
-            setattr(self.arrays, name, a)
+            setattr(arrays, name, a)
+        self.arrays = arrays
         self.rot.fill_(wp.quat_identity())
 
     def assign(self, other: "State") -> None:
-        """Copy every array of ``other`` into this state."""
+        """Copy every array of ``other`` (a state of as many envs) into this state."""
+        if getattr(other, "num_envs", None) != self.num_envs:
+            raise ValueError(f"cannot assign a state of {getattr(other, 'num_envs', None)} envs to one of {self.num_envs}")
         for name, _ in self._FIELDS:
             wp.copy(getattr(self, name), getattr(other, name))
 
@@ -186,15 +223,65 @@ class State:
         return {name: getattr(self, name).numpy().copy() for name, _ in self._FIELDS}
 
 
-class Control:
-    """Per-env targets: ``speed`` (m/s) and ``steer`` (rad, virtual centre wheel; + turns left)."""
+class Control(_BatchArrays):
+    """Per-env targets: ``speed`` (m/s) and ``steer`` (rad, virtual centre wheel; + turns left).
+
+    Fill them with ``.assign(values)``. They are not checked on the device (that would cost a sync per step): a NaN
+    target drives the car somewhere; :class:`vwarp.env.nav_env.TerrainNavEnv` refuses non-finite actions.
+    """
+
+    _BOUND = {"speed": wp.float32, "steer": wp.float32}
 
     def __init__(self, num_envs: int, device, requires_grad: bool = False):
+        self.num_envs = num_envs
+        self.device = device
         self.speed = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
         self.steer = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
-        self.arrays = K.ControlArrays()
-        self.arrays.speed = self.speed
-        self.arrays.steer = self.steer
+        arrays = K.ControlArrays()
+        arrays.speed = self.speed
+        arrays.steer = self.steer
+        self.arrays = arrays
+
+
+def _env_ids(env_ids, model: Model) -> wp.array:
+    """``env_ids`` (a sequence, numpy or Warp array of distinct env indices) as a Warp int32 array on the model's
+    device; ValueError/TypeError for anything a kernel would misread: a boolean mask, non-integers, another shape,
+    indices outside [0, num_envs) (a kernel would write past the state's end) or repeated ones."""
+    n = model.num_envs
+    if isinstance(env_ids, wp.array):
+        if env_ids.ndim != 1 or env_ids.dtype != wp.int32 or env_ids.device != model.device:
+            raise TypeError(f"env_ids must be a 1-D Warp array of int32 on {model.device}, got {env_ids.dtype.__name__} {env_ids.shape} on {env_ids.device}")
+        host = env_ids.numpy()
+    else:
+        host = np.asarray(env_ids)
+        if host.dtype == bool:
+            raise TypeError("env_ids is a boolean mask: pass the indices (np.flatnonzero(mask)), or use reset_masked")
+        if host.size and not np.issubdtype(host.dtype, np.integer):
+            raise TypeError(f"env_ids must be integer env indices, got {host.dtype} values")
+        if host.ndim != 1:
+            raise ValueError(f"env_ids must be a 1-D sequence of env indices, got shape {host.shape}")
+    if host.size and (host.min() < 0 or host.max() >= n):
+        raise ValueError(f"env_ids must lie in [0, {n}), got values from {host.min()} to {host.max()}")
+    if np.unique(host).size != host.size:
+        raise ValueError("env_ids holds an env more than once")
+    return env_ids if isinstance(env_ids, wp.array) else wp.array(host.astype(np.int32), dtype=int, device=model.device)
+
+
+def _poses(poses, model: Model) -> wp.array:
+    """``poses`` (rows ``(x, y, yaw)``: an (k, 3) array, or (3,) for one env; or a Warp vec3 array) as a Warp vec3
+    array on the model's device; ValueError for another shape or non-finite values."""
+    if isinstance(poses, wp.array):
+        if poses.ndim != 1 or poses.dtype != wp.vec3 or poses.device != model.device:
+            raise TypeError(f"poses must be a 1-D Warp array of vec3 on {model.device}, got {poses.dtype.__name__} {poses.shape} on {poses.device}")
+        return poses
+    host = np.asarray(poses, dtype=np.float32)
+    if host.shape == (3,):
+        host = host[None]
+    if host.ndim != 2 or host.shape[1] != 3:
+        raise ValueError(f"poses must hold one row (x, y, yaw) per env, shape (k, 3), got {host.shape}")
+    if not np.isfinite(host).all():
+        raise ValueError("poses holds non-finite values")
+    return wp.array(host, dtype=wp.vec3, device=model.device)
 
 
 class Simulator:
@@ -272,10 +359,13 @@ class Simulator:
         (:func:`vwarp.vehicle.kernels.place_vehicle`; on flat ground it so starts one tyre deflection high). ``env_ids`` and ``poses`` may be numpy arrays or Warp arrays on the model's device.
         """
         m = self.model
-        ids = env_ids if isinstance(env_ids, wp.array) else wp.array(np.asarray(env_ids, dtype=np.int32), dtype=int, device=m.device)
-        ps = poses if isinstance(poses, wp.array) else wp.array(np.asarray(poses, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=m.device)
+        _check_batch(state, "the state", m)
+        ids = _env_ids(env_ids, m)
+        ps = _poses(poses, m)
         if ids.shape[0] != ps.shape[0]:
             raise ValueError(f"{ids.shape[0]} env ids but {ps.shape[0]} poses")
+        if not math.isfinite(drop):
+            raise ValueError(f"drop must be a finite height in m, got {drop}")
         kernel = place_kernel if self.differentiable else K.reset_kernel
         wp.launch(kernel, ids.shape[0], inputs=[m.const, m.terrain.data, m.arrays, ids, ps, float(drop), state.arrays], device=m.device)
 
@@ -285,6 +375,12 @@ class Simulator:
         No host round trip: the number of envs being reset need not be known on the host.
         """
         m = self.model
+        _check_batch(state, "the state", m)
+        for name, a, dtype in (("mask", mask, wp.bool), ("poses", poses, wp.vec3)):
+            if not isinstance(a, wp.array) or a.ndim != 1 or a.dtype != dtype or a.shape[0] != m.num_envs or a.device != m.device:
+                raise ValueError(f"reset_masked: {name} must be a Warp array of {dtype.__name__} with one entry per env ({m.num_envs}) on {m.device}")
+        if not math.isfinite(drop):
+            raise ValueError(f"drop must be a finite height in m, got {drop}")
         kernel = place_masked_kernel if self.differentiable else K.reset_masked_kernel
         wp.launch(kernel, m.num_envs, inputs=[m.const, m.terrain.data, m.arrays, mask, poses, float(drop), state.arrays], device=m.device)
 
@@ -293,6 +389,9 @@ class Simulator:
         if state_in is state_out:
             raise ValueError("state_in and state_out must be different State objects (double buffering)")
         m = self.model
+        _check_batch(state_in, "state_in", m)
+        _check_batch(state_out, "state_out", m)
+        _check_batch(control, "the control", m)
         # the order before the CPU shards: one ordered launch over every env (same states), also where spatial_order was
         # switched on after construction, so it is never silently skipped
         if not self.differentiable and self.spatial_order:
@@ -371,6 +470,10 @@ class Simulator:
     def euler(self, state: State, out_rpy: wp.array | None = None, out_body_vel: wp.array | None = None):
         """Roll, pitch, yaw (rad) and body-frame velocity (m/s) of each env as Warp arrays (num_envs, vec3)."""
         m = self.model
+        _check_batch(state, "the state", m)
+        for name, a in (("out_rpy", out_rpy), ("out_body_vel", out_body_vel)):
+            if a is not None and (not isinstance(a, wp.array) or a.ndim != 1 or a.dtype != wp.vec3 or a.shape[0] != m.num_envs or a.device != m.device):
+                raise ValueError(f"{name} must be a Warp array of vec3 with one entry per env ({m.num_envs}) on {m.device}")
         rpy = out_rpy if out_rpy is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
         bv = out_body_vel if out_body_vel is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
         wp.launch(K.euler_kernel, m.num_envs, inputs=[state.arrays, rpy, bv], device=m.device)
