@@ -182,6 +182,14 @@ def test_flat_and_plane():
     np.testing.assert_allclose(p.heights, 1.0 + 0.5 * xs[:, None] - 2.0 * ys[None, :], atol=1e-6)
     with pytest.raises(ValueError, match="2 x 2"):
         flat(1.0, 1.0, 1, 5)
+    with pytest.raises(TypeError, match="nx must be an integer"):
+        flat(1.0, 1.0, 2.5, 5)
+    # the rock recipe's parameters are checked by name (they were numpy or division errors deep inside)
+    for kw, error, says in ((dict(rock_size_spread=-0.1), ValueError, "rock_size_spread must lie in"), (dict(margin=3), ValueError, "margin must lie in"),
+                            (dict(flank_exponent=0), ValueError, "flank_exponent must be positive"), (dict(nx=32.5), TypeError, "nx must be an integer"),
+                            (dict(max_height=float("inf")), ValueError, "max_height must be a finite number"), (dict(settle=float("nan")), ValueError, "settle must be")):
+        with pytest.raises(error, match=says):
+            rock_testbed("v4w", **kw)
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -61,9 +62,21 @@ def _params(preset: str, overrides: dict) -> RockTestbedParams:
     if unknown:
         raise ValueError(f"unknown rock_testbed parameter(s) {sorted(unknown)}; valid: {sorted(names)}")
     p = replace(ROCK_PRESETS[preset], **overrides)
-    for name in ("size_x", "size_y", "rock_size", "max_height"):
+    for name in ("nx", "ny", "num_rocks"):
+        v = getattr(p, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"{name} must be an integer, got {v!r}")
+    for f in fields(RockTestbedParams):
+        v = getattr(p, f.name)
+        if f.name not in ("nx", "ny", "num_rocks") and (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v)):
+            raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+    for name in ("size_x", "size_y", "rock_size", "max_height", "flank_exponent"):
         if not getattr(p, name) > 0:
             raise ValueError(f"{name} must be positive, got {getattr(p, name)}")
+    for name, lo, hi in (("rock_size_spread", 0.0, math.inf), ("boulder_fraction", 0.0, 1.0), ("margin", 0.0, 1.0), ("settle", 0.0, 1.0)):
+        v = getattr(p, name)
+        if not lo <= v <= hi:
+            raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}], got {v}")
     if p.nx < 2 or p.ny < 2:
         raise ValueError(f"grid must be at least 2 x 2, got {p.nx} x {p.ny}")
     if p.num_rocks < 1:
@@ -159,6 +172,9 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, tiles: int = 1, **overrides
 
 def flat(size_x: float = 3.1, size_y: float = 1.3, nx: int = 311, ny: int = 131, height: float = 0.0) -> ElevationMap:
     """Flat ground at ``height`` metres over ``size_x`` x ``size_y`` metres (I_0 of Eq. 1)."""
+    for name, v in (("nx", nx), ("ny", ny)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"{name} must be an integer, got {v!r}")
     if nx < 2 or ny < 2:
         raise ValueError(f"grid must be at least 2 x 2, got {nx} x {ny}")
     return ElevationMap(np.full((nx, ny), height, dtype=np.float32), size_x, size_y)
