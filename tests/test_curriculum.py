@@ -485,3 +485,23 @@ def test_make_sampler(device):
         assert out.dtype == torch.int64 and out.shape == (7,) and out.device == s.torch_device
     with pytest.raises(ValueError, match="'vs'.*'uniform'.*'manual'"):
         make_sampler("plr", 5, device)
+
+
+def test_fractional_levels_counts_and_masks_are_refused():
+    """Level ids 1.7 were truncated to level 1, ``sample(2.7)`` drew 2 and a float mask was cast: refused by name; a
+    list or numpy mask of bools (or 0/1 integers) is taken, and integral float ids still are."""
+    s = make_sampler("vs", 5, "cpu", seed=0)
+    lv = torch.zeros(4, dtype=torch.int64)
+    s.resample_(lv, [True, False, True, False])
+    assert lv[1] == 0 and lv[3] == 0
+    with pytest.raises(TypeError, match="mask must be boolean"):
+        s.resample_(lv, [0.5, 0.0, 0.0, 1.0])
+    with pytest.raises(TypeError, match="level_ids must hold integers, got torch.float64"):
+        s.update([1.7, 2.2], torch.tensor([1.0, 2.0]))
+    with pytest.raises(TypeError, match="a boolean mask"):
+        s.note_sampled(torch.tensor([True, False]))
+    for bad in (2.7, True, -1):
+        with pytest.raises(ValueError, match="num must be a non-negative integer"):
+            s.sample(bad)
+    s.update(torch.tensor([1.0, 2.0]), torch.tensor([1.0, 2.0]))  # integral floats are level ids
+    assert s.stats()["seen"].tolist() == [0, 1, 1, 0, 0]

@@ -88,6 +88,9 @@ def as_warp(x, dtype, device, name: str = "array") -> tuple[wp.array, Any]:
         x = wp.to_torch(x)
     if not isinstance(x, torch.Tensor):
         x = torch.as_tensor(np.asarray(x))
+    if not tdtype.is_floating_point and tdtype != torch.bool and (x.is_floating_point() or x.dtype == torch.bool):
+        if x.dtype == torch.bool or not bool(torch.all(x == torch.round(x))):  # 1.7 would become level 1 (a mask, level 0 or 1)
+            raise TypeError(f"{name} must hold integers, got {x.dtype} values" + (" (a boolean mask?)" if x.dtype == torch.bool else ""))
     t = x.detach().reshape(-1).to(device=tdev, dtype=tdtype).contiguous()
     return wp.from_torch(t, dtype=dtype), t
 
@@ -295,6 +298,8 @@ class LevelSampler(ABC):
         Returns:
             ``(num,)`` int64 torch tensor of level ids on the device.
         """
+        if isinstance(num, bool) or not isinstance(num, (int, np.integer)) or num < 0:
+            raise ValueError(f"num must be a non-negative integer, got {num!r}")
         out = torch.empty(int(num), dtype=torch.int64, device=self.torch_device)
         self._draw(out, None, seed, record)
         return out
@@ -307,7 +312,7 @@ class LevelSampler(ABC):
         Args:
             level_ids: ``(N,)`` contiguous int64 torch tensor on the device, one level per env;
                 entries where ``mask`` is false are left unchanged.
-            mask: ``(N,)`` bool torch tensor on the device, or ``None``.
+            mask: ``(N,)`` bool (or 0/1 integer) tensor, numpy array or sequence, or ``None``.
             seed, record: as in :meth:`sample`.
 
         Returns:
@@ -318,6 +323,10 @@ class LevelSampler(ABC):
         if level_ids.device != self.torch_device:
             raise ValueError(f"level_ids is on {level_ids.device}, the sampler on {self.torch_device}")
         if mask is not None:
+            if not isinstance(mask, torch.Tensor):
+                mask = torch.as_tensor(np.asarray(mask))
+            if mask.is_floating_point() or mask.is_complex():
+                raise TypeError(f"mask must be boolean (or 0/1 integers; True where an env draws a new level), got {mask.dtype}")
             if mask.shape != level_ids.shape:
                 raise ValueError(f"mask shape {tuple(mask.shape)} differs from level_ids shape {tuple(level_ids.shape)}")
             mask = mask.to(device=self.torch_device, dtype=torch.bool).contiguous()
