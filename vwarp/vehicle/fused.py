@@ -83,7 +83,8 @@ REGISTER_CAPS = (0, 168, 128, 96)
 #: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
 #: lookups) and ``"culled_first"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_culled_first`: the march's
 #: bound and end point first, then its inner points in one batch). The states are bit-identical; only the order and
-#: number of memory reads differ.
+#: number of memory reads differ. On an H200 the march is the fastest: batched -25 % (lease 5), culled_first -23 to -26 %
+#: (lease 11; benchmarks/RESULTS.md).
 RAY_CASTS = tuple(RAY_CAST_FUNCS)
 
 

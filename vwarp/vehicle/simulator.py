@@ -316,8 +316,9 @@ class Simulator:
             code; :data:`vwarp.vehicle.kernels.spatial_key_kernel`, Warp's radix sort) and let thread ``i`` step the
             ``i``-th env of that order, so that a GPU warp's 32 cars are on one level and near each other. The states
             are bit for bit those of the plain step (each env is computed alike; only the thread differs). Off by
-            default; not with ``differentiable`` nor, on the CPU, with ``cpu_threads`` > 1 (the shards are contiguous
-            ranges of envs).
+            default (on an H200 3-4 % slower than the plain step, and no help to the chassis groups; RESULTS, lease 11);
+            not with ``differentiable`` nor, on the CPU, with ``cpu_threads`` > 1 (the shards are contiguous ranges of
+            envs).
     """
 
     def __init__(self, model: Model, differentiable: bool = False, register_cap: int | None = None, block_dim: int = 256, cpu_threads: int = 1, ray_cast: str = "march", chassis_groups: bool | None = None, spatial_order: bool = False):
