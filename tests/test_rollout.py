@@ -59,6 +59,12 @@ def test_terrain_is_self_contained(env_and_rollout):
     assert ts.num_levels == env.terrain.num_levels
     np.testing.assert_allclose(ts.level_map(5).heights, env.terrain.level_map(5).heights, atol=1e-5)
     np.testing.assert_allclose(back.terrain_size, [env.terrain.size_x, env.terrain.size_y], rtol=1e-6)
+    # heights at points: the map's vertices exactly, clamped outside it, NaN for a NaN point (was an IndexError)
+    h3 = env.terrain.level_map(3).heights
+    sx, sy = back.terrain_size
+    z = back.height_at(3, np.array([-sx / 2, sx / 2, -10 * sx, np.nan]), np.array([-sy / 2, sy / 2, -sy / 2, 0.0]))
+    np.testing.assert_allclose(z[:3], [h3[0, 0], h3[-1, -1], h3[0, 0]], atol=1e-5)
+    assert np.isnan(z[3]) and np.isnan(back.height_at(3, 0.0, np.inf))
 
 
 def test_terminal_pose_is_recorded_before_the_auto_reset(env_and_rollout):

@@ -184,6 +184,8 @@ def test_flat_and_plane():
         flat(1.0, 1.0, 1, 5)
     with pytest.raises(TypeError, match="nx must be an integer"):
         flat(1.0, 1.0, 2.5, 5)
+    with pytest.raises(ValueError, match="bound_cells must be a positive integer"):  # was a ZeroDivisionError
+        TerrainSet(f, f, 2, 0.9, 0.01, "cpu", False, bound_cells=0)
     # the rock recipe's parameters are checked by name (they were numpy or division errors deep inside)
     for kw, error, says in ((dict(rock_size_spread=-0.1), ValueError, "rock_size_spread must lie in"), (dict(margin=3), ValueError, "margin must lie in"),
                             (dict(flank_exponent=0), ValueError, "flank_exponent must be positive"), (dict(nx=32.5), TypeError, "nx must be an integer"),

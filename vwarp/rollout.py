@@ -232,13 +232,17 @@ def _json_default(o):
 
 
 def _bilinear(h: np.ndarray, size_x: float, size_y: float, x, y) -> np.ndarray:
+    """Bilinear height of ``h`` at (x, y) (m), clamped to the map; NaN where x or y is not finite."""
     nx, ny = h.shape
-    fi = np.clip((np.asarray(x, dtype=np.float64) + size_x / 2) / (size_x / (nx - 1)), 0.0, nx - 1)
-    fj = np.clip((np.asarray(y, dtype=np.float64) + size_y / 2) / (size_y / (ny - 1)), 0.0, ny - 1)
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    bad = ~(np.isfinite(x) & np.isfinite(y))
+    fi = np.clip((np.where(bad, 0.0, x) + size_x / 2) / (size_x / (nx - 1)), 0.0, nx - 1)
+    fj = np.clip((np.where(bad, 0.0, y) + size_y / 2) / (size_y / (ny - 1)), 0.0, ny - 1)
     i0 = np.minimum(np.floor(fi).astype(int), nx - 2)
     j0 = np.minimum(np.floor(fj).astype(int), ny - 2)
     a, b = fi - i0, fj - j0
-    return (h[i0, j0] * (1 - a) * (1 - b) + h[i0 + 1, j0] * a * (1 - b) + h[i0, j0 + 1] * (1 - a) * b + h[i0 + 1, j0 + 1] * a * b)
+    z = h[i0, j0] * (1 - a) * (1 - b) + h[i0 + 1, j0] * a * (1 - b) + h[i0, j0 + 1] * (1 - a) * b + h[i0 + 1, j0 + 1] * a * b
+    return np.where(bad, np.nan, z)
 
 
 # ---------------------------------------------------------------------- validation and loading
