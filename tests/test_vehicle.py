@@ -370,11 +370,18 @@ def test_bad_fused_kernel_options_are_refused(device):
 
 @pytest.mark.parametrize(
     "change, message",
-    [(dict(mass=-1.0), "mass"), (dict(substep=0.003), "multiple"), (dict(cg_x=0.3), "between the axles"), (dict(susp_sag_fraction=1.5), "sag")],
+    [(dict(mass=-1.0), "mass"), (dict(substep=0.003), "multiple"), (dict(cg_x=0.3), "between the axles"), (dict(susp_sag_fraction=1.5), "sag"),
+     (dict(mass=True), "mass must be a positive finite number, got True")],
 )
 def test_bad_vehicle_params_are_refused(change, message):
     with pytest.raises(ValueError, match=message):
         vehicle_preset("v4w", **change)
+
+
+def test_numpy_scalars_are_taken_as_floats():
+    """A numpy scalar (a value read from an array) was refused as "not a positive finite number"; it is kept as a float."""
+    p = vehicle_preset("v4w", mass=np.float32(3.0), wheel_radius=np.float64(0.07))
+    assert type(p.mass) is float and p.mass == 3.0 and type(p.wheel_radius) is float and p.wheel_radius == 0.07
 
 
 def test_too_long_substep_is_refused():
