@@ -136,6 +136,15 @@ def test_bad_batches_are_refused_before_a_kernel_reads_past_them():
         sim.step(s0, s1, c)
         s0, s1 = s1, s0
     assert np.abs(s0.vel.numpy()[:, 0]).max() < 0.05  # no friction: the wheels spin, the cars stay put (were at 1 m/s)
+    # the checked setter of the domain-randomisation scales
+    m.set_scales(mass=[1.0, 1.1, 1.2, 1.3], friction=0.5)
+    np.testing.assert_allclose(m.mass_scale.numpy(), [1.0, 1.1, 1.2, 1.3], rtol=1e-6)
+    assert m.friction_scale.numpy().tolist() == [0.5] * 4 and m.motor_scale.numpy().tolist() == [1.0] * 4
+    for kw, says in ((dict(mass=0.0), "mass_scale must be finite and positive"), (dict(friction=[1.0, np.nan, 1.0, 1.0]), "friction_scale must be"),
+                     (dict(motor=[1.0, 1.0]), r"one per env \(4\), got shape \(2,\)"), (dict(mass=2.0, friction=-0.1), "non-negative")):
+        with pytest.raises(ValueError, match=says):
+            m.set_scales(**kw)
+    np.testing.assert_allclose(m.mass_scale.numpy(), [1.0, 1.1, 1.2, 1.3], rtol=1e-6)  # a refused call changes nothing
 
 
 def test_cpu_shards_give_the_same_states():

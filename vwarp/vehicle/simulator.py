@@ -127,9 +127,9 @@ class Model(_BatchArrays):
         num_envs: batch size.
         level_weight: (num_envs,) float array, weight w = i / N of each env's level (paper Eq. 1).
         mass_scale, friction_scale, motor_scale: (num_envs,) per-env multipliers of mass (and
-            inertia), terrain friction and motor torque, for domain randomisation (default 1). Fill them with
-            ``.assign(values)`` (or assign a new float array of ``num_envs``; another size is refused). Values are not
-            checked on the device: keep the scales positive and finite and the weights in [0, 1].
+            inertia), terrain friction and motor torque, for domain randomisation (default 1). Set them with
+            :meth:`set_scales` (checked), or fill them with ``.assign(values)`` / assign a new float array of
+            ``num_envs`` (only the size is checked: keep the scales positive and finite and the weights in [0, 1]).
     """
 
     _BOUND = {"level_weight": wp.float32, "mass_scale": wp.float32, "friction_scale": wp.float32, "motor_scale": wp.float32}
@@ -164,6 +164,23 @@ class Model(_BatchArrays):
             raise ValueError(f"set_levels takes one level or one per env ({self.num_envs}), got shape {levels.shape}")
         w = self.terrain.level_weight(levels).astype(np.float32)
         self.level_weight.assign(np.broadcast_to(w, (self.num_envs,)).copy())
+
+    def set_scales(self, mass=None, friction=None, motor=None) -> None:
+        """Set the domain-randomisation multipliers (one value for every env, or one per env; None: unchanged): of the
+        mass and inertia (> 0), the terrain friction (>= 0) and the motor torque (>= 0). Checked on the host, so no
+        kernel reads a NaN, a negative mass or an array of another length (``.assign`` on the arrays checks none of it)."""
+        checked = {}
+        for name, values, strict in (("mass_scale", mass, True), ("friction_scale", friction, False), ("motor_scale", motor, False)):
+            if values is None:
+                continue
+            v = np.asarray(values, dtype=np.float64)
+            if v.ndim > 1 or (v.ndim == 1 and v.shape[0] != self.num_envs):
+                raise ValueError(f"{name}: give one value or one per env ({self.num_envs}), got shape {v.shape}")
+            if not np.all(np.isfinite(v)) or np.any(v <= 0.0 if strict else v < 0.0):
+                raise ValueError(f"{name} must be finite and {'positive' if strict else 'non-negative'}, got {values!r}")
+            checked[name] = np.broadcast_to(v, (self.num_envs,)).astype(np.float32)
+        for name, v in checked.items():  # all checked first: a refused call changes nothing
+            getattr(self, name).assign(v)
 
     def state(self) -> "State":
         """A new zeroed :class:`State` for this model (call :meth:`Simulator.reset` to place the vehicles)."""
