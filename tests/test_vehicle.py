@@ -147,6 +147,28 @@ def test_bad_batches_are_refused_before_a_kernel_reads_past_them():
     np.testing.assert_allclose(m.mass_scale.numpy(), [1.0, 1.1, 1.2, 1.3], rtol=1e-6)  # a refused call changes nothing
 
 
+def test_a_rebound_array_reaches_the_cpu_shards():
+    """The shard path caches its launch arguments per (states, control); an array assigned to a field after the first
+    step must reach it too: 1 and 2 threads give the same states bit for bit (they differed: stale cached arrays)."""
+    ts = TerrainSet.from_maps(flat(3.1, 1.3, 32, 14), flat(3.1, 1.3, 32, 14), 2, device="cpu")
+    finals = []
+    for threads in (1, 2):
+        m = Model("v4w", ts, 4, device="cpu")
+        sim = Simulator(m, cpu_threads=threads)
+        s0, s1, c = m.state(), m.state(), m.control()
+        sim.reset(s0, np.arange(4), np.zeros((4, 3)))
+        c.speed.fill_(0.5)
+        for k in range(6):
+            if k == 2:
+                c.speed = wp.full(4, -0.5, dtype=float, device="cpu")
+                m.friction_scale = wp.full(4, 0.3, dtype=float, device="cpu")
+            sim.step(s0, s1, c)
+            s0, s1 = s1, s0
+        finals.append(s0.numpy())
+    for k in finals[0]:
+        assert np.array_equal(finals[0][k], finals[1][k]), k
+
+
 def test_cpu_shards_give_the_same_states():
     """The fused step cut into env shards launched from several threads (``cpu_threads``) gives the
     states of one launch bit for bit; the shards cover every env once; bad counts are refused."""

@@ -107,6 +107,7 @@ class _BatchArrays:
                 raise ValueError(f"{type(self).__name__}.{name} must be a 1-D Warp array of {getattr(dtype, '__name__', dtype)} with {n} entries on {dev}, got {got} "
                                  f"(or fill the existing one: .{name}.assign(values))")
             setattr(self.arrays, name, value)
+            object.__setattr__(self, "_rebinds", self.__dict__.get("_rebinds", 0) + 1)  # launch arguments cached from the old arrays are stale
         object.__setattr__(self, name, value)
 
 
@@ -361,7 +362,7 @@ class Simulator:
             raise ValueError("spatial_order needs cpu_threads=1 on the CPU: the CPU shards are contiguous ranges of envs, not an order")
         self._sort_keys = self._sort_values = None  # (2 * num_envs,) int32 each: the radix sort's keys and env ids
         self._scratch: list[State] = []
-        self._shards: dict = {}  # (id(state_in), id(state_out), id(control), cpu_threads) -> (the three, shard launch args)
+        self._shards: dict = {}  # (ids of the states and control, cpu_threads, their rebind counts) -> (the three, shard launch args)
         self._launch_shards = ShardLauncher()
 
     @property
@@ -462,7 +463,7 @@ class Simulator:
     def _step_shards(self, state_in: State, state_out: State, control: Control) -> list:
         """Launch arguments of the fused step per env shard (views of the arrays; built once per
         combination of states and control, which double buffering keeps to two)."""
-        key = (id(state_in), id(state_out), id(control), self.cpu_threads)
+        key = (id(state_in), id(state_out), id(control), self.cpu_threads, *(getattr(o, "_rebinds", 0) for o in (self.model, control, state_in, state_out)))
         hit = self._shards.get(key)
         if hit is not None and hit[0] is state_in and hit[1] is state_out and hit[2] is control:
             return hit[3]
