@@ -125,7 +125,7 @@ def find_runs(root) -> tuple[dict, dict]:
 
     roots = [Path(r) for r in ([root] if isinstance(root, (str, Path)) else root)]
     runs, presets, envs, devices, its, stopped = {}, set(), set(), set(), set(), []
-    dirs = [p for r in roots if r.is_dir() for p in sorted(r.iterdir()) if p.is_dir()]
+    dirs = [p for r in roots if r.is_dir() for p in sorted(r.iterdir()) if p.is_dir() and not p.name.startswith(".")]  # (not a run set aside by --overwrite)
     for d in dirs:
         if not ((d / "config.json").is_file() and ((d / "summary.json").is_file() or (d / "metrics.csv").is_file())):
             continue

@@ -183,7 +183,7 @@ def test_early_end_none_charges_nothing_extra():
 
 def test_fixed_level_and_seed_are_checked():
     """A fractional or boolean fixed level was played as its integer part; a seed beyond int32 wrapped onto another
-    seed's episodes (2**32 gave seed 0's): both are refused or reduced as the samplers reduce theirs."""
+    seed's episodes (2**32 gave seed 0's): both are refused (every int32 seed keeps its episodes)."""
     fm = flat(40.0, 40.0, 41, 41)
     ts = TerrainSet.from_maps(fm, fm, num_levels=4, device="cpu")
     for bad in (2.5, True):
@@ -191,8 +191,10 @@ def test_fixed_level_and_seed_are_checked():
             TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=bad)
     with pytest.raises(TypeError, match="seed must be an integer"):
         TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=1.5)
-    goals = {sd: TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=np.int64(1), seed=sd).goals.clone() for sd in (0, 2**32, 2)}
-    assert not torch.equal(goals[2**32], goals[0]) and torch.equal(goals[2**32], goals[2])  # 2**32 = 2 modulo 2**31 - 1
+    with pytest.raises(ValueError, match="seed must fit in 32 bits"):
+        TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, seed=2**32)
+    goals = {sd: TerrainNavEnv(2, preset="hmmwv", terrain=ts, device="cpu", encoder=False, fixed_level=np.int64(1), seed=sd).goals.clone() for sd in (0, -1, 2**31 - 1)}
+    assert not torch.equal(goals[-1], goals[0]) and not torch.equal(goals[2**31 - 1], goals[0])
 
 
 def test_timeouts_reported_only_when_not_terminal():

@@ -50,6 +50,15 @@ def test_planner_json_and_rollouts(tmp_path, capsys):
     assert np.isfinite(r.speed).all() and (np.abs(r.actions) <= 1).all()
 
 
+def test_a_file_replaced_by_rename_is_checked_in_its_folder():
+    """A rollout is written to a temporary file and renamed over the old one: what counts is the folder's write access,
+    not the existing file's (Linux /proc: an existing file in a folder nothing is created in)."""
+    from vwarp.cli import output_file_error
+
+    assert "cannot write in /proc" in output_file_error("/proc/version", "--save-rollouts", replace=True)
+    assert "/proc/version cannot be written" in output_file_error("/proc/version", "--json")
+
+
 def test_a_write_that_fails_after_the_trials_keeps_the_results(tmp_path, capsys, monkeypatch):
     """The output paths are checked before the trials; should a write still fail at the end (a full disk), the table
     and the JSON's content are printed, the error is one line and the exit code 1."""

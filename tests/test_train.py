@@ -578,6 +578,10 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys, vs_run):
     (beside / "config.json").write_text("new")
     train._settle_old_run(beside, aside, started=True)
     assert not aside.exists() and (beside / "config.json").read_text() == "new"
+    target, link = tmp_path / "target", tmp_path / "link"  # a run folder behind a symbolic link: emptied in place
+    shutil.copytree(vs_run, target)
+    link.symlink_to(target)
+    assert train._set_aside_old_run(link) is None and link.is_symlink() and target.is_dir() and not any(target.iterdir())
     assert train.main(TINY + ["--run-dir", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no run" in capsys.readouterr().err
     # a resumed run keeps its settings: a flag that would change them is refused, not silently dropped

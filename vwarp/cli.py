@@ -39,15 +39,19 @@ def _parent_file_error(p, option: str) -> str | None:
     return None
 
 
-def output_file_error(path, option: str) -> str | None:
+def output_file_error(path, option: str, replace: bool = False) -> str | None:
     """Why ``path`` cannot be written as a file (checked before long work, so that no result is lost at the
     end): an existing directory, an existing file that cannot be written, or a place where it cannot be created
-    (a file where a parent directory would have to be, a directory without write access). None if it can."""
+    (a file where a parent directory would have to be, a directory without write access). None if it can.
+    ``replace``: the writer writes a temporary file beside ``path`` and renames it (e.g. a rollout file), which needs
+    write access to the folder, not to an existing file."""
     from pathlib import Path
 
     p = Path(path)
     if p.is_dir():
         return f"{option} {path} is a directory; give a file name (e.g. {p / 'out'}{p.suffix or ''})"
+    if replace and p.exists():
+        return _dir_write_error(p.parent, p, option)
     if p.exists():
         try:
             with open(p, "ab"):  # opened for appending: the file stays as it is

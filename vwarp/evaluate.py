@@ -474,7 +474,7 @@ def main(argv=None) -> int:
     if rollouts is not None and not str(rollouts).endswith(".npz") and not Path(rollouts).is_dir():
         rollouts = str(rollouts) + ".npz"  # what the recorder writes
     for option, path in (("--json", args.json), ("--save-rollouts", rollouts)):
-        err = path is not None and output_file_error(path, option)
+        err = path is not None and output_file_error(path, option, replace=option == "--save-rollouts")
         if err:
             print(f"error: {err}", file=sys.stderr)
             return 2

@@ -508,11 +508,13 @@ def _set_aside_old_run(run_dir: Path) -> Path | None:
     """Under ``--overwrite``, once :func:`_prepare_run_dir` has passed: move the old run out of ``run_dir`` into a hidden
     sibling folder (returned; deleted by :func:`_settle_old_run` once the new run has started, put back if it fails to),
     so that a new run that fails to start loses nothing. None when there is no old run. Where the folder cannot be
-    renamed (no write access to its parent), the old run's files are deleted in place."""
+    renamed (no write access to its parent, or a symbolic link), the old run's files are deleted in place."""
     if not run_dir.is_dir() or not any(run_dir.iterdir()):
         return None
     aside = run_dir.parent / f".{run_dir.name}.replaced-{os.getpid()}"
     try:
+        if run_dir.is_symlink():  # a rename would move the link, not the folder it names
+            raise OSError("a symbolic link")
         run_dir.rename(aside)
         return aside
     except OSError:
@@ -531,7 +533,11 @@ def _settle_old_run(run_dir: Path, aside: Path, started: bool) -> None:
         shutil.rmtree(aside, ignore_errors=True)
         return
     shutil.rmtree(run_dir, ignore_errors=True)
-    aside.rename(run_dir)
+    try:
+        aside.rename(run_dir)
+    except OSError as e:  # (raised inside a finally: say where the old run is, do not hide the first error)
+        print(f"note: the new run did not start, and the old run could not be put back ({e.strerror or e}): it is in {aside}", file=sys.stderr)
+        return
     print(f"note: the new run did not start; the old run is back in {run_dir}", file=sys.stderr)
 
 

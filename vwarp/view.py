@@ -265,7 +265,8 @@ def main(argv=None) -> int:
         return _fail(f"{', '.join(map_flags)} describe an elevation-map file given as --terrain; {args.terrain!r} is a named terrain")
     if args.demo and args.terrain in NAMED_TERRAINS and args.terrain != "train":
         return _fail(f"--terrain {args.terrain} chooses the named terrain of --run/--checkpoint; --demo generates its own (or drives on a map file given as --terrain)")
-    err = (args.save_rollout and output_file_error(args.save_rollout, "--save-rollout")) or output_dir_error(args.out_dir, "--out-dir") or host_error(args.host)
+    err = ((args.save_rollout and output_file_error(args.save_rollout, "--save-rollout", replace=True))
+           or (args.out_dir != "." and output_dir_error(args.out_dir, "--out-dir")) or host_error(args.host))  # (the default ".": only if a save button is pressed)
     if err:
         return _fail(err)
     try:

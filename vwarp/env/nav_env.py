@@ -57,8 +57,6 @@ def _torch_device(device: wp.context.Device) -> torch.device:
 
 
 BACKENDS = ("vwarp", "newton")
-#: the modulus of a seed: the kernels take it as an int32 (as the curriculum samplers reduce theirs)
-_INT32_MAX = 2**31 - 1
 
 
 def encoder_channels_last(precision: str, device: torch.device) -> bool:
@@ -105,7 +103,7 @@ class TerrainNavEnv(_VecEnvBase):
             encoder (the latent part of ``"policy"`` is then zeros).
         normalisation: patch normalisation, ``"minmax"`` (the original's) or ``"relative"`` (height
             relative to the vehicle's CG divided by ``relative_scale`` m).
-        seed: seed of start/goal sampling (any int; reduced modulo ``2**31 - 1``).
+        seed: seed of start/goal sampling (an int32).
         validate_actions: check actions for NaN/Inf each step (one device sync per step).
         fixed_level: if given, every episode uses this level (evaluation); the sampler is not used.
         vehicle_overrides: changes to the vehicle preset's :class:`~vwarp.vehicle.VehicleParams`.
@@ -195,7 +193,9 @@ class TerrainNavEnv(_VecEnvBase):
         self.sampler = sampler
         if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
             raise TypeError(f"seed must be an integer, got {seed!r}")
-        self.seed = int(seed) % _INT32_MAX  # the kernels take an int32 (as the samplers: 2**32 would wrap to 0's episodes)
+        if not -(2**31) <= int(seed) < 2**31:  # the kernels take an int32: 2**32 would wrap onto seed 0's episodes
+            raise ValueError(f"seed must fit in 32 bits, [-2**31, 2**31 - 1], got {seed}")
+        self.seed = int(seed)
         self.validate_actions = validate_actions
         self.record_draws = bool(record_draws)
         if not (math.isfinite(reward_scale) and reward_scale > 0):
