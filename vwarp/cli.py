@@ -23,8 +23,7 @@ def _dir_write_error(d, p, option: str) -> str | None:
     import tempfile
 
     try:
-        with tempfile.NamedTemporaryFile(dir=d, prefix=".vwarp-write-check-"):
-            pass
+        tempfile.NamedTemporaryFile(dir=d, prefix=".vwarp-write-check-").close()  # created and, on closing, deleted
     except OSError as e:
         return f"{option} {p}: cannot write in {d} ({e.strerror or e})"
     return None
@@ -54,8 +53,7 @@ def output_file_error(path, option: str, replace: bool = False) -> str | None:
         return _dir_write_error(p.parent, p, option)
     if p.exists():
         try:
-            with open(p, "ab"):  # opened for appending: the file stays as it is
-                pass
+            open(p, "ab").close()  # opened for appending: the file stays as it is
         except OSError as e:
             return f"{option} {path} cannot be written ({e.strerror or e})"
         return None

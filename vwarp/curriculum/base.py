@@ -53,6 +53,8 @@ import numpy as np
 import torch
 import warp as wp
 
+from ..checks import is_integer
+
 __all__ = ["LevelSampler", "as_warp", "torch_device_of"]
 
 _INT32_MAX = 2**31 - 1
@@ -298,7 +300,7 @@ class LevelSampler(ABC):
         Returns:
             ``(num,)`` int64 torch tensor of level ids on the device.
         """
-        if isinstance(num, bool) or not isinstance(num, (int, np.integer)) or num < 0:
+        if not is_integer(num) or num < 0:
             raise ValueError(f"num must be a non-negative integer, got {num!r}")
         out = torch.empty(int(num), dtype=torch.int64, device=self.torch_device)
         self._draw(out, None, seed, record)

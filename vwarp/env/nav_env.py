@@ -39,6 +39,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from ..checks import is_integer
 from ..cpu_shards import check_cpu_threads, default_cpu_threads
 from ..terrain import TerrainSet, named_terrain
 from ..vehicle import Model, Simulator, vehicle_preset
@@ -178,7 +179,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.cpu_threads = cpu_threads if self.wp_device.is_cpu else 1  # CUDA: one launch per kernel
         self.terrain = terrain if terrain is not None else named_terrain("train", preset, device=self.wp_device)
         if fixed_level is not None:
-            if isinstance(fixed_level, (bool, np.bool_)) or not isinstance(fixed_level, (int, np.integer)):
+            if not is_integer(fixed_level):
                 raise TypeError(f"fixed_level must be an integer level index, got {fixed_level!r}")
             if not 0 <= fixed_level < self.terrain.num_levels:
                 raise ValueError(f"fixed_level {fixed_level} outside [0, {self.terrain.num_levels - 1}]")
@@ -191,7 +192,7 @@ class TerrainNavEnv(_VecEnvBase):
         if sampler is not None and sampler.num_levels != self.terrain.num_levels:
             raise ValueError(f"sampler has {sampler.num_levels} levels, the terrain {self.terrain.num_levels}")
         self.sampler = sampler
-        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        if not is_integer(seed):
             raise TypeError(f"seed must be an integer, got {seed!r}")
         if not -(2**31) <= int(seed) < 2**31:  # the kernels take an int32: 2**32 would wrap onto seed 0's episodes
             raise ValueError(f"seed must fit in 32 bits, [-2**31, 2**31 - 1], got {seed}")

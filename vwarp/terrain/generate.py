@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from ..checks import is_integer, is_real
 from .elevation_map import ElevationMap
 
 
@@ -64,11 +65,11 @@ def _params(preset: str, overrides: dict) -> RockTestbedParams:
     p = replace(ROCK_PRESETS[preset], **overrides)
     for name in ("nx", "ny", "num_rocks"):
         v = getattr(p, name)
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        if not is_integer(v):
             raise TypeError(f"{name} must be an integer, got {v!r}")
     for f in fields(RockTestbedParams):
         v = getattr(p, f.name)
-        if f.name not in ("nx", "ny", "num_rocks") and (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v)):
+        if f.name not in ("nx", "ny", "num_rocks") and not (is_real(v) and math.isfinite(v)):
             raise ValueError(f"{f.name} must be a finite number, got {v!r}")
     for name in ("size_x", "size_y", "rock_size", "max_height", "flank_exponent"):
         if not getattr(p, name) > 0:
@@ -173,7 +174,7 @@ def rock_testbed(preset: str = "v4w", seed: int = 0, tiles: int = 1, **overrides
 def flat(size_x: float = 3.1, size_y: float = 1.3, nx: int = 311, ny: int = 131, height: float = 0.0) -> ElevationMap:
     """Flat ground at ``height`` metres over ``size_x`` x ``size_y`` metres (I_0 of Eq. 1)."""
     for name, v in (("nx", nx), ("ny", ny)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        if not is_integer(v):
             raise TypeError(f"{name} must be an integer, got {v!r}")
     if nx < 2 or ny < 2:
         raise ValueError(f"grid must be at least 2 x 2, got {nx} x {ny}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..checks import is_integer
 from .device import TerrainData
 from .elevation_map import ElevationMap
 
@@ -112,7 +113,7 @@ class TerrainSet:
         d.inv_cell_x = 1.0 / flat_map.cell_x
         d.inv_cell_y = 1.0 / flat_map.cell_y
         d.restitution = self.restitution
-        if isinstance(bound_cells, bool) or not isinstance(bound_cells, (int, np.integer)) or bound_cells < 1:
+        if not is_integer(bound_cells) or bound_cells < 1:
             raise ValueError(f"bound_cells must be a positive integer (grid cells per block of the height bound), got {bound_cells!r}")
         self.bound_cells = int(bound_cells)
         d.block = float(self.bound_cells * min(flat_map.cell_x, flat_map.cell_y))

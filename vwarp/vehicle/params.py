@@ -10,10 +10,11 @@ parameters by :meth:`VehicleParams.derived` so that each fact lives in one place
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
+
+from ..checks import is_real
 
 GRAVITY = 9.81  # m/s^2
 
@@ -114,10 +115,10 @@ class VehicleParams:
             v = getattr(self, f.name)
             if f.name in ("name", "cg_x"):
                 continue
-            if isinstance(v, numbers.Real) and not isinstance(v, bool) and type(v) not in (int, float):  # (np.float64 is a float subclass)
-                v = float(v)  # a numpy scalar: kept as a Python float (the config and the preset's JSON stay plain)
+            if is_real(v) and type(v) not in (int, float):  # a numpy scalar (np.float64 is a float subclass): kept as a
+                v = float(v)  # Python float, so that the config and the preset's JSON stay plain
                 object.__setattr__(self, f.name, v)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_real(v) and math.isfinite(v) and v > 0):
                 raise ValueError(f"VehicleParams.{f.name} must be a positive finite number, got {v!r}")
         n = self.control_dt / self.substep
         if abs(n - round(n)) > 1e-6:

@@ -91,6 +91,11 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     return vc
 
 
+def _is_per_env(a, dtype, num_envs: int, device) -> bool:
+    """Whether ``a`` is a 1-D Warp array of ``dtype`` with one entry per env on ``device`` (what a kernel indexes by env)."""
+    return isinstance(a, wp.array) and a.ndim == 1 and a.dtype == dtype and a.shape[0] == num_envs and a.device == device
+
+
 class _BatchArrays:
     """Per-env Warp arrays that are also fields of a kernel struct (``self.arrays``): assigning one of ``_BOUND``
     (e.g. ``control.speed = wp.array(...)``) checks its dtype, length and device and rebinds the struct too, so that the
@@ -102,7 +107,7 @@ class _BatchArrays:
         dtype = self._BOUND.get(name)
         if dtype is not None and "arrays" in self.__dict__:
             n, dev = self.num_envs, wp.get_device(self.device)
-            if not isinstance(value, wp.array) or value.ndim != 1 or value.dtype != dtype or value.shape[0] != n or value.device != dev:
+            if not _is_per_env(value, dtype, n, dev):
                 got = f"{value.dtype.__name__}[{value.shape[0] if value.ndim == 1 else value.shape}] on {value.device}" if isinstance(value, wp.array) else type(value).__name__
                 raise ValueError(f"{type(self).__name__}.{name} must be a 1-D Warp array of {getattr(dtype, '__name__', dtype)} with {n} entries on {dev}, got {got} "
                                  f"(or fill the existing one: .{name}.assign(values))")
@@ -256,8 +261,8 @@ class Control(_BatchArrays):
         self.speed = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
         self.steer = wp.zeros(num_envs, dtype=float, device=device, requires_grad=requires_grad)
         arrays = K.ControlArrays()
-        arrays.speed = self.speed
-        arrays.steer = self.steer
+        for name in self._BOUND:
+            setattr(arrays, name, getattr(self, name))
         self.arrays = arrays
 
 
@@ -396,7 +401,7 @@ class Simulator:
         m = self.model
         _check_batch(state, "the state", m)
         for name, a, dtype in (("mask", mask, wp.bool), ("poses", poses, wp.vec3)):
-            if not isinstance(a, wp.array) or a.ndim != 1 or a.dtype != dtype or a.shape[0] != m.num_envs or a.device != m.device:
+            if not _is_per_env(a, dtype, m.num_envs, m.device):
                 raise ValueError(f"reset_masked: {name} must be a Warp array of {dtype.__name__} with one entry per env ({m.num_envs}) on {m.device}")
         if not math.isfinite(drop):
             raise ValueError(f"drop must be a finite height in m, got {drop}")
@@ -491,7 +496,7 @@ class Simulator:
         m = self.model
         _check_batch(state, "the state", m)
         for name, a in (("out_rpy", out_rpy), ("out_body_vel", out_body_vel)):
-            if a is not None and (not isinstance(a, wp.array) or a.ndim != 1 or a.dtype != wp.vec3 or a.shape[0] != m.num_envs or a.device != m.device):
+            if a is not None and not _is_per_env(a, wp.vec3, m.num_envs, m.device):
                 raise ValueError(f"{name} must be a Warp array of vec3 with one entry per env ({m.num_envs}) on {m.device}")
         rpy = out_rpy if out_rpy is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
         bv = out_body_vel if out_body_vel is not None else wp.zeros(m.num_envs, dtype=wp.vec3, device=m.device)
