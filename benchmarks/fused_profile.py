@@ -1,7 +1,7 @@
 """One fused-kernel scene for a profiler or an A/B timing of package variants (GPU leases).
 
     python benchmarks/fused_profile.py [--preset hmmwv] [--envs 65536] [--register-cap 128] [--steps 6]
-        [--time SECONDS] [--save-state PATH.npz] [--lineinfo] [--device cuda:0] [--json]
+        [--time SECONDS] [--save-state PATH.npz] [--lineinfo] [--chassis-groups auto|on|off] [--device cuda:0] [--json]
 
 Builds ``gpu_lease.py``'s simulator scene (the "train" terrain, random levels, poses and constant commands, seed 0),
 steps it ``--steps`` control steps from the reset (saving the final state with ``--save-state``, so that variants of
@@ -32,6 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time", type=float, default=0.0, help="seconds of timed steps after that (0: none)")
     ap.add_argument("--save-state", default=None)
     ap.add_argument("--lineinfo", action="store_true")
+    ap.add_argument("--chassis-groups", choices=("auto", "on", "off"), default="auto", help="Simulator(chassis_groups=): auto = the device's default")
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -58,7 +59,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     model, poses, c = _sim_scene(args.preset, args.envs, device=args.device)
-    sim = Simulator(model, register_cap=args.register_cap)
+    groups = {"auto": None, "on": True, "off": False}[args.chassis_groups]
+    sim = Simulator(model, register_cap=args.register_cap, chassis_groups=groups)
     s0, s1 = model.state(), model.state()
     sim.reset(s0, np.arange(args.envs), poses)
     for k in range(args.steps):
