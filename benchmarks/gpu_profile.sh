@@ -44,22 +44,22 @@ run_variant() {  # name cap extra-args...
   PYTHONPATH="/tmp/vw/site:$vroot/$n" python benchmarks/fused_profile.py --preset "$preset" --envs "$envs" --register-cap "$cap" --device "${DEVICE:-cuda:0}" --json "$@"
 }
 t0=$(date +%s)
-run_variant base 128 --save-state "$out/state_base.npz" > "$out/warm_base.json" 2> "$out/warm_base.err"
+run_variant base 128 --save-state "/tmp/gp_state_base.npz" > "/tmp/gp_warm_base.json" 2> "/tmp/gp_warm_base.err"
 echo "base compiled and stepped in $(( $(date +%s) - t0 )) s"
 for n in $names; do
   [ "$n" = base ] && continue
-  run_variant "$n" 128 --save-state "$out/state_$n.npz" > "$out/warm_$n.json" 2> "$out/warm_$n.err" &
+  run_variant "$n" 128 --save-state "/tmp/gp_state_$n.npz" > "/tmp/gp_warm_$n.json" 2> "/tmp/gp_warm_$n.err" &
 done
 wait
 echo "variants compiled and stepped at $(( $(date +%s) - t0 )) s"
-python - "$out" $names > "$out/states.txt" <<'PY'
+python - /tmp $names > "$out/states.txt" <<'PY'
 import sys
 import numpy as np
 out, names = sys.argv[1], sys.argv[2:]
-ref = np.load(f"{out}/state_base.npz")
+ref = np.load(f"{out}/gp_state_base.npz")
 for n in names[1:]:
     try:
-        s = np.load(f"{out}/state_{n}.npz")
+        s = np.load(f"{out}/gp_state_{n}.npz")
     except OSError as e:
         print(n, "no state:", e)
         continue
@@ -89,7 +89,7 @@ for r in $(seq "$rounds"); do
     vcaps=$caps
     [ -f "$vdir/$n/caps" ] && vcaps=$(cat "$vdir/$n/caps")
     for cap in ${vcaps//,/ }; do
-      run_variant "$n" "$cap" --steps 2 --time "$time_s" 2>> "$out/timing.err" | python -c "import json,sys; d=json.loads(sys.stdin.read()); d.update(variant='$n', round=$r); print(json.dumps(d))" >> "$out/timing.jsonl"
+      run_variant "$n" "$cap" --steps 2 --time "$time_s" 2>> /tmp/gp_timing.err | python -c "import json,sys; d=json.loads(sys.stdin.read()); d.update(variant='$n', round=$r); print(json.dumps(d))" >> "$out/timing.jsonl"
     done
   done
 done
