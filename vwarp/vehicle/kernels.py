@@ -31,6 +31,8 @@ from ..terrain.device import TerrainData, terrain_friction, terrain_height_grad,
 
 NUM_WHEEL_RAYS = wp.constant(7)
 NUM_BODY_RAYS = wp.constant(33)
+#: the tyres' sidewall rays: two per wheel, along the axle to both faces of the tyre
+NUM_SIDEWALL_RAYS = wp.constant(8)
 #: Most block-bound reads spent on testing whether a group of chassis rays clears the terrain (see :func:`chassis_group_clear`).
 BODY_CULL_MAX_READS = wp.constant(16)
 #: Height (m) by which a group's box must clear the bound before its rays are skipped: more than the float rounding
@@ -126,6 +128,13 @@ def vec4_set(v: wp.vec4, i: int, x: float):
 
 
 @wp.func
+def vec4_get(v: wp.vec4, i: int):
+    """Component ``i`` of ``v`` by selects: where ``i`` is not a constant, ``v[i]`` makes a GPU kernel keep ``v`` in
+    local memory, selects keep it in registers (the same value)."""
+    return wp.where(i == 0, v[0], wp.where(i == 1, v[1], wp.where(i == 2, v[2], v[3])))
+
+
+@wp.func
 def opposite_wheel(i: int):
     """The other wheel of the same axle (0 <-> 1, 2 <-> 3)."""
     return wp.where(i % 2 == 0, i + 1, i - 1)
@@ -148,9 +157,10 @@ def ackermann_angle(steer: float, wheel: int, wheelbase: float, track: float):
 def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
 
-    A ray that lies entirely above the terrain's block bound is skipped without a height lookup.
-    Otherwise, when the end point lies below the surface, the ray is marched in 4 segments from the
-    origin and the crossing interpolated linearly in the vertical gap. Returns
+    The end point's height is read first; when the end point lies below the surface, the ray is marched in 4
+    segments from the origin and the crossing interpolated linearly in the vertical gap. (No block-bound test
+    comes first: the bound, a maximum over 3 x 3 blocks, rules out too few rays to pay for its read, on the CPU
+    (+18 % without it) as on an H100 (+19 %); benchmarks/RESULTS.md, "GPU lease 13".) Returns
     ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end
     point is above ground) and the crossing point. A ray whose origin is already below ground reports
     depth = length at the origin.
@@ -158,9 +168,6 @@ def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
     end = origin + direction * length
     depth = float(0.0)
     hit = end
-    extent = wp.max(wp.abs(end[0] - origin[0]), wp.abs(end[1] - origin[1]))
-    if extent <= t.block and wp.min(origin[2], end[2]) > terrain_upper_bound(t, w, end[0], end[1]):
-        return wp.vec4(depth, hit[0], hit[1], hit[2])
     g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
     if g_end < 0.0:
         # walk from the origin towards the end and find the first segment that crosses the surface
@@ -218,8 +225,8 @@ def batched_crossing(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
 def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """:func:`ray_cast_terrain` with its height lookups issued in two independent batches (the same result, bit for bit).
 
-    :func:`ray_cast_terrain` reads the block bound, then the end point's height, then marches from the
-    origin one segment at a time: up to six lookups each waiting for the one before. Here the bound and
+    :func:`ray_cast_terrain` reads the end point's height, then marches from the origin one segment at a
+    time: up to five lookups each waiting for the one before. Here the terrain's block bound and
     the end point's height are read together, then the origin's and the three inner points' heights
     together, and the first crossing is picked from those values exactly as the march picks it. More
     reads (a culled ray still reads its end point, a crossing ray all four), but at most two round trips
@@ -245,14 +252,11 @@ def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, directio
 def ray_cast_terrain_culled_first(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
     """:func:`ray_cast_terrain` with its march's height lookups issued in one batch (the same result, bit for bit).
 
-    (Its first lines repeat :func:`ray_cast_terrain`'s on purpose: built from one shared factory, the default march's
-    CPU kernel became other C++ code, a separate crossing function taking the terrain struct by value.)
-
-    As :func:`ray_cast_terrain`, the block bound is read first and a ray above it is skipped, then the end point's
-    height; a ray whose end point lies below ground then reads the origin's and the three inner points' heights
+    The terrain's block bound is read first and a ray above it is skipped (the march itself no longer reads it), then
+    the end point's height; a ray whose end point lies below ground then reads the origin's and the three inner points' heights
     together (as :func:`ray_cast_terrain_batched` does) instead of one after another. A ray that crosses near its end
-    (a tyre on the ground) so waits on three round trips to memory instead of six, with the march's reads; a culled or
-    untouching ray reads what the march reads. Same arguments and return value (m) as :func:`ray_cast_terrain`.
+    (a tyre on the ground) so waits on three round trips to memory instead of six; an untouching ray reads the bound
+    and, unless culled, its end point. Same arguments and return value (m) as :func:`ray_cast_terrain`.
     """
     end = origin + direction * length
     depth = float(0.0)
@@ -344,13 +348,27 @@ def make_substep(ray_cast, chassis_groups: bool):
         return f, hp
 
     @wp.func
-    def chassis_ray_contact(vc: VehicleConst, t: TerrainData, level_weight: float, friction_scale: float, s: VehicleVars, k: int):
-        """:func:`rubbing_contact` along chassis ray ``k`` (from ``vc.body_ray_from[k]`` to ``vc.body_ray_to[k]``)."""
+    def chassis_ray(vc: VehicleConst, s: VehicleVars, k: int):
+        """Chassis ray ``k`` (from ``vc.body_ray_from[k]`` to ``vc.body_ray_to[k]``, chassis frame) in the world:
+        ``(origin, unit direction, length)``, m."""
         a = s.pos + wp.quat_rotate(s.rot, vc.body_ray_from[k])
         b = s.pos + wp.quat_rotate(s.rot, vc.body_ray_to[k])
         seg = b - a
         length = wp.length(seg)
-        return rubbing_contact(vc, t, level_weight, friction_scale, s, a, seg / length, length, wp.vec3(0.0, 0.0, 0.0))
+        return a, seg / length, length
+
+    @wp.func
+    def sidewall_ray(vc: VehicleConst, s: VehicleVars, steer: float, ez: wp.vec3, j: int):
+        """Sidewall ray ``j`` (0-7) in the world: from the centre of wheel ``j // 2`` along its axle to the tyre's outer
+        (even ``j``) or inner face, ``vc.wheel_half_width`` m, so that a rock wall beside the wheel pushes it away (the
+        rim rays lie in the wheel plane and cannot). ``steer`` is the servo's angle (rad) of this substep, ``ez`` the
+        chassis' up axis (world); the wheel's centre and its speed along ``ez`` come from ``s``'s suspension, as in
+        the wheel loop. Returns ``(origin, unit direction, length, velocity of the wheel centre along ez)`` (m, m/s)."""
+        i = j // 2
+        delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
+        axle = wp.quat_rotate(s.rot, wp.vec3(-wp.sin(delta), wp.cos(delta), 0.0))
+        centre = s.pos + wp.quat_rotate(s.rot, vc.mounts[i] + wp.vec3(0.0, 0.0, vec4_get(s.susp, i)))
+        return centre, axle * wp.where(j % 2 == 0, 1.0, -1.0), vc.wheel_half_width, ez * vec4_get(s.susp_rate, i)
 
     @wp.func
     def substep(
@@ -476,16 +494,6 @@ def make_substep(ray_cast, chassis_groups: bool):
             new_ty = vec4_set(new_ty, i, ty)
             loads = vec4_set(loads, i, fn_total)
 
-            # the tyre's sidewalls: rays from the centre along the axle to both faces, so that a rock wall beside
-            # the wheel pushes it away (the rim rays lie in the wheel plane and cannot). The chassis contact's
-            # law, and the whole force goes into the chassis at the contact: its stiffness and damping suit the
-            # chassis' mass, not the unsprung mass (through the strut, their part along the suspension axis made
-            # the wheel's update unstable); no drivetrain torque (the contact lies on the axle's line)
-            for k in range(2):
-                f, hp = rubbing_contact(vc, t, level_weight, friction_scale, s, centre, axle * wp.where(k == 0, 1.0, -1.0), vc.wheel_half_width, ez * comp_rate)
-                force = force + f
-                torque = torque + wp.cross(hp - s.pos, f)
-
             # suspension: spring with preload, damper, rebound (comp < 0) and bump (comp > travel) stops
             # anti-roll bar: couples the compressions of the two wheels of an axle
             f_spring = vc.susp_k[i] * (comp + vc.susp_preload[i]) + vc.susp_c[i] * comp_rate + vc.antiroll_k[i] * (comp - s.susp[opposite_wheel(i)])
@@ -505,24 +513,42 @@ def make_substep(ray_cast, chassis_groups: bool):
             force = force + ez * f_strut
             torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
 
-        # ---- chassis contact (with chassis_groups: a group of its rays skipped at once while its box clears the terrain)
-        # (names of their own: these loops are not unrolled in the differentiable module, and Warp makes a name that
-        # a dynamic loop assigns a loop-carried variable; reusing the sidewalls' f and hp let the adjoint of the last
-        # sidewall read a chassis ray's force instead of its own)
+        # ---- the tyres' sidewalls (NUM_SIDEWALL_RAYS) and the chassis (NUM_BODY_RAYS; with chassis_groups a group of
+        # its rays skipped at once while its box clears the terrain), all with the chassis contact's law. Without the
+        # groups, one loop casts them all: one copy of the ray cast and contact law in the kernel's code, instead of a
+        # sidewall loop inside the wheel loop (an H100 ran the fused step 51 % faster, with the march's bound read
+        # dropped: on its 100 kB of code, warps waited on instruction fetch 60 % of the time; RESULTS.md, lease 13).
+        # (Names of their own: these loops are not unrolled in the differentiable module, and Warp makes a name that
+        # a dynamic loop assigns a loop-carried variable; reusing the wheel loop's names let the adjoint of one ray
+        # read another's force.)
         if wp.static(chassis_groups):
+            for j_side in range(NUM_SIDEWALL_RAYS):
+                o_side, d_side, l_side, v_side = sidewall_ray(vc, s, steer, ez, j_side)
+                f_side, hp_side = rubbing_contact(vc, t, level_weight, friction_scale, s, o_side, d_side, l_side, v_side)
+                force = force + f_side
+                torque = torque + wp.cross(hp_side - s.pos, f_side)
             r_mat = wp.quat_to_matrix(rot)
             for g in range(vc.body_group_range.shape[0]):
                 if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
                     run = vc.body_group_range[g]
                     for kb in range(run[0], run[1]):
-                        f_body, hp_body = chassis_ray_contact(vc, t, level_weight, friction_scale, s, kb)
+                        o_body, d_body, l_body = chassis_ray(vc, s, kb)
+                        f_body, hp_body = rubbing_contact(vc, t, level_weight, friction_scale, s, o_body, d_body, l_body, wp.vec3(0.0, 0.0, 0.0))
                         force = force + f_body
                         torque = torque + wp.cross(hp_body - s.pos, f_body)
         else:
-            for kb in range(NUM_BODY_RAYS):
-                f_body, hp_body = chassis_ray_contact(vc, t, level_weight, friction_scale, s, kb)
-                force = force + f_body
-                torque = torque + wp.cross(hp_body - s.pos, f_body)
+            for kr in range(NUM_SIDEWALL_RAYS + NUM_BODY_RAYS):
+                origin = s.pos
+                direction = ez
+                length = float(0.0)
+                v_extra = wp.vec3(0.0, 0.0, 0.0)
+                if kr < NUM_SIDEWALL_RAYS:
+                    origin, direction, length, v_extra = sidewall_ray(vc, s, steer, ez, kr)
+                else:
+                    origin, direction, length = chassis_ray(vc, s, kr - NUM_SIDEWALL_RAYS)
+                f_ray, hp_ray = rubbing_contact(vc, t, level_weight, friction_scale, s, origin, direction, length, v_extra)
+                force = force + f_ray
+                torque = torque + wp.cross(hp_ray - s.pos, f_ray)
 
         # ---- drivetrain: motor in the direction of the throttle, brake when the throttle opposes the spin
         # (the motion's direction is the chassis' forward speed, as an ESC with a speed sensor sees it);
