@@ -23,7 +23,14 @@ import warp as wp
 from ..terrain.device import TerrainData
 from .kernels import RAY_CAST_FUNCS, SUBSTEPS, ControlArrays, ModelArrays, StateArrays, VehicleConst, load_vars, store_vars
 
-wp.set_module_options({"max_unroll": 1})
+#: the module options of every fused kernel: no loop unrolling (above), and on CUDA fast math (``--use_fast_math``:
+#: approximate division, square root, sin and cos, denormals flushed to zero; errors of a few ulp). Fast math drops the
+#: slow paths that IEEE division and sin/cos put inline, 28 % of the kernel's code (81.5 -> 58.6 kB on sm_90): +65 %
+#: env-steps/s on an H200 (benchmarks/RESULTS.md, "GPU lease 14"), whose instruction fetch bounds the step. Warp's CPU
+#: compile ignores the option, so the CPU results are unchanged; the differentiable module keeps IEEE arithmetic.
+FUSED_MODULE_OPTIONS = {"max_unroll": 1, "fast_math": True}
+
+wp.set_module_options(FUSED_MODULE_OPTIONS)
 
 
 def _make_step_fused(substep_func, ordered: bool = False):
@@ -102,7 +109,7 @@ def _fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
         enable_backward=False,
         name=name,
         cuda_max_registers=cap or None,
-        **(dict(module="unique", module_options={"max_unroll": 1}) if own_module else {}),
+        **(dict(module="unique", module_options=FUSED_MODULE_OPTIONS) if own_module else {}),
     )
 
 
@@ -123,7 +130,7 @@ def ordered_fused_kernel(cap: int, ray_cast: str, chassis_groups: bool):
         name=_fused_name(cap, ray_cast, chassis_groups) + "_ordered",
         cuda_max_registers=cap or None,
         module="unique",
-        module_options={"max_unroll": 1},
+        module_options=FUSED_MODULE_OPTIONS,
     )
 
 
