@@ -140,7 +140,8 @@ step_fused_kernel = FUSED_KERNELS[(0, "march", True)]
 #: the register cap a CUDA :class:`~vwarp.vehicle.Simulator` uses unless told otherwise. Measured on an
 #: H100 at 65,536 envs (``gpu_lease.py --sections sim_variants``, 2026-12-14): caps 0 / 168 / 128 / 96 gave
 #: 4.31 / 4.23 / 5.27 / 4.86 M env-steps/s (hmmwv) and 4.05 / 3.96 / 5.09 / 4.70 M (v4w), with final
-#: states bit-identical to cap 0; block size 64-256 changed nothing. The CPU ignores register caps and
+#: states bit-identical to cap 0; block size 64-256 changed nothing. With fast math and less code (lease 14, H200):
+#: caps 0 / 96 / 128 gave 5.80 / 5.63 / 6.22 M (hmmwv), so 128 stays. The CPU ignores register caps and
 #: keeps cap 0 (no extra module to compile).
 CUDA_DEFAULT_REGISTER_CAP = 128
 
