@@ -6,6 +6,9 @@
 #
 # VARIANTS_DIR holds one folder per variant with the files of vwarp/vehicle/ it replaces (e.g. kernels.py, fused.py);
 # "base" is the working tree's package. Each variant is a copy of vwarp/ with those files over it, in /tmp/variants.
+# (The lease records under benchmarks/results/*/variants/ keep each variant as patches against the commit it was
+# measured on, NAME.patch for vwarp/vehicle/NAME.py: `git apply` them to a checkout of that commit and copy the files out
+# to run them again.)
 # 1. every variant steps the same scene 6 control steps (benchmarks/fused_profile.py) and saves its state: the first
 #    call compiles its modules (base first, alone; the others side by side), and the states are compared with base's;
 # 2. ncu profiles one fused launch of base (cap 128, source line info, --set full) unless NCU=0;
