@@ -155,24 +155,20 @@ def ackermann_angle(steer: float, wheel: int, wheelbase: float, track: float):
 
 
 @wp.func
-def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
-    """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
-
-    The end point's height is read first; when the end point lies below the surface, the ray is marched in 4
-    segments from the origin and the crossing interpolated linearly in the vertical gap. (No block-bound test
-    comes first: the bound, a maximum over 3 x 3 blocks, rules out too few rays to pay for its read, on the CPU
-    (+18 % without it) as on an H100 (+19 %); benchmarks/RESULTS.md, "GPU lease 13".) Returns
-    ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end
-    point is above ground) and the crossing point. A ray whose origin is already below ground reports
-    depth = length at the origin.
-    """
+def ray_cast_terrain_from(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float, g_origin: float, origin_known: bool):
+    """:func:`ray_cast_terrain` with the origin's gap to the ground (``origin[2]`` minus the height under it, m) given as
+    ``g_origin`` where ``origin_known`` (rays that share an origin, as a wheel's rim rays, read it once); otherwise read
+    where the march needs it, as :func:`ray_cast_terrain` does. The same result, bit for bit. (Reading a wheel's centre
+    once instead of in each marching rim ray: +5 % for the fused step on an H200, benchmarks/RESULTS.md, "GPU lease 15".)"""
     end = origin + direction * length
     depth = float(0.0)
     hit = end
     g_end = end[2] - terrain_height_grad(t, w, end[0], end[1])[0]
     if g_end < 0.0:
         # walk from the origin towards the end and find the first segment that crosses the surface
-        g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
+        g_prev = g_origin
+        if not origin_known:
+            g_prev = origin[2] - terrain_height_grad(t, w, origin[0], origin[1])[0]
         s_prev = float(0.0)
         found = int(0)
         s_hit = float(0.0)
@@ -194,6 +190,21 @@ def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.ve
         depth = (1.0 - s_hit) * length
         hit = origin + direction * (s_hit * length)
     return wp.vec4(depth, hit[0], hit[1], hit[2])
+
+
+@wp.func
+def ray_cast_terrain(t: TerrainData, w: float, origin: wp.vec3, direction: wp.vec3, length: float):
+    """Penetration of the terrain along a ray from ``origin`` (outside the ground) to ``origin + length * direction``.
+
+    The end point's height is read first; when the end point lies below the surface, the ray is marched in 4
+    segments from the origin and the crossing interpolated linearly in the vertical gap. (No block-bound test
+    comes first: the bound, a maximum over 3 x 3 blocks, rules out too few rays to pay for its read, on the CPU
+    (+18 % without it) as on an H100 (+19 %); benchmarks/RESULTS.md, "GPU lease 13".) Returns
+    ``wp.vec4(depth, hx, hy, hz)``: ``depth`` = length beyond the surface crossing (m, 0 when the end
+    point is above ground) and the crossing point. A ray whose origin is already below ground reports
+    depth = length at the origin.
+    """
+    return ray_cast_terrain_from(t, w, origin, direction, length, 0.0, False)
 
 
 @wp.func
@@ -429,10 +440,16 @@ def make_substep(ray_cast, chassis_groups: bool):
             n_sum = wp.vec3(0.0, 0.0, 0.0)
             p_sum = wp.vec3(0.0, 0.0, 0.0)
             fn_total = float(0.0)
+            if wp.static(ray_cast is ray_cast_terrain):
+                # the 7 rays share the centre: its gap to the ground read once for all their marches
+                g_centre = centre[2] - terrain_height_grad(t, level_weight, centre[0], centre[1])[0]
             for k in range(NUM_WHEEL_RAYS):
                 cs = vc.wheel_rays[k]
                 dirv = -ez * cs[0] + fwd * cs[1]
-                hit = ray_cast(t, level_weight, centre, dirv, vc.wheel_radius)
+                if wp.static(ray_cast is ray_cast_terrain):
+                    hit = ray_cast_terrain_from(t, level_weight, centre, dirv, vc.wheel_radius, g_centre, True)
+                else:
+                    hit = ray_cast(t, level_weight, centre, dirv, vc.wheel_radius)
                 depth = hit[0]
                 if depth > 0.0:
                     hp = wp.vec3(hit[1], hit[2], hit[3])
