@@ -88,10 +88,10 @@ REGISTER_CAPS = (0, 168, 128, 96)
 #: the substep per terrain ray cast offered for the fused kernel: ``"march"``
 #: (:func:`~vwarp.vehicle.kernels.ray_cast_terrain`, each height lookup waiting for the one before),
 #: ``"batched"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_batched`: two batches of independent
-#: lookups) and ``"culled_first"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_culled_first`: the march's
-#: bound and end point first, then its inner points in one batch). The states are bit-identical; only the order and
+#: lookups) and ``"culled_first"`` (:func:`~vwarp.vehicle.kernels.ray_cast_terrain_culled_first`: the terrain's
+#: block bound and the end point first, then the inner points in one batch). The states are bit-identical; only the order and
 #: number of memory reads differ. On an H200 the march is the fastest: batched -25 % (lease 5), culled_first -23 to -26 %
-#: (lease 11; benchmarks/RESULTS.md).
+#: (lease 11), both measured against the march of that time, which still read the block bound (benchmarks/RESULTS.md).
 RAY_CASTS = tuple(RAY_CAST_FUNCS)
 
 

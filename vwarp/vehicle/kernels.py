@@ -332,11 +332,12 @@ def tyre_update(z: float, slip: float, roll_speed: float, relax: float, dt: floa
 
 
 def make_substep(ray_cast, chassis_groups: bool):
-    """The substep function (below) with ``ray_cast`` as its terrain ray cast (:func:`ray_cast_terrain` or
-    :func:`ray_cast_terrain_batched`: the same results, another order of memory reads). ``chassis_groups``: skip
+    """The substep function (below) with ``ray_cast`` as its terrain ray cast (one of :data:`RAY_CAST_FUNCS`: the same
+    results, another order of memory reads; with :func:`ray_cast_terrain` a wheel's rim rays share one read of its
+    centre's gap to the ground, :func:`ray_cast_terrain_from`). ``chassis_groups``: skip
     a group of chassis rays at once while :func:`chassis_group_clear` (the same results; faster on the CPU, where
     each skipped ray saves its arithmetic, slower on a GPU, where a warp runs both branches: benchmarks/RESULTS.md,
-    session 20); otherwise every chassis ray is tested against its own block bound."""
+    session 20); otherwise every chassis ray is cast (the march reads its end point's height first)."""
 
     @wp.func
     def rubbing_contact(

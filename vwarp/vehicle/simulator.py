@@ -327,7 +327,7 @@ class Simulator:
         register_cap: CUDA only: registers per thread of the fused kernel, one of
             :data:`vwarp.vehicle.fused.REGISTER_CAPS` (0 = the compiler's choice). Fewer registers mean
             more resident threads but some spilling; the results are identical. ``None`` (default):
-            :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 12 % faster than 0 on an H200)
+            :data:`vwarp.vehicle.fused.CUDA_DEFAULT_REGISTER_CAP` (128, 6-7 % faster than 0 on an H200 with fast math)
             on CUDA, 0 on the CPU.
         block_dim: CUDA threads per block of the fused kernel.
         ray_cast: the fused kernel's terrain ray cast, ``"march"`` (default), ``"batched"`` or ``"culled_first"`` (the
