@@ -2,7 +2,8 @@
 
 Needs ptxas (a CUDA toolkit) on PATH, no GPU; skipped otherwise. With Warp's default loop unrolling the
 kernel had a 6,544-byte stack frame and 832 bytes of spills (255 registers) on sm_90; without it, 176 bytes and
-no spills until session 15, 184 bytes and 16 bytes of spills since the tyres' sidewall rays (ptxas 13).
+no spills until session 15, 184 bytes and 16 bytes of spills with the tyres' sidewall rays inside the wheel loop,
+144 bytes and no spills since session 28 (sidewalls after it, fast math; ptxas 13).
 """
 
 import shutil
