@@ -225,10 +225,8 @@ def contact_stats_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArray
     body_hits = float(0.0)
     for k in range(K.NUM_BODY_RAYS):
         a = pos + wp.quat_rotate(rot, vc.body_ray_from[k])
-        b = pos + wp.quat_rotate(rot, vc.body_ray_to[k])
-        seg = b - a
-        length = wp.length(seg)
-        r = _ray_lookups(t, w, a, seg / length, length)
+        dl = vc.body_ray_dir[k]
+        r = _ray_lookups(t, w, a, wp.quat_rotate(rot, wp.vec3(dl[0], dl[1], dl[2])), dl[3])
         body_hits += r[0]
         looks += r[1]
     out[e, 0] = wheel_hits
@@ -378,11 +376,9 @@ def ray_cost_kernel(vc: K.VehicleConst, t: TerrainData, model: K.ModelArrays, st
                     acc += wp.dot(K.surface_normal(t, w, hit[1], hit[2]), dirv) * hit[0]
         for k in range(K.NUM_BODY_RAYS):
             a = pos + wp.quat_rotate(rot, vc.body_ray_from[k])
-            b = pos + wp.quat_rotate(rot, vc.body_ray_to[k])
-            seg = b - a
-            length = wp.length(seg)
-            dirv = seg / length
-            hit = K.ray_cast_terrain(t, w, a, dirv, length)
+            dl = vc.body_ray_dir[k]
+            dirv = wp.quat_rotate(rot, wp.vec3(dl[0], dl[1], dl[2]))
+            hit = K.ray_cast_terrain(t, w, a, dirv, dl[3])
             if hit[0] > 0.0:
                 acc += wp.dot(K.surface_normal(t, w, hit[1], hit[2]), dirv) * hit[0]
     out[e] = acc

@@ -318,9 +318,8 @@ def test_chassis_ray_groups_skipped_only_where_they_cannot_touch(preset):
     assert culled.chassis_groups
     untouched = Model(p, ts, 48, device="cpu")
     untouched.set_levels(np.linspace(30, 90, 48).astype(int))
-    lift = np.float32([0.0, 0.0, 100.0])  # the chassis rays 100 m up (the tyres' sidewall rays stay)
-    for name in ("body_ray_from", "body_ray_to"):
-        setattr(untouched.const, name, wp.array(getattr(untouched.const, name).numpy() + lift, dtype=wp.vec3, device="cpu"))
+    lift = np.float32([0.0, 0.0, 100.0])  # the chassis rays' anchors 100 m up (the tyres' sidewall rays stay)
+    untouched.const.body_ray_from = wp.array(untouched.const.body_ray_from.numpy() + lift, dtype=wp.vec3, device="cpu")
     rng = np.random.default_rng(11)
     start, sa, sb = _lockstep(model, p, ts, culled, Simulator(model, chassis_groups=False), rng, steps=12)
     for k in sa:

@@ -36,8 +36,8 @@ NUM_SIDEWALL_RAYS = wp.constant(8)
 #: Most block-bound reads spent on testing whether a group of chassis rays clears the terrain (see :func:`chassis_group_clear`).
 BODY_CULL_MAX_READS = wp.constant(16)
 #: Height (m) by which a group's box must clear the bound before its rays are skipped: more than the float rounding
-#: between the box (a rotation matrix) and the rays' own end points (quaternion rotations), so skipping never drops a
-#: ray that would have touched.
+#: between the box and the rays' own end points (both through the rotation matrix, the rays' ends as anchor plus
+#: length times direction: ~2e-6 m apart), so skipping never drops a ray that would have touched.
 BODY_CULL_MARGIN = wp.constant(1.0e-3)
 
 
@@ -53,8 +53,7 @@ class VehicleConst:
     inertia_inv: wp.mat33  # its inverse
     mounts: wp.array(dtype=wp.vec3)  # (4,) wheel centre at full droop, chassis frame
     wheel_rays: wp.array(dtype=wp.vec2)  # (7,) (cos, sin) of ray angles from straight down, forward positive
-    body_ray_from: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray anchors, chassis frame
-    body_ray_to: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray ends, chassis frame (the kernels cast from body_ray_dir)
+    body_ray_from: wp.array(dtype=wp.vec3)  # (NUM_BODY_RAYS,) ray anchors, chassis frame (with body_ray_dir, from VehicleParams' body_probes)
     body_ray_dir: wp.array(dtype=wp.vec4)  # (NUM_BODY_RAYS,) unit direction (chassis frame) and length (m) of each ray
     body_group_range: wp.array(dtype=wp.vec2i)  # (G,) [first, end) runs of the chassis rays culled together
     body_group_centre: wp.array(dtype=wp.vec3)  # (G,) centre of the box around each run's anchors and ends, chassis frame, m
@@ -242,7 +241,7 @@ def ray_cast_terrain_batched(t: TerrainData, w: float, origin: wp.vec3, directio
     the end point's height are read together, then the origin's and the three inner points' heights
     together, and the first crossing is picked from those values exactly as the march picks it. More
     reads (a culled ray still reads its end point, a crossing ray all four), but at most two round trips
-    to memory instead of six: for a GPU thread that waits on its loads (the fused kernel is latency
+    to memory instead of five: for a GPU thread that waits on its loads (the fused kernel is latency
     bound, benchmarks/RESULTS.md, "GPU lease 2"). Same arguments and return value (m) as :func:`ray_cast_terrain`.
     """
     end = origin + direction * length
@@ -267,7 +266,7 @@ def ray_cast_terrain_culled_first(t: TerrainData, w: float, origin: wp.vec3, dir
     The terrain's block bound is read first and a ray above it is skipped (the march itself no longer reads it), then
     the end point's height; a ray whose end point lies below ground then reads the origin's and the three inner points' heights
     together (as :func:`ray_cast_terrain_batched` does) instead of one after another. A ray that crosses near its end
-    (a tyre on the ground) so waits on three round trips to memory instead of six; an untouching ray reads the bound
+    (a tyre on the ground) so waits on three round trips to memory instead of five; an untouching ray reads the bound
     and, unless culled, its end point. Same arguments and return value (m) as :func:`ray_cast_terrain`.
     """
     end = origin + direction * length
@@ -292,7 +291,7 @@ def chassis_group_clear(vc: VehicleConst, t: TerrainData, w: float, pos: wp.vec3
     The group's box (``vc.body_group_centre[g]`` +- ``vc.body_group_half[g]``, chassis frame; ``r`` the chassis
     rotation matrix) is turned into its world box, whose lowest point must clear :func:`terrain_upper_bound_box`
     over its footprint by ``BODY_CULL_MARGIN`` (m). A few bound reads replace the group's rays' own tests while it
-    is clear of the rocks; otherwise its rays are cast as before, each with its own bound.
+    is clear of the rocks; otherwise its rays are cast, each as :func:`ray_cast_terrain` casts it.
     """
     c = pos + r * vc.body_group_centre[g]
     h = vc.body_group_half[g]
@@ -371,8 +370,9 @@ def make_substep(ray_cast, chassis_groups: bool):
 
     @wp.func
     def sidewall_ray(vc: VehicleConst, s: VehicleVars, steer: float, ez: wp.vec3, j: int):
-        """Sidewall ray ``j`` (0-7) in the world: from the centre of wheel ``j // 2`` along its axle to the tyre's outer
-        (even ``j``) or inner face, ``vc.wheel_half_width`` m, so that a rock wall beside the wheel pushes it away (the
+        """Sidewall ray ``j`` (0-7) in the world: from the centre of wheel ``j // 2`` along ``+axle`` (even ``j``; the
+        wheel's axle is the chassis' +y turned by the wheel's steering angle) or ``-axle`` to a face of the tyre,
+        ``vc.wheel_half_width`` m, so that a rock wall beside the wheel pushes it away (the
         rim rays lie in the wheel plane and cannot). ``steer`` is the servo's angle (rad) of this substep, ``ez`` the
         chassis' up axis (world); the wheel's centre and its speed along ``ez`` come from ``s``'s suspension, as in
         the wheel loop. Returns ``(origin, unit direction, length, velocity of the wheel centre along ez)`` (m, m/s)."""
@@ -536,9 +536,9 @@ def make_substep(ray_cast, chassis_groups: bool):
         # groups, one loop casts them all: one copy of the ray cast and contact law in the kernel's code, instead of a
         # sidewall loop inside the wheel loop (an H100 ran the fused step 51 % faster, with the march's bound read
         # dropped: on its 100 kB of code, warps waited on instruction fetch 60 % of the time; RESULTS.md, lease 13).
-        # (Names of their own: these loops are not unrolled in the differentiable module, and Warp makes a name that
-        # a dynamic loop assigns a loop-carried variable; reusing the wheel loop's names let the adjoint of one ray
-        # read another's force.)
+        # (Names of their own: the group loops are not unrolled in the differentiable module (the 8-ray sidewall loop
+        # is), and Warp makes a name that a dynamic loop assigns a loop-carried variable; reusing the wheel loop's names
+        # let the adjoint of one ray read another's force.)
         if wp.static(chassis_groups):
             for j_side in range(NUM_SIDEWALL_RAYS):
                 o_side, d_side, l_side, v_side = sidewall_ray(vc, s, steer, ez, j_side)

@@ -38,7 +38,6 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.wheel_rays = wp.array(np.stack([np.cos(_WHEEL_RAY_ANGLES), np.sin(_WHEEL_RAY_ANGLES)], 1).astype(np.float32), dtype=wp.vec2, device=device)
     probes = d["body_probes"].astype(np.float32)
     vc.body_ray_from = wp.array(probes[:, 0], dtype=wp.vec3, device=device)
-    vc.body_ray_to = wp.array(probes[:, 1], dtype=wp.vec3, device=device)
     seg = probes[:, 1].astype(np.float64) - probes[:, 0]
     seg_len = np.linalg.norm(seg, axis=1, keepdims=True)
     if not np.all(np.isfinite(seg_len) & (seg_len > 0.0)):
