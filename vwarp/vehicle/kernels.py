@@ -337,6 +337,7 @@ def make_substep(ray_cast, chassis_groups: bool):
     a group of chassis rays at once while :func:`chassis_group_clear` (the same results; faster on the CPU, where
     each skipped ray saves its arithmetic, slower on a GPU, where a warp runs both branches: benchmarks/RESULTS.md,
     session 20); otherwise every chassis ray is cast (the march reads its end point's height first)."""
+    rim_shares_centre = ray_cast is ray_cast_terrain  # the march takes the centre's gap from the wheel loop
 
     @wp.func
     def rubbing_contact(
@@ -375,7 +376,11 @@ def make_substep(ray_cast, chassis_groups: bool):
         ``vc.wheel_half_width`` m, so that a rock wall beside the wheel pushes it away (the
         rim rays lie in the wheel plane and cannot). ``steer`` is the servo's angle (rad) of this substep, ``ez`` the
         chassis' up axis (world); the wheel's centre and its speed along ``ez`` come from ``s``'s suspension, as in
-        the wheel loop. Returns ``(origin, unit direction, length, velocity of the wheel centre along ez)`` (m, m/s)."""
+        the wheel loop. Returns ``(origin, unit direction, length, velocity of the wheel centre along ez)`` (m, m/s).
+        The ray takes the chassis contact's law (:func:`rubbing_contact`), and the whole force goes into the chassis at
+        the contact: its stiffness and damping suit the chassis' mass, not the unsprung mass (through the strut, their
+        part along the suspension axis made the wheel's update unstable); no drivetrain torque (the contact lies on the
+        axle's line)."""
         i = j // 2
         delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
         axle = wp.quat_rotate(s.rot, wp.vec3(-wp.sin(delta), wp.cos(delta), 0.0))
@@ -441,13 +446,13 @@ def make_substep(ray_cast, chassis_groups: bool):
             n_sum = wp.vec3(0.0, 0.0, 0.0)
             p_sum = wp.vec3(0.0, 0.0, 0.0)
             fn_total = float(0.0)
-            if wp.static(ray_cast is ray_cast_terrain):
+            if wp.static(rim_shares_centre):
                 # the 7 rays share the centre: its gap to the ground read once for all their marches
                 g_centre = centre[2] - terrain_height_grad(t, level_weight, centre[0], centre[1])[0]
             for k in range(NUM_WHEEL_RAYS):
                 cs = vc.wheel_rays[k]
                 dirv = -ez * cs[0] + fwd * cs[1]
-                if wp.static(ray_cast is ray_cast_terrain):
+                if wp.static(rim_shares_centre):
                     hit = ray_cast_terrain_from(t, level_weight, centre, dirv, vc.wheel_radius, g_centre, True)
                 else:
                     hit = ray_cast(t, level_weight, centre, dirv, vc.wheel_radius)
@@ -539,13 +544,13 @@ def make_substep(ray_cast, chassis_groups: bool):
         # (Names of their own: the group loops are not unrolled in the differentiable module (the 8-ray sidewall loop
         # is), and Warp makes a name that a dynamic loop assigns a loop-carried variable; reusing the wheel loop's names
         # let the adjoint of one ray read another's force.)
+        r_mat = wp.quat_to_matrix(rot)
         if wp.static(chassis_groups):
             for j_side in range(NUM_SIDEWALL_RAYS):
                 o_side, d_side, l_side, v_side = sidewall_ray(vc, s, steer, ez, j_side)
                 f_side, hp_side = rubbing_contact(vc, t, level_weight, friction_scale, s, o_side, d_side, l_side, v_side)
                 force = force + f_side
                 torque = torque + wp.cross(hp_side - s.pos, f_side)
-            r_mat = wp.quat_to_matrix(rot)
             for g in range(vc.body_group_range.shape[0]):
                 if not chassis_group_clear(vc, t, level_weight, s.pos, r_mat, g):
                     run = vc.body_group_range[g]
@@ -555,7 +560,6 @@ def make_substep(ray_cast, chassis_groups: bool):
                         force = force + f_body
                         torque = torque + wp.cross(hp_body - s.pos, f_body)
         else:
-            r_mat = wp.quat_to_matrix(rot)
             for kr in range(NUM_SIDEWALL_RAYS + NUM_BODY_RAYS):
                 origin = s.pos
                 direction = ez

@@ -40,8 +40,9 @@ def _vehicle_const(p: VehicleParams, device) -> K.VehicleConst:
     vc.body_ray_from = wp.array(probes[:, 0], dtype=wp.vec3, device=device)
     seg = probes[:, 1].astype(np.float64) - probes[:, 0]
     seg_len = np.linalg.norm(seg, axis=1, keepdims=True)
-    if not np.all(np.isfinite(seg_len) & (seg_len > 0.0)):
-        raise ValueError(f"every chassis ray (body_probes) needs two distinct finite end points; rays {np.flatnonzero(~(np.isfinite(seg_len[:, 0]) & (seg_len[:, 0] > 0.0))).tolist()} have none")
+    usable = np.isfinite(seg_len[:, 0]) & (seg_len[:, 0] > 0.0)
+    if not usable.all():
+        raise ValueError(f"every chassis ray (body_probes) needs two distinct finite end points; rays {np.flatnonzero(~usable).tolist()} have none")
     vc.body_ray_dir = wp.array(np.concatenate([seg / seg_len, seg_len], 1).astype(np.float32), dtype=wp.vec4, device=device)
     groups = np.asarray(d["body_probe_groups"], dtype=np.int32)
     if groups[0, 0] != 0 or groups[-1, 1] != len(probes) or np.any(groups[1:, 0] != groups[:-1, 1]) or np.any(groups[:, 1] <= groups[:, 0]):
