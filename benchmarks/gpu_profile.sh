@@ -4,7 +4,8 @@
 #
 #   OUT=... bash benchmarks/gpu_profile.sh VARIANTS_DIR [PRESET] [ENVS]
 #
-# VARIANTS_DIR holds one folder per variant with the files of vwarp/vehicle/ it replaces (e.g. kernels.py, fused.py);
+# VARIANTS_DIR holds one folder per variant with the files of vwarp/vehicle/ it replaces (e.g. kernels.py, fused.py) and
+# subfolders for other subpackages (terrain/device.py replaces vwarp/terrain/device.py);
 # "base" is the working tree's package. Each variant is a copy of vwarp/ with those files over it, in /tmp/variants.
 # (The lease records under benchmarks/results/*/variants/ keep each variant as patches against the commit it was
 # measured on, NAME.patch for vwarp/vehicle/NAME.py: `git apply` them to a checkout of that commit and copy the files out
@@ -38,6 +39,8 @@ for d in "$vdir"/*/; do
   mkdir -p "$vroot/$n"
   cp -r vwarp "$vroot/$n/"
   for f in "$d"*.py; do [ -f "$f" ] && cp "$f" "$vroot/$n/vwarp/vehicle/"; done
+  # a subfolder (e.g. terrain/) holds files of that subpackage of vwarp/
+  for sub in "$d"*/; do [ -d "$sub" ] && cp "$sub"*.py "$vroot/$n/vwarp/$(basename "$sub")/"; done
   names="$names $n"
 done
 echo "variants: $names"

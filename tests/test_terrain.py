@@ -386,6 +386,7 @@ def test_zero_flat_map_is_skipped_bit_identically(device, rng):
     w = ts.level_weight(rng.integers(0, 11, x.size))
     skipped = sample(ts, w, x, y)
     ts.data.flat_zero = 0
+    ts.data.quad_ready = 0  # (the per-cell quad holds the rugged heights only: it needs the zero flat map)
     read = sample(ts, w, x, y)
     for a, b in zip(skipped, read):
         assert np.array_equal(a, b)
@@ -400,8 +401,78 @@ def test_zero_flat_map_is_skipped_bit_identically(device, rng):
     ts.data.flat_zero = 1
     ts.flat.assign(np.full(r.shape, 0.25, np.float32))
     ts.refresh_bounds()
-    assert ts.data.flat_zero == 0
+    assert ts.data.flat_zero == 0 and ts.data.quad_ready == 0
     np.testing.assert_allclose(sample(ts, w, x, y)[0], reference.height(ElevationMap(np.full(r.shape, 0.25, np.float32), 2.0, 1.5), r, w, x, y), atol=2e-6)
+
+
+def test_rugged_quad_lookup_is_bit_identical(device, rng, monkeypatch):
+    """Where the flat map is zero, a height lookup reads the cell's four rugged heights as one vec4 (``rugged_quad``):
+    the same heights and normals to the bit as four reads; not built with gradients or past QUAD_MAX_CELLS cells; after
+    an in-place change refresh_bounds() rebuilds it."""
+    import vwarp.terrain.terrain_set as terrain_set_module
+
+    r = random_map(rng, 9, 7, 2.0, 1.5, offset=0.2)
+    ts = TerrainSet.from_maps(flat_like(r), r, num_levels=11, device=device)
+    assert ts.data.quad_ready == 1 and ts.data.rugged_quad.shape == (8, 6)
+    quad = ts.data.rugged_quad.numpy()
+    h = r.heights
+    np.testing.assert_array_equal(quad[3, 2], [h[3, 2], h[4, 2], h[3, 3], h[4, 3]])
+    x, y = points(rng, ts.size_x, ts.size_y, 500)
+    w = ts.level_weight(rng.integers(0, 11, x.size))
+    from_quad = sample(ts, w, x, y)
+    ts.data.quad_ready = 0
+    four_reads = sample(ts, w, x, y)
+    for a, b in zip(from_quad, four_reads):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(from_quad[0], reference.height(flat_like(r), r, w, x, y), atol=2e-6)
+    # heights changed in place: refresh_bounds() rebuilds the quad from them
+    ts.rugged.assign(np.asarray(h * 2.0, np.float32))
+    ts.refresh_bounds()
+    assert ts.data.quad_ready == 1
+    np.testing.assert_allclose(sample(ts, w, x, y)[0], reference.height(flat_like(r), ElevationMap(h * 2.0, 2.0, 1.5), w, x, y), atol=4e-6)
+    # not with gradients (the quad is a copy the tape cannot see), nor on a grid larger than QUAD_MAX_CELLS cells
+    assert TerrainSet.from_maps(flat_like(r), r, device=device, requires_grad=True).data.quad_ready == 0
+    monkeypatch.setattr(terrain_set_module, "QUAD_MAX_CELLS", 8 * 6 - 1)
+    big = TerrainSet.from_maps(flat_like(r), r, device=device)
+    assert big.data.quad_ready == 0 and big.data.flat_zero == 1
+    np.testing.assert_array_equal(sample(big, w, x, y)[0], from_quad[0])
+
+
+def test_uniform_friction_is_not_looked_up_and_keeps_its_gradient(device, rng):
+    """A uniform friction map (a scalar coefficient) is returned without a lookup, the same float to the bit as the
+    bilinear lookup, whose lerps give equal corners exactly; a varying map, or one that needs gradients, is looked up,
+    and the tape's gradient of the coefficients reaches the map's corners with their bilinear weights."""
+    m = rock_testbed("v4w", seed=0, nx=12, ny=6)
+    ts = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=0.7)
+    assert ts.data.friction_uniform == 1
+    x, y = points(rng, m.size_x, m.size_y, 300, spill=1.4)
+    shortcut = sample(ts, 1.0, x, y)[2]
+    ts.data.friction_uniform = 0
+    looked_up = sample(ts, 1.0, x, y)[2]
+    assert np.array_equal(shortcut, looked_up) and np.all(shortcut == np.float32(0.7))
+    fr = rng.uniform(0.3, 1.0, size=(7, 4)).astype(np.float32)
+    assert TerrainSet.from_maps(flat_like(m), m, device=device, friction=fr).data.friction_uniform == 0
+    tg = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=fr, requires_grad=True)
+    assert tg.data.friction_uniform == 0
+    n = x.size
+    W = wp.full(n, 1.0, dtype=wp.float32, device=device)
+    X = wp.array(x, dtype=wp.float32, device=device)
+    Y = wp.array(y, dtype=wp.float32, device=device)
+    H = wp.zeros(n, dtype=wp.float32, device=device, requires_grad=True)
+    Nn = wp.zeros(n, dtype=wp.vec3, device=device, requires_grad=True)
+    M = wp.zeros(n, dtype=wp.float32, device=device, requires_grad=True)
+    tape = wp.Tape()
+    with tape:
+        wp.launch(sample_height_kernel, dim=n, inputs=[tg.data, W, X, Y], outputs=[H, Nn, M], device=device)
+    tape.backward(grads={M: wp.ones(n, dtype=wp.float32, device=device)})
+    grad = tg.friction.grad.numpy()
+    # d(sum mu)/d(coefficient (i, j)) = the sum of its bilinear weights over the points: the reference's friction of
+    # the map that is 1 at (i, j) and 0 elsewhere
+    for i, j in [(0, 0), (3, 2), (6, 3)]:
+        e = np.zeros_like(fr)
+        e[i, j] = 1.0
+        assert grad[i, j] == pytest.approx(float(reference.friction(e, m.size_x, m.size_y, x, y).sum()), rel=1e-4, abs=1e-4)
+    assert grad.sum() == pytest.approx(n, rel=1e-5)
 
 
 # ----------------------------------------------------------------------------------------------------

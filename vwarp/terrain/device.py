@@ -32,6 +32,17 @@ class TerrainData:
         flat_zero: 1 when I_0 is zero everywhere and needs no gradient (then a level's height is
             ``w * h_rugged`` and lookups read one map instead of two: the same values, half the loads), else 0.
             Set by :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`.
+        rugged_quad: per cell ``(i, j)`` of the height grid the rugged map's heights at its four vertices,
+            ``(h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1])`` (m), shape (nx - 1, ny - 1): one read per lookup
+            instead of four (+28 % for the fused vehicle step on an H100; benchmarks/RESULTS.md, "GPU lease 16").
+            Built where ``quad_ready``.
+        quad_ready: 1 when ``flat_zero`` holds, the rugged map needs no gradient and ``rugged_quad`` holds its
+            heights (then :func:`terrain_height_grad` reads the quad: the same values, bit for bit), else 0. Set by
+            :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`.
+        friction_uniform: 1 when every friction coefficient is the same and needs no gradient (then
+            :func:`terrain_friction` returns it without a lookup: the same value, bit for bit; +8 % for the fused vehicle
+            step on an H100, benchmarks/RESULTS.md, "GPU lease 16"), else 0. Set by
+            :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`.
     """
 
     flat: wp.array2d(dtype=wp.float32)
@@ -46,6 +57,9 @@ class TerrainData:
     bound_rugged: wp.array2d(dtype=wp.vec2)
     block: wp.float32
     flat_zero: wp.int32
+    friction_uniform: wp.int32
+    rugged_quad: wp.array2d(dtype=wp.vec4)
+    quad_ready: wp.int32
 
 
 @wp.func
@@ -93,10 +107,15 @@ def terrain_height_grad(t: TerrainData, w: float, x: float, y: float):
     fj, dfj = _grid_coord(y, t.half_y, t.inv_cell_y, ny)
     i, a = _cell(fi, nx)
     j, b = _cell(fj, ny)
-    h00 = _mix(t, w, i, j)
-    h10 = _mix(t, w, i + 1, j)
-    h01 = _mix(t, w, i, j + 1)
-    h11 = _mix(t, w, i + 1, j + 1)
+    q = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if t.quad_ready != 0:
+        q = w * t.rugged_quad[i, j]
+    else:
+        q = wp.vec4(_mix(t, w, i, j), _mix(t, w, i + 1, j), _mix(t, w, i, j + 1), _mix(t, w, i + 1, j + 1))
+    h00 = q[0]
+    h10 = q[1]
+    h01 = q[2]
+    h11 = q[3]
     h = (1.0 - a) * (1.0 - b) * h00 + a * (1.0 - b) * h10 + (1.0 - a) * b * h01 + a * b * h11
     dha = (1.0 - b) * (h10 - h00) + b * (h11 - h01)
     dhb = (1.0 - a) * (h01 - h00) + a * (h11 - h10)
@@ -118,15 +137,24 @@ def terrain_normal(t: TerrainData, w: float, x: float, y: float):
 
 @wp.func
 def terrain_friction(t: TerrainData, x: float, y: float):
-    """Coulomb friction coefficient at ``(x, y)``: bilinear on the friction grid, clamped to the edge."""
-    fx = t.friction.shape[0]
-    fy = t.friction.shape[1]
-    fi, dfi = _grid_coord(x, t.half_x, float(fx - 1) / (2.0 * t.half_x), fx)
-    fj, dfj = _grid_coord(y, t.half_y, float(fy - 1) / (2.0 * t.half_y), fy)
-    i, a = _cell(fi, fx)
-    j, b = _cell(fj, fy)
+    """Coulomb friction coefficient at ``(x, y)``: bilinear on the friction grid, clamped to the edge.
+
+    Written as two lerps along x and one along y, so that equal corner values give that value exactly; with
+    ``t.friction_uniform`` the map is not read beyond its first coefficient (the same value, bit for bit).
+    """
     m = t.friction
-    return (1.0 - a) * (1.0 - b) * m[i, j] + a * (1.0 - b) * m[i + 1, j] + (1.0 - a) * b * m[i, j + 1] + a * b * m[i + 1, j + 1]
+    mu = m[0, 0]
+    if t.friction_uniform == 0:
+        fx = m.shape[0]
+        fy = m.shape[1]
+        fi, dfi = _grid_coord(x, t.half_x, float(fx - 1) / (2.0 * t.half_x), fx)
+        fj, dfj = _grid_coord(y, t.half_y, float(fy - 1) / (2.0 * t.half_y), fy)
+        i, a = _cell(fi, fx)
+        j, b = _cell(fj, fy)
+        lo = m[i, j] + a * (m[i + 1, j] - m[i, j])
+        hi = m[i, j + 1] + a * (m[i + 1, j + 1] - m[i, j + 1])
+        mu = lo + b * (hi - lo)
+    return mu
 
 
 @wp.func

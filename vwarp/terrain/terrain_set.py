@@ -59,6 +59,10 @@ def _block_bounds(h: np.ndarray, m: ElevationMap, block: float) -> np.ndarray:
     return np.stack([dlo, dhi], axis=-1).astype(np.float32)
 
 
+#: most cells of the height grid for which the rugged map's per-cell quad (``TerrainData.rugged_quad``, 16 B a cell) is built
+QUAD_MAX_CELLS = 16 * 1024 * 1024
+
+
 class TerrainSet:
     """Levels ``I_i = (1 - i/N) I_0 + (i/N) I_N`` for ``i = 0 .. N`` with ``N = num_levels - 1``.
 
@@ -146,9 +150,10 @@ class TerrainSet:
         return cls(flat_map, rugged_map, num_levels, friction, restitution, device, requires_grad)
 
     def refresh_bounds(self) -> None:
-        """Recompute the block height bounds (and whether the flat map is zero) from the device base maps.
+        """Recompute the block height bounds (and whether the flat map is zero and the friction map uniform) from the
+        device maps.
 
-        Call this after changing the base-map heights in place (e.g. gradient-based terrain design):
+        Call this after changing the base-map heights or the friction map in place (e.g. gradient-based terrain design):
         the simulator skips contact queries that lie above these bounds, and does not read a flat map
         that was zero when they were last computed.
         """
@@ -157,8 +162,21 @@ class TerrainSet:
         # a zero flat map (the named terrains') is not read by the kernels: half the height loads. Not when
         # its heights need gradients (d h / d flat = 1 - w must still flow).
         d.flat_zero = int(not self.flat.requires_grad and not np.any(flat))
+        # a uniform friction map (a scalar coefficient, the default) is not looked up: the same value, no gradient to lose
+        fr = self.friction.numpy()
+        d.friction_uniform = int(not self.friction.requires_grad and bool(np.all(fr == fr.flat[0])))
         d.bound_flat = wp.array(_block_bounds(flat, self.flat_map, d.block), dtype=wp.vec2, device=self.device)
-        d.bound_rugged = wp.array(_block_bounds(self.rugged.numpy(), self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        rugged = self.rugged.numpy()
+        d.bound_rugged = wp.array(_block_bounds(rugged, self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        # each cell's four rugged heights side by side: a height lookup reads one vec4 instead of four floats (a zero
+        # flat map and no gradients only; at most QUAD_MAX_CELLS cells, 16 bytes each)
+        quad = bool(d.flat_zero) and not self.rugged.requires_grad and rugged[:-1, :-1].size <= QUAD_MAX_CELLS
+        if quad:
+            q = np.stack([rugged[:-1, :-1], rugged[1:, :-1], rugged[:-1, 1:], rugged[1:, 1:]], -1)
+        else:
+            q = np.zeros((1, 1, 4), dtype=np.float32)
+        d.rugged_quad = wp.array(np.ascontiguousarray(q, dtype=np.float32), dtype=wp.vec4, device=self.device)
+        d.quad_ready = int(quad)
 
     @property
     def size_x(self) -> float:

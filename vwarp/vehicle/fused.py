@@ -4,7 +4,7 @@ A module of its own because it is compiled with ``max_unroll=1``: Warp unrolls c
 up to ``max_unroll`` (default 16) iterations, and the unrolled wheel loop (4 wheels x 7 rim rays, each
 ray with its 4-segment march) gives one straight-line body so large that on sm_90 the kernel needs 255
 registers *and a 6,544-byte stack frame per thread* (832 B of spills; ptxas 13.0). Without unrolling
-it needed 205 registers, a 176-byte stack frame and no spills (the same ptxas; 218 / 144 B / none since session 28). The loops compute the
+it needed 205 registers, a 176-byte stack frame and no spills (the same ptxas; 218 / 144 B / none in session 28, 222 / 144 B / none with session 29's quad lookups). The loops compute the
 same thing either way (the CPU results are bit-identical; the CPU speed is unchanged within noise).
 The differentiable :data:`vwarp.vehicle.differentiable.substep_kernel` keeps Warp's default (its adjoint
 relies on the unrolled loops).
@@ -82,7 +82,7 @@ def _make_step_fused(substep_func, ordered: bool = False):
     return _step_fused
 
 
-#: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (218 on sm_90)
+#: register caps (``__maxnreg__``) offered for the CUDA build; 0 = the compiler's choice (222 on sm_90)
 REGISTER_CAPS = (0, 168, 128, 96)
 
 #: the substep per terrain ray cast offered for the fused kernel: ``"march"``

@@ -370,11 +370,12 @@ def make_substep(ray_cast, chassis_groups: bool):
         return s.pos + r_mat * vc.body_ray_from[k], r_mat * wp.vec3(dl[0], dl[1], dl[2]), dl[3]
 
     @wp.func
-    def sidewall_ray(vc: VehicleConst, s: VehicleVars, steer: float, ez: wp.vec3, j: int):
+    def sidewall_ray(vc: VehicleConst, s: VehicleVars, r_mat: wp.mat33, steer: float, ez: wp.vec3, j: int):
         """Sidewall ray ``j`` (0-7) in the world: from the centre of wheel ``j // 2`` along ``+axle`` (even ``j``; the
         wheel's axle is the chassis' +y turned by the wheel's steering angle) or ``-axle`` to a face of the tyre,
         ``vc.wheel_half_width`` m, so that a rock wall beside the wheel pushes it away (the
-        rim rays lie in the wheel plane and cannot). ``steer`` is the servo's angle (rad) of this substep, ``ez`` the
+        rim rays lie in the wheel plane and cannot). ``r_mat`` is the chassis' rotation matrix and ``steer`` the servo's angle
+        (rad) of this substep, ``ez`` the
         chassis' up axis (world); the wheel's centre and its speed along ``ez`` come from ``s``'s suspension, as in
         the wheel loop. Returns ``(origin, unit direction, length, velocity of the wheel centre along ez)`` (m, m/s).
         The ray takes the chassis contact's law (:func:`rubbing_contact`), and the whole force goes into the chassis at
@@ -383,8 +384,8 @@ def make_substep(ray_cast, chassis_groups: bool):
         axle's line)."""
         i = j // 2
         delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
-        axle = wp.quat_rotate(s.rot, wp.vec3(-wp.sin(delta), wp.cos(delta), 0.0))
-        centre = s.pos + wp.quat_rotate(s.rot, vc.mounts[i] + wp.vec3(0.0, 0.0, vec4_get(s.susp, i)))
+        axle = r_mat * wp.vec3(-wp.sin(delta), wp.cos(delta), 0.0)
+        centre = s.pos + r_mat * (vc.mounts[i] + wp.vec3(0.0, 0.0, vec4_get(s.susp, i)))
         return centre, axle * wp.where(j % 2 == 0, 1.0, -1.0), vc.wheel_half_width, ez * vec4_get(s.susp_rate, i)
 
     @wp.func
@@ -406,8 +407,12 @@ def make_substep(ray_cast, chassis_groups: bool):
         dt = vc.dt
         m = vc.mass * mass_scale
         rot = s.rot
-        ez = wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0))
-        ex = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
+        # the chassis' rotation matrix (body -> world), once per substep: every body-to-world turn below goes through it
+        # (instead of a quaternion rotation each: +6 % for the fused step on an H100; benchmarks/RESULTS.md, "GPU lease 16")
+        r_mat = wp.quat_to_matrix(rot)
+        ex = wp.vec3(r_mat[0, 0], r_mat[1, 0], r_mat[2, 0])
+        ey = wp.vec3(r_mat[0, 1], r_mat[1, 1], r_mat[2, 1])
+        ez = wp.vec3(r_mat[0, 2], r_mat[1, 2], r_mat[2, 2])
 
         # ---- low-level control: steering servo and PI speed controller -> throttle u in [-1, 1]
         steer_target = wp.clamp(steer_cmd, -vc.max_steer, vc.max_steer)
@@ -433,12 +438,12 @@ def make_substep(ray_cast, chassis_groups: bool):
             delta = ackermann_angle(steer, i, vc.wheelbase, vc.track)
             cd = wp.cos(delta)
             sd = wp.sin(delta)
-            fwd = wp.quat_rotate(rot, wp.vec3(cd, sd, 0.0))
-            axle = wp.quat_rotate(rot, wp.vec3(-sd, cd, 0.0))
+            fwd = r_mat * wp.vec3(cd, sd, 0.0)
+            axle = r_mat * wp.vec3(-sd, cd, 0.0)
             comp = s.susp[i]
             comp_rate = s.susp_rate[i]
             local = vc.mounts[i] + wp.vec3(0.0, 0.0, comp)
-            centre = s.pos + wp.quat_rotate(rot, local)
+            centre = s.pos + r_mat * local
             r_arm = centre - s.pos
             v_centre = s.vel + wp.cross(s.omega, r_arm) + ez * comp_rate
 
@@ -532,9 +537,8 @@ def make_substep(ray_cast, chassis_groups: bool):
             rate_new = comp_rate + dt * acc
             new_rate = vec4_set(new_rate, i, rate_new)
             new_susp = vec4_set(new_susp, i, comp + dt * rate_new)
-            mount_world = s.pos + wp.quat_rotate(rot, vc.mounts[i])
             force = force + ez * f_strut
-            torque = torque + wp.cross(mount_world - s.pos, ez * f_strut)
+            torque = torque + wp.cross(r_mat * vc.mounts[i], ez * f_strut)
 
         # ---- the tyres' sidewalls (NUM_SIDEWALL_RAYS) and the chassis (NUM_BODY_RAYS; with chassis_groups a group of
         # its rays skipped at once while its box clears the terrain), all with the chassis contact's law. Without the
@@ -544,10 +548,9 @@ def make_substep(ray_cast, chassis_groups: bool):
         # (Names of their own: the group loops are not unrolled in the differentiable module (the 8-ray sidewall loop
         # is), and Warp makes a name that a dynamic loop assigns a loop-carried variable; reusing the wheel loop's names
         # let the adjoint of one ray read another's force.)
-        r_mat = wp.quat_to_matrix(rot)
         if wp.static(chassis_groups):
             for j_side in range(NUM_SIDEWALL_RAYS):
-                o_side, d_side, l_side, v_side = sidewall_ray(vc, s, steer, ez, j_side)
+                o_side, d_side, l_side, v_side = sidewall_ray(vc, s, r_mat, steer, ez, j_side)
                 f_side, hp_side = rubbing_contact(vc, t, level_weight, friction_scale, s, o_side, d_side, l_side, v_side)
                 force = force + f_side
                 torque = torque + wp.cross(hp_side - s.pos, f_side)
@@ -566,7 +569,7 @@ def make_substep(ray_cast, chassis_groups: bool):
                 length = float(0.0)
                 v_extra = wp.vec3(0.0, 0.0, 0.0)
                 if kr < NUM_SIDEWALL_RAYS:
-                    origin, direction, length, v_extra = sidewall_ray(vc, s, steer, ez, kr)
+                    origin, direction, length, v_extra = sidewall_ray(vc, s, r_mat, steer, ez, kr)
                 else:
                     origin, direction, length = chassis_ray(vc, s, r_mat, kr - NUM_SIDEWALL_RAYS)
                 f_ray, hp_ray = rubbing_contact(vc, t, level_weight, friction_scale, s, origin, direction, length, v_extra)
@@ -594,17 +597,17 @@ def make_substep(ray_cast, chassis_groups: bool):
         # reactions on the chassis (about the mean axle, the chassis' y axis) of the torques between it and the
         # drivetrain: the motor, the drivetrain's damping and the brake as applied (what the clamp let through).
         # Braking so loads the front axle with the lever arm of the CG height, not of its height above the hubs.
-        ey = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
         brake_applied = vc.drive_inertia * (spin_free - spin_new) / dt
         torque = torque - ey * (motor - vc.drive_damping * spin - brake_applied)
 
         # ---- rigid body: semi-implicit Euler, angular part in the body frame
         vel = s.vel + force * (dt / m)
-        w_b = wp.quat_rotate_inv(rot, s.omega)
-        tau_b = wp.quat_rotate_inv(rot, torque)
+        r_inv = wp.transpose(r_mat)
+        w_b = r_inv * s.omega
+        tau_b = r_inv * torque
         i_w = (vc.inertia * w_b) * mass_scale
         w_dot = (vc.inertia_inv * (tau_b - wp.cross(w_b, i_w))) / mass_scale
-        omega = wp.quat_rotate(rot, w_b + w_dot * dt)
+        omega = r_mat * (w_b + w_dot * dt)
         pos = s.pos + vel * dt
         dq = wp.quat(omega[0], omega[1], omega[2], 0.0) * rot
         rot_new = wp.normalize(wp.quat(rot[0] + 0.5 * dt * dq[0], rot[1] + 0.5 * dt * dq[1], rot[2] + 0.5 * dt * dq[2], rot[3] + 0.5 * dt * dq[3]))
