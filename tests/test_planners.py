@@ -166,24 +166,27 @@ def test_evaluation_is_reproducible():
     for name, opts in (("np", {}), ("mppi", {"samples": 6, "horizon": 4})):
         a = run_evaluation(planner=name, preset="v4w", trials=3, seed=5, device="cpu", planner_options=opts)["result"]
         b = run_evaluation(planner=name, preset="v4w", trials=3, seed=5, device="cpu", planner_options=opts)["result"]
-        assert a == b, name
+        # (repr: a method with no success has NaN times, which == never matches)
+        assert repr(a) == repr(b), name
     c = run_evaluation(planner="op", preset="v4w", trials=3, seed=6, device="cpu")["result"]
     d = run_evaluation(planner="op", preset="v4w", trials=3, seed=5, device="cpu")["result"]
     assert c != d  # the seed does change the trials
 
 
 def test_mppi_beats_op_on_rugged_terrain():
-    """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials (4/8 here; it
-    arrives in 2), MPPI with 16 rollouts of 2 s in the full simulator arrives in all of them (measured 8/8, no flip;
-    seeds 1, 2: 7/8 and 7/8 against OP's 3 and 3; session 16's kernel)."""
+    """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials, MPPI with 16 rollouts
+    of 2 s in the full simulator arrives in most of them and does not flip. 16 trials (8 made the margin a matter of
+    float-level changes: session 29's rotation matrix took one 8-trial draw from 7/8 to 5/8, while over seeds 3-8 both
+    kernels gave MPPI 38 of 48 against OP's 17). Measured at seed 12345: OP 7 (7 flipped), MPPI 13 (none flipped;
+    the kernel before the matrix: 15)."""
     ts = named_terrain("test", "v4w", device="cpu")
     lvl = NAMED_TERRAINS["test"].eval_level
     res = {}
     for name, opts in (("op", {}), ("mppi", {"samples": 16})):
-        env = TerrainNavEnv(8, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
+        env = TerrainNavEnv(16, preset="v4w", terrain=ts, device="cpu", encoder=False, fixed_level=lvl, seed=12345)
         res[name] = run_trials(env, make_planner(name, **opts), name)
-    assert res["mppi"].successes >= res["op"].successes + 2, (res["mppi"].outcomes, res["op"].outcomes)
-    assert res["mppi"].successes >= 7
+    assert res["mppi"].successes >= res["op"].successes + 4, (res["mppi"].outcomes, res["op"].outcomes)
+    assert res["mppi"].successes >= 11
     # it arrives by not flipping (its cost's flip term). The mean roll is no measure here: it runs over every
     # step, and OP's flipped trials end early (MPPI's was the lower before the brake reaction; 10.99 vs 10.39 deg after)
     assert res["mppi"].outcomes.count("flipped") < res["op"].outcomes.count("flipped")
