@@ -34,6 +34,7 @@ mkdir -p "$vroot/base"
 cp -r vwarp "$vroot/base/"
 names=base
 for d in "$vdir"/*/; do
+  [ -d "$d" ] || continue  # (an empty VARIANTS_DIR: the unmatched pattern itself)
   n=$(basename "$d")
   [ "$n" = base ] && continue
   mkdir -p "$vroot/$n"

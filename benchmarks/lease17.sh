@@ -3,6 +3,7 @@
 # gpu_parts.sh's staging (PYTHONPATH must hold /tmp/vw/site). Results land in $OUT.
 #
 #   bash benchmarks/lease17.sh sim        # the package's step: sim_throughput.py at 65,536 / 262,144 / 1,048,576 envs
+#   bash benchmarks/lease17.sh sim_base   # the same for 82b253f's vehicle and terrain files (base82/, carried for the lease)
 #   bash benchmarks/lease17.sh validate   # python -m vwarp.validate on cuda:0 (all checks but determinism and gradient:
 #                                         # the first is specified on the CPU, the second runs the differentiable module)
 #   bash benchmarks/lease17.sh profile    # ncu of the package's fused launch, and its register caps 0 / 96 / 128 timed
@@ -12,6 +13,11 @@ out=${OUT:?OUT}
 mkdir -p "$out"
 case "${1:?section}" in
   sim) bash benchmarks/lease16.sh sim ;;
+  sim_base)
+    # the package at 82b253f (lease 16's base): this tree with base82/'s files (vwarp/vehicle, vwarp/terrain) over it
+    rm -rf /tmp/b82 && mkdir -p /tmp/b82 && cp -r vwarp /tmp/b82/ && cp base82/vehicle/*.py /tmp/b82/vwarp/vehicle/ && cp base82/terrain/*.py /tmp/b82/vwarp/terrain/
+    bash benchmarks/lease16.sh sim /tmp/b82
+    ;;
   validate)
     python -m vwarp.validate --device cuda:0 --json \
       --checks rest_sag,speed_tracking,turn_radius,braking_distance,friction_slope,tip_over,step_climb,high_centre,no_nan,batch_independence \
