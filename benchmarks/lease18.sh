@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# lease18.sh: measurements prepared in session 29 for the next GPU lease (not run: the session's device time was spent),
+# on the warm machine of gpu_parts.sh's staging (PYTHONPATH must hold /tmp/vw/site). Results land in $OUT.
+# Why: with the quad lookups the fused step waits on L1 misses first (Nsight, RESULTS "GPU lease 17": L1 hit rate 70 %),
+# and 65,536 cars on the 150 x 150 map are ~3 per cell, so cars sorted by position would share cached cells.
+#
+#   bash benchmarks/lease18.sh order   # Simulator(spatial_order=True) against plain launches, and a key with the position
+#                                      # first (spatial_key_kernel's key as Morton code, then level), sim_throughput.py, in turns
+set -u
+out=${OUT:?OUT}
+mkdir -p "$out"
+case "${1:?section}" in
+  order)
+    rm -rf /tmp/pos_first && mkdir -p /tmp/pos_first && cp -r vwarp benchmarks /tmp/pos_first/ && sed -i 's/keys\[e\] = (level << 24) | code/keys[e] = (code << 6) | level/' /tmp/pos_first/vwarp/vehicle/kernels.py
+    grep -q "keys\[e\] = (code << 6) | level" /tmp/pos_first/vwarp/vehicle/kernels.py || { echo "the key line was not found"; exit 3; }
+    for round in 1 2; do
+      for v in plain order pos_first; do
+        root=$PWD; flag=""
+        [ $v = order ] && flag=--spatial-order
+        [ $v = pos_first ] && { root=/tmp/pos_first; flag=--spatial-order; }
+        (cd "$root" && PYTHONPATH="/tmp/vw/site:$root" python benchmarks/sim_throughput.py --device cuda --envs 65536,262144 --preset hmmwv \
+          --no-mujoco --no-graph --min-time 2 $flag --json 2>/dev/null) > "$out/order_${v}_$round.json"
+        python -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2], d['spatial_order'], [(r['envs'], round(r['env_steps_per_s'])) for r in d['results']])" "$out/order_${v}_$round.json" "$v/$round"
+      done
+    done
+    ;;
+  *)
+    echo "unknown section $1" >&2
+    exit 2
+    ;;
+esac
