@@ -303,7 +303,10 @@ def test_friction_map_vs_reference(device, rng):
 # gradients through wp.Tape
 
 
-def _tape_height(ts: TerrainSet, w, x, y):
+def _tape_height(ts: TerrainSet, w, x, y, seed: str = "height"):
+    """Heights at the points and the tape's gradients of their sum (of the friction coefficients' sum with
+    ``seed="friction"``) with respect to the level weights and the coordinates; the terrain's own gradients land in
+    ``ts``'s arrays."""
     dev = ts.device
     n = x.size
     W = wp.array(w.astype(np.float32), dtype=wp.float32, device=dev, requires_grad=True)
@@ -315,7 +318,7 @@ def _tape_height(ts: TerrainSet, w, x, y):
     tape = wp.Tape()
     with tape:
         wp.launch(sample_height_kernel, dim=n, inputs=[ts.data, W, X, Y], outputs=[H, Nn, M], device=dev)
-    tape.backward(grads={H: wp.ones(n, dtype=wp.float32, device=dev)})
+    tape.backward(grads={{"height": H, "friction": M}[seed]: wp.ones(n, dtype=wp.float32, device=dev)})
     return H.numpy(), W.grad.numpy(), X.grad.numpy(), Y.grad.numpy()
 
 
@@ -455,16 +458,7 @@ def test_uniform_friction_is_not_looked_up_and_keeps_its_gradient(device, rng):
     tg = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=fr, requires_grad=True)
     assert tg.data.friction_uniform == 0
     n = x.size
-    W = wp.full(n, 1.0, dtype=wp.float32, device=device)
-    X = wp.array(x, dtype=wp.float32, device=device)
-    Y = wp.array(y, dtype=wp.float32, device=device)
-    H = wp.zeros(n, dtype=wp.float32, device=device, requires_grad=True)
-    Nn = wp.zeros(n, dtype=wp.vec3, device=device, requires_grad=True)
-    M = wp.zeros(n, dtype=wp.float32, device=device, requires_grad=True)
-    tape = wp.Tape()
-    with tape:
-        wp.launch(sample_height_kernel, dim=n, inputs=[tg.data, W, X, Y], outputs=[H, Nn, M], device=device)
-    tape.backward(grads={M: wp.ones(n, dtype=wp.float32, device=device)})
+    _tape_height(tg, np.ones(n), x, y, seed="friction")
     grad = tg.friction.grad.numpy()
     # d(sum mu)/d(coefficient (i, j)) = the sum of its bilinear weights over the points: the reference's friction of
     # the map that is 1 at (i, j) and 0 elsewhere
