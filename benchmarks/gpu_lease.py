@@ -170,7 +170,8 @@ def section_sim_substep(quick, device="cuda:0"):
 
 def section_sim_flat_zero(quick, device="cuda:0"):
     """The fused step with ``TerrainData.flat_zero`` off (both base maps read) and on (the zero flat map not
-    read), alternated three times on the same model; final states after 10 steps compared bit for bit."""
+    read), alternated three times on the same model; final states after 10 steps compared bit for bit. The rugged
+    map's per-cell quad (``quad_ready``, which needs ``flat_zero``) is off with it and back as built when it is on."""
     import numpy as np
 
     from vwarp.vehicle import Simulator
@@ -184,8 +185,10 @@ def section_sim_flat_zero(quick, device="cuda:0"):
         assert data.flat_zero == 1, "the named training terrain's flat map should be zero"
         sim = Simulator(model)
         finals = {}
+        quad_built = data.quad_ready
         for flag in (0, 1, 0, 1, 0, 1):
             data.flat_zero = flag
+            data.quad_ready = quad_built if flag else 0
             s0, s1 = model.state(), model.state()
             sim.reset(s0, np.arange(n), poses)
             step = _two_steps(sim, s0, s1, c)

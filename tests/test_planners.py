@@ -176,8 +176,8 @@ def test_evaluation_is_reproducible():
 def test_mppi_beats_op_on_rugged_terrain():
     """v4w test terrain, evaluation level (rocks up to ~0.28 m): OP flips on about half the trials, MPPI with 16 rollouts
     of 2 s in the full simulator arrives in most of them and does not flip. 16 trials (8 made the margin a matter of
-    float-level changes: session 29's rotation matrix took one 8-trial draw from 7/8 to 5/8, while over seeds 3-8 both
-    kernels gave MPPI 38 of 48 against OP's 17). Measured at seed 12345: OP 7 (7 flipped), MPPI 13 (none flipped;
+    float-level changes: session 29's (the rotation matrix, the friction's lerps) took one 8-trial draw from 7/8 to 5/8,
+    while over seeds 3-8 both kernels gave MPPI 38 of 48 against OP's 17). Measured at seed 12345: OP 7 (7 flipped), MPPI 13 (none flipped;
     the kernel before the matrix: 15)."""
     ts = named_terrain("test", "v4w", device="cpu")
     lvl = NAMED_TERRAINS["test"].eval_level

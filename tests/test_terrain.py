@@ -433,8 +433,14 @@ def test_rugged_quad_lookup_is_bit_identical(device, rng, monkeypatch):
     ts.refresh_bounds()
     assert ts.data.quad_ready == 1
     np.testing.assert_allclose(sample(ts, w, x, y)[0], reference.height(flat_like(r), ElevationMap(h * 2.0, 2.0, 1.5), w, x, y), atol=4e-6)
-    # not with gradients (the quad is a copy the tape cannot see), nor on a grid larger than QUAD_MAX_CELLS cells
+    # not with gradients (the quad is a copy the tape cannot see): the rugged map's alone, turned on in place, is enough
+    # once refresh_bounds() has run (a differentiable Simulator runs it where the flags disagree with requires_grad)
+    ts.rugged.requires_grad = True
+    assert ts.lookup_flags_stale()
+    ts.refresh_bounds()
+    assert ts.data.quad_ready == 0 and ts.data.flat_zero == 1 and not ts.lookup_flags_stale()
     assert TerrainSet.from_maps(flat_like(r), r, device=device, requires_grad=True).data.quad_ready == 0
+    # nor on a grid larger than QUAD_MAX_CELLS cells
     monkeypatch.setattr(terrain_set_module, "QUAD_MAX_CELLS", 8 * 6 - 1)
     big = TerrainSet.from_maps(flat_like(r), r, device=device)
     assert big.data.quad_ready == 0 and big.data.flat_zero == 1
@@ -455,6 +461,13 @@ def test_uniform_friction_is_not_looked_up_and_keeps_its_gradient(device, rng):
     assert np.array_equal(shortcut, looked_up) and np.all(shortcut == np.float32(0.7))
     fr = rng.uniform(0.3, 1.0, size=(7, 4)).astype(np.float32)
     assert TerrainSet.from_maps(flat_like(m), m, device=device, friction=fr).data.friction_uniform == 0
+    # a uniform map that needs gradients is looked up, so that each point's gradient reaches its own four corners
+    tu = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=0.7, requires_grad=True)
+    assert tu.data.friction_uniform == 0
+    _tape_height(tu, np.ones(x.size), x, y, seed="friction")
+    gu = tu.friction.grad.numpy()
+    assert np.count_nonzero(gu) == 4 and gu.sum() == pytest.approx(x.size, rel=1e-5)  # the 2 x 2 map's corners share it
+    assert gu.max() < 0.9 * x.size
     tg = TerrainSet.from_maps(flat_like(m), m, num_levels=2, device=device, friction=fr, requires_grad=True)
     assert tg.data.friction_uniform == 0
     n = x.size

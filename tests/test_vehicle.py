@@ -861,3 +861,19 @@ def test_reset_on_ground_tilted_both_ways_lies_in_the_plane(yaw_deg, device):
     ez = quat_rotate(st.rot.numpy()[0].astype(np.float64), [0.0, 0.0, 1.0])
     normal = np.array([-sx, -sy, 1.0]) / math.sqrt(1.0 + sx * sx + sy * sy)
     assert math.degrees(math.acos(min(1.0, float(ez @ normal)))) < 0.05
+
+
+def test_differentiable_simulator_refreshes_stale_lookup_shortcuts(device):
+    """A map whose ``requires_grad`` is turned on after the terrain was built would keep its lookup shortcut (the rugged
+    heights' per-cell copy, the uniform friction's value) and so get no gradient: a differentiable Simulator recomputes
+    the flags first; the fused one leaves them."""
+    ts = named_terrain("train", "v4w", device=device)
+    assert ts.data.quad_ready == 1 and ts.data.friction_uniform == 1
+    model = Model(vehicle_preset("v4w"), ts, 2, device=device, requires_grad=True)
+    ts.rugged.requires_grad = True
+    ts.friction.requires_grad = True
+    Simulator(model)
+    assert ts.lookup_flags_stale() and ts.data.quad_ready == 1
+    Simulator(model, differentiable=True)
+    assert not ts.lookup_flags_stale()
+    assert ts.data.quad_ready == 0 and ts.data.friction_uniform == 0 and ts.data.flat_zero == 1

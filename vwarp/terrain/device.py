@@ -38,7 +38,8 @@ class TerrainData:
             Built where ``quad_ready``.
         quad_ready: 1 when ``flat_zero`` holds, the rugged map needs no gradient and ``rugged_quad`` holds its
             heights (then :func:`terrain_height_grad` reads the quad: the same values, bit for bit), else 0. Set by
-            :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`.
+            :meth:`~vwarp.terrain.terrain_set.TerrainSet.refresh_bounds`, and only there: the quad is a copy of the
+            heights, which the lookups read instead of the map (it needs ``flat_zero``, whose flat map it leaves out).
         friction_uniform: 1 when every friction coefficient is the same and needs no gradient (then
             :func:`terrain_friction` returns it without a lookup: the same value, bit for bit; +8 % for the fused vehicle
             step on an H100, benchmarks/RESULTS.md, "GPU lease 16"), else 0. Set by
@@ -143,8 +144,10 @@ def terrain_friction(t: TerrainData, x: float, y: float):
     ``t.friction_uniform`` the map is not read beyond its first coefficient (the same value, bit for bit).
     """
     m = t.friction
-    mu = m[0, 0]
-    if t.friction_uniform == 0:
+    mu = float(0.0)
+    if t.friction_uniform != 0:
+        mu = m[0, 0]
+    else:
         fx = m.shape[0]
         fy = m.shape[1]
         fi, dfi = _grid_coord(x, t.half_x, float(fx - 1) / (2.0 * t.half_x), fx)

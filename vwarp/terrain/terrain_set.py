@@ -59,7 +59,8 @@ def _block_bounds(h: np.ndarray, m: ElevationMap, block: float) -> np.ndarray:
     return np.stack([dlo, dhi], axis=-1).astype(np.float32)
 
 
-#: most cells of the height grid for which the rugged map's per-cell quad (``TerrainData.rugged_quad``, 16 B a cell) is built
+#: most cells of the height grid for which the rugged map's per-cell quad (``TerrainData.rugged_quad``, 16 B a cell) is
+#: built: at the cap 256 MiB on the device (and about twice that on the host while it is built); larger maps take four reads
 QUAD_MAX_CELLS = 16 * 1024 * 1024
 
 
@@ -153,9 +154,14 @@ class TerrainSet:
         """Recompute the block height bounds (and whether the flat map is zero and the friction map uniform) from the
         device maps.
 
-        Call this after changing the base-map heights or the friction map in place (e.g. gradient-based terrain design):
-        the simulator skips contact queries that lie above these bounds, and does not read a flat map
-        that was zero when they were last computed.
+        Call this after changing the base-map heights or the friction map in place (e.g. gradient-based terrain design),
+        and after turning on ``requires_grad`` of a map in place: the simulator skips contact queries that lie above
+        these bounds, does not read a flat map that was zero when they were last computed, reads the rugged heights from
+        their per-cell copy (``TerrainData.rugged_quad``) and a uniform friction map's value without a lookup, so a stale
+        copy would give old heights and a flag set while a map needs gradients would keep them from it.
+        (:class:`~vwarp.vehicle.Simulator` with ``differentiable=True`` calls it where the flags disagree with the maps'
+        ``requires_grad``.) Arrays of unchanged shape are updated in place, so that CUDA graphs captured before keep
+        reading them.
         """
         d = self.data
         flat = self.flat.numpy()
@@ -165,9 +171,9 @@ class TerrainSet:
         # a uniform friction map (a scalar coefficient, the default) is not looked up: the same value, no gradient to lose
         fr = self.friction.numpy()
         d.friction_uniform = int(not self.friction.requires_grad and bool(np.all(fr == fr.flat[0])))
-        d.bound_flat = wp.array(_block_bounds(flat, self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        d.bound_flat = self._device_array(getattr(d, "bound_flat", None), _block_bounds(flat, self.flat_map, d.block), wp.vec2)
         rugged = self.rugged.numpy()
-        d.bound_rugged = wp.array(_block_bounds(rugged, self.flat_map, d.block), dtype=wp.vec2, device=self.device)
+        d.bound_rugged = self._device_array(getattr(d, "bound_rugged", None), _block_bounds(rugged, self.flat_map, d.block), wp.vec2)
         # each cell's four rugged heights side by side: a height lookup reads one vec4 instead of four floats (a zero
         # flat map and no gradients only; at most QUAD_MAX_CELLS cells, 16 bytes each)
         quad = bool(d.flat_zero) and not self.rugged.requires_grad and rugged[:-1, :-1].size <= QUAD_MAX_CELLS
@@ -175,8 +181,22 @@ class TerrainSet:
             q = np.stack([rugged[:-1, :-1], rugged[1:, :-1], rugged[:-1, 1:], rugged[1:, 1:]], -1)
         else:
             q = np.zeros((1, 1, 4), dtype=np.float32)
-        d.rugged_quad = wp.array(np.ascontiguousarray(q, dtype=np.float32), dtype=wp.vec4, device=self.device)
+        d.rugged_quad = self._device_array(getattr(d, "rugged_quad", None), np.ascontiguousarray(q, dtype=np.float32), wp.vec4)
         d.quad_ready = int(quad)
+
+    def _device_array(self, old, values: np.ndarray, dtype):
+        """``values`` as a device array of ``dtype``: written into ``old`` where it has their shape, else a new one."""
+        shape = values.shape[: values.ndim - (0 if dtype is wp.float32 else 1)]
+        if old is not None and tuple(old.shape) == tuple(shape) and old.dtype == dtype:
+            old.assign(values)
+            return old
+        return wp.array(values, dtype=dtype, device=self.device)
+
+    def lookup_flags_stale(self) -> bool:
+        """True when a lookup shortcut is on although the map it skips now needs gradients (``requires_grad`` turned on
+        after :meth:`refresh_bounds`): the tape's gradient would then miss that map."""
+        d = self.data
+        return bool((d.flat_zero and self.flat.requires_grad) or (d.quad_ready and self.rugged.requires_grad) or (d.friction_uniform and self.friction.requires_grad))
 
     @property
     def size_x(self) -> float:

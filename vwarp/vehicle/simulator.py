@@ -360,6 +360,9 @@ class Simulator:
             raise ValueError(f"ray_cast must be one of {', '.join(RAY_CASTS)}, got {ray_cast!r}")
         self.model = model
         self.differentiable = differentiable
+        if differentiable and model.terrain.lookup_flags_stale():
+            # a map's requires_grad was turned on after its lookup shortcuts were set: recompute them
+            model.terrain.refresh_bounds()
         self.register_cap = register_cap
         self.block_dim = block_dim
         self.ray_cast = ray_cast
