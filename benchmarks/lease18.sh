@@ -6,6 +6,7 @@
 #
 #   bash benchmarks/lease18.sh order   # Simulator(spatial_order=True) against plain launches, and a key with the position
 #                                      # first (spatial_key_kernel's key as Morton code, then level), sim_throughput.py, in turns
+#   bash benchmarks/lease18.sh train   # train_throughput.py (tuned, tuned_compiled) at 16,384 and 65,536 envs
 set -u
 out=${OUT:?OUT}
 mkdir -p "$out"
@@ -23,6 +24,12 @@ case "${1:?section}" in
         python -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2], d['spatial_order'], [(r['envs'], round(r['env_steps_per_s'])) for r in d['results']])" "$out/order_${v}_$round.json" "$v/$round"
       done
     done
+    ;;
+  train)
+    # #10's training throughput with the new step on an H100 (lease 17's 1.20 M env-steps/s was on an H200), with the
+    # compiled encoder beside the tuned one
+    python benchmarks/train_throughput.py --device cuda:0 --envs 16384,65536 --variants tuned,tuned_compiled --iterations 3 \
+      --out "$out/train_throughput.json" 2> "$out/train_throughput.err" | tail -30
     ;;
   *)
     echo "unknown section $1" >&2
