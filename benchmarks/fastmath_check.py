@@ -45,8 +45,7 @@ def _test_scene(device):
     c = model.control()
     rng = np.random.default_rng(1)
     for _ in range(8):
-        c.speed.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_speed)
-        c.steer.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_steer)
+        c.assign_random(rng, p)
         sim.step(a0, a1, c)
         a0, a1 = a1, a0
     return a0.numpy()

@@ -100,8 +100,7 @@ class Batch:
         self.controls = []
         for _ in range(16 if vary_commands else 1):
             c = self.model.control()
-            c.speed.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_speed)
-            c.steer.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_steer)
+            c.assign_random(rng, p)
             self.controls.append(c)
         self.k_reset = 0
 

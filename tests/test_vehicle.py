@@ -67,8 +67,7 @@ def test_fused_and_per_substep_paths_agree(device):
     c = model.control()
     rng = np.random.default_rng(1)
     for _ in range(8):
-        c.speed.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_speed)
-        c.steer.assign(rng.uniform(-1, 1, 3).astype(np.float32) * p.max_steer)
+        c.assign_random(rng, p)
         fused.step(a0, a1, c)
         stepped.step(b0, b1, c)
         a0, a1 = a1, a0
@@ -89,8 +88,7 @@ def _lockstep(model, p, ts, sim_a, sim_b, rng, steps: int = 4):
     start = a0.numpy()
     c = model.control()
     for _ in range(steps):
-        c.speed.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_speed)
-        c.steer.assign(rng.uniform(-1, 1, n).astype(np.float32) * p.max_steer)
+        c.assign_random(rng, p)
         sim_a.step(a0, a1, c)
         sim_b.step(b0, b1, c)
         a0, a1, b0, b1 = a1, a0, b1, b0

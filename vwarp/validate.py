@@ -366,8 +366,7 @@ def check_determinism(p: VehicleParams, device) -> CheckResult:
         sim.reset(s0, np.arange(4), np.array([[-0.2 * ts.size_x, 0, 0]] * 4))
         rng = np.random.default_rng(3)
         for _ in range(50):
-            c.speed.assign(rng.uniform(-1, 1, 4).astype(np.float32) * p.max_speed)
-            c.steer.assign(rng.uniform(-1, 1, 4).astype(np.float32) * p.max_steer)
+            c.assign_random(rng, p)
             sim.step(s0, s1, c)
             s0, s1 = s1, s0
         return s0.numpy()

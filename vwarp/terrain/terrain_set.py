@@ -185,9 +185,9 @@ class TerrainSet:
         d.quad_ready = int(quad)
 
     def _device_array(self, old, values: np.ndarray, dtype):
-        """``values`` as a device array of ``dtype``: written into ``old`` where it has their shape, else a new one."""
-        shape = values.shape[: values.ndim - (0 if dtype is wp.float32 else 1)]
-        if old is not None and tuple(old.shape) == tuple(shape) and old.dtype == dtype:
+        """``values`` (their last axis the components of the vector ``dtype``) as a device array of ``dtype``: written into
+        ``old`` where it has their shape, else a new one."""
+        if old is not None and tuple(old.shape) == values.shape[:-1] and old.dtype == dtype:
             old.assign(values)
             return old
         return wp.array(values, dtype=dtype, device=self.device)

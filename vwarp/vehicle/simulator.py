@@ -270,6 +270,12 @@ class Control(_BatchArrays):
             setattr(arrays, name, getattr(self, name))
         self.arrays = arrays
 
+    def assign_random(self, rng: np.random.Generator, params: VehicleParams) -> None:
+        """Uniform random targets for every env: speeds in +-``params.max_speed`` (m/s), then steering angles in
+        +-``params.max_steer`` (rad), drawn from ``rng`` in that order (random driving for tests and benchmarks)."""
+        self.speed.assign(rng.uniform(-1, 1, self.num_envs).astype(np.float32) * params.max_speed)
+        self.steer.assign(rng.uniform(-1, 1, self.num_envs).astype(np.float32) * params.max_steer)
+
 
 def _env_ids(env_ids, model: Model) -> wp.array:
     """``env_ids`` (a sequence, numpy or Warp array of distinct env indices) as a Warp int32 array on the model's
