@@ -7,6 +7,11 @@
 #   bash benchmarks/lease18.sh order   # Simulator(spatial_order=True) against plain launches, and a key with the position
 #                                      # first (spatial_key_kernel's key as Morton code, then level), sim_throughput.py, in turns
 #   bash benchmarks/lease18.sh train   # train_throughput.py (tuned, tuned_compiled) at 16,384 and 65,536 envs
+#   bash benchmarks/lease18.sh big     # one VS run with the card to itself: 65,536 envs on 16 x 16 rock layouts with the
+#                                      # privileged critic, VWARP_BIG_MINUTES (default 8) of training; VWARP_BIG_RESUME=1
+#                                      # continues it on the same warm machine. Packs $OUT/big.tar.gz.
+# Why big: earlier runs shared the card (8,192 envs, <= 43 M env-steps each) and plateaued near straight-to-goal on unseen
+# rocks; since session 29's step the card trains ~1.2 M env-steps/s alone, so one run sees ~0.5 B env-steps in 8 minutes.
 set -u
 out=${OUT:?OUT}
 mkdir -p "$out"
@@ -30,6 +35,23 @@ case "${1:?section}" in
     # compiled encoder beside the tuned one
     python benchmarks/train_throughput.py --device cuda:0 --envs 16384,65536 --variants tuned,tuned_compiled --iterations 3 \
       --out "$out/train_throughput.json" 2> "$out/train_throughput.err" | tail -30
+    ;;
+  big)
+    work=/tmp/vwarp_big
+    resume=""
+    if [ "${VWARP_BIG_RESUME:-0}" = 1 ]; then
+      [ -d "$work/run" ] || { echo "lease18.sh big: VWARP_BIG_RESUME=1 but $work/run is missing (a fresh machine?)" >&2; exit 3; }
+      resume=--resume
+    else
+      rm -rf "$work" && mkdir -p "$work"
+    fi
+    python -m vwarp.train --preset hmmwv --sampler vs --seed 0 --num-envs 65536 --max-minutes "${VWARP_BIG_MINUTES:-8}" \
+      --eval-every 10 --device cuda:0 --quiet --run-dir "$work/run" --train-tiles 16 --privileged-critic --select-on val \
+      --no-nan-check $resume >> "$work/train.log" 2>&1
+    rc=$?
+    tail -n 25 "$work/train.log"
+    (cd "$work" && tar czf "$out/big.tar.gz" --exclude='*.pt' train.log run && tar czf "$out/big_ckpt.tar.gz" $(ls run/checkpoints/model_[0-9]*.pt | sort -V | tail -n 1) $(ls run/checkpoints/model_best.pt 2>/dev/null))
+    exit $rc
     ;;
   *)
     echo "unknown section $1" >&2
