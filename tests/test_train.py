@@ -1062,6 +1062,10 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     run = tmp_path / "sel"
     args = TINY + ["--eval-every", "1", "--select-on", "val", "--run-dir", str(run)]
     assert train.main(args + ["--iterations", "2"]) == 0
+    # the two chunks of one call write one TensorBoard event file, closed with both iterations' scalars in it
+    events = list(run.glob("events.out.tfevents.*"))
+    assert len(events) == 1
+    assert _scalar_steps(events[0], "Optimizer/learning_rate") == [0, 1]
     assert train.main(args + ["--iterations", "2", "--resume"]) == 0
     with (run / "selection.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -1078,6 +1082,13 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     assert load_checkpoint(run / "checkpoints" / "model_best.pt")["iter"] == best_it - 1
     assert train.latest_checkpoint(run).name == "model_3.pt"  # the best is not taken for the latest
     assert train.main(TINY + ["--select-on", "nowhere", "--run-dir", str(tmp_path / "bad")]) != 0
+
+
+def _scalar_steps(path, tag: str) -> list[int]:
+    """The steps at which the TensorBoard event file ``path`` holds scalar ``tag``."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    return [e.step for e in EventFileLoader(str(path)).Load() if any(v.tag == tag for v in e.summary.value)]
 
 
 def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):

@@ -915,6 +915,8 @@ def main(argv=None) -> int:
         return train_loop(settings, env, runner, run_dir, start_iter, quiet=args.quiet)
     except KeyboardInterrupt:
         return save_on_interrupt(runner, run_dir, start_iter + settings.iterations)
+    finally:
+        runner.close_log_writer()
 
 
 def save_on_interrupt(runner, run_dir: Path, end_iter: int) -> int:
@@ -1160,6 +1162,7 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     runner.save(str(run_dir / "checkpoints" / f"model_{it - 1}.pt"))
     if getattr(runner, "is_distributed", False):
         write_rank_digest(env, runner, run_dir, 0)
+    runner.close_log_writer()  # the scalars of the last chunk reach the event file before the final evaluation
     log_file.close()
 
     # final evaluation: the test terrain and an easy training level, policy vs straight-to-goal

@@ -8,6 +8,11 @@
 * ``_configure_multi_gpu`` also accepts the CPU with the gloo backend (rsl-rl insists on
   ``cuda:{local_rank}`` and NCCL), keeping the rest of rsl-rl's distributed code path.
 
+rsl-rl opens a new TensorBoard writer in every ``learn()`` call and never closes the old one; ``vwarp.train`` learns in
+chunks (one per evaluation), so a run would leave one event file (and one writer thread) per chunk, and the last
+writer's unflushed scalars would be lost at exit. :class:`VwarpRunner` opens its writer once, in the first
+``learn()``, and :meth:`VwarpRunner.close_log_writer` flushes and closes it.
+
 It also keeps an in-memory copy of the training state at the end of each completed iteration (an rsl-rl
 iteration callback), so that an interrupted run saves that state (:meth:`VwarpRunner.save_last_completed`),
 not a policy half-way through its PPO update or a sampler half-way through a rollout.
@@ -36,6 +41,29 @@ class VwarpRunner(OnPolicyRunner):
         self._note_first_levels()
         self._last_completed: dict | None = None
         self.iteration_callbacks.append(_keep_completed_state)
+        self._open_log_writer = self.logger.init_logging_writer
+        self._log_writer_open = False
+        self.logger.init_logging_writer = self._open_log_writer_once
+
+    # ------------------------------------------------------------------ TensorBoard
+    def _open_log_writer_once(self) -> None:
+        """rsl-rl's ``init_logging_writer``, run by the first ``learn()`` only: every later chunk of a run writes to
+        the same event file."""
+        if not self._log_writer_open:
+            self._open_log_writer()
+            self._log_writer_open = True
+
+    def close_log_writer(self) -> None:
+        """Flush and close the run's log writer (TensorBoard's, or rsl-rl's W&B/Neptune writers); the next
+        ``learn()`` opens a new one. Safe to call when none is open."""
+        writer = getattr(self.logger, "writer", None)
+        if writer is not None:
+            if hasattr(writer, "stop"):  # rsl-rl's LogWriter classes upload and finish there
+                self.logger.stop_logging_writer()
+            if hasattr(writer, "close"):
+                writer.close()
+        self.logger.writer = None
+        self._log_writer_open = False
 
     def _note_first_levels(self) -> None:
         """Distributed runs: the levels of the episodes a (re)set of all envs started, drawn unrecorded on every
