@@ -237,7 +237,21 @@ def draw_seed_curve(ax, table: dict, x: np.ndarray, label: str, scale: float = 1
         ax.plot(xs.ravel(), y[:, ~ok].ravel(), "x", color=line.get_color(), label=f"{label}: not every seed")
 
 
-def plot(rows: list[dict], path: Path, target: int) -> None:
+def straight_to_goal_reference(runs: dict) -> dict | None:
+    """Straight-to-goal's successes (of 50) on the runs' own evaluation trials, from their ``summary.json`` (each run
+    scores it at its end on its device): ``{"successes": mean over the runs, "per_run": {run folder: successes of
+    50}}``; None when no run has a summary."""
+    per_run = {}
+    for run in runs.values():
+        try:
+            stg = json.loads((Path(run) / "summary.json").read_text())["test"]["straight_to_goal"]
+            per_run[Path(run).name] = 50.0 * stg["successes"] / stg["trials"]
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+    return dict(successes=float(np.mean(list(per_run.values()))), per_run=per_run) if per_run else None
+
+
+def plot(rows: list[dict], path: Path, target: int, straight_to_goal: float | None = None) -> None:
     """Test success vs env-steps and vs wall time: the mean over seeds with the min-max band where every seed was
     evaluated; an evaluation that only some seeds reached (a run stopped a little later than the others) as its seeds'
     own points, so that the mean does not jump to fewer seeds' values."""
@@ -253,6 +267,8 @@ def plot(rows: list[dict], path: Path, target: int) -> None:
         draw_seed_curve(axes[1], t, np.nanmean(t["wall_min"], 0), sampler)
     for ax, xl in ((axes[0], "env-steps"), (axes[1], "wall time (min)")):
         ax.axhline(target, color="k", ls="--", lw=0.8, label=f"paper VS ({target}/50)")
+        if straight_to_goal is not None:
+            ax.axhline(straight_to_goal, color="0.45", ls=":", lw=1.0, label=f"straight-to-goal, same trials ({straight_to_goal:.3g}/50)")
         ax.set_xlabel(xl)
         ax.set_ylabel("successes out of 50 (test terrain)")
         ax.legend()
@@ -328,7 +344,8 @@ def main(argv=None) -> int:
 
 
 def write_results(runs: dict, out: Path, target: int, info: dict) -> int:
-    """Write ``curves.csv``, ``summary.json`` (``info`` plus the per-sampler summary) and ``curves.png`` to ``out``."""
+    """Write ``curves.csv``, ``summary.json`` (``info``, the per-sampler summary and straight-to-goal's successes on the
+    same trials: :func:`straight_to_goal_reference`) and ``curves.png`` to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     rows = read_curves(runs)
     if not rows:
@@ -337,9 +354,10 @@ def write_results(runs: dict, out: Path, target: int, info: dict) -> int:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    summary = dict(**info, target=target, samplers=summarise(rows, target))
+    stg = straight_to_goal_reference(runs)
+    summary = dict(**info, target=target, samplers=summarise(rows, target), straight_to_goal=stg)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot(rows, out / "curves.png", target)
+    plot(rows, out / "curves.png", target, stg["successes"] if stg else None)
     print(json.dumps(summary, indent=2))
     return 0
 

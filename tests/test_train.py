@@ -190,6 +190,8 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     assert summary["devices"] == [train.device_name("cpu")]
     assert (seed0["final_successes"], seed0["final_trials"]) == (int(row["test_successes"]), int(row["test_trials"]))
     assert (out / "curves.png").stat().st_size > 0 and len((out / "curves.csv").read_text().splitlines()) == 2
+    stg = json.loads((vs_run / "summary.json").read_text())["test"]["straight_to_goal"]  # the run's own reference line
+    assert summary["straight_to_goal"] == {"successes": 50.0 * stg["successes"] / stg["trials"], "per_run": {"hmmwv_vs_s0": 50.0 * stg["successes"] / stg["trials"]}}
     # a run stopped before its summary (a wall-time cap) counts with the evaluations it made (before: left out)
     stopped = root / "hmmwv_vs_s1"
     shutil.copytree(vs_run, stopped)
