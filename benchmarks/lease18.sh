@@ -9,7 +9,9 @@
 #   bash benchmarks/lease18.sh train   # train_throughput.py (tuned, tuned_compiled) at 16,384 and 65,536 envs
 #   bash benchmarks/lease18.sh big     # one VS run with the card to itself: 65,536 envs on 16 x 16 rock layouts with the
 #                                      # privileged critic, VWARP_BIG_MINUTES (default 8) of training; VWARP_BIG_RESUME=1
-#                                      # continues it on the same warm machine. Packs $OUT/big.tar.gz.
+#                                      # continues it on the same warm machine. Packs $OUT/big.tar.gz (and the latest and best
+#                                      # checkpoints in big_ckpt.tar.gz). VWARP_BIG_ARGS replaces "--train-tiles 16
+#                                      # --privileged-critic" (e.g. "--privileged-critic --seed 1"); VWARP_BIG_ENVS the env count.
 # Why big: earlier runs shared the card (8,192 envs, <= 43 M env-steps each) and plateaued near straight-to-goal on unseen
 # rocks; since session 29's step the card trains ~1.2 M env-steps/s alone, so one run sees ~0.5 B env-steps in 8 minutes.
 set -u
@@ -45,8 +47,9 @@ case "${1:?section}" in
     else
       rm -rf "$work" && mkdir -p "$work"
     fi
-    python -m vwarp.train --preset hmmwv --sampler vs --seed 0 --num-envs 65536 --max-minutes "${VWARP_BIG_MINUTES:-8}" \
-      --eval-every 10 --device cuda:0 --quiet --run-dir "$work/run" --train-tiles 16 --privileged-critic --select-on val \
+    # shellcheck disable=SC2086
+    python -m vwarp.train --preset hmmwv --sampler vs --seed 0 --num-envs "${VWARP_BIG_ENVS:-65536}" --max-minutes "${VWARP_BIG_MINUTES:-8}" \
+      --eval-every 10 --device cuda:0 --quiet --run-dir "$work/run" ${VWARP_BIG_ARGS:---train-tiles 16 --privileged-critic} --select-on val \
       --no-nan-check $resume >> "$work/train.log" 2>&1
     rc=$?
     tail -n 25 "$work/train.log"
