@@ -1084,6 +1084,12 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     assert load_checkpoint(run / "checkpoints" / "model_best.pt")["iter"] == best_it - 1
     assert train.latest_checkpoint(run).name == "model_3.pt"  # the best is not taken for the latest
     assert train.main(TINY + ["--select-on", "nowhere", "--run-dir", str(tmp_path / "bad")]) != 0
+    # the selection's trials: 4 x --eval-trials by default, fixed for the run (its choice compares counts)
+    assert {int(r["select_trials"]) for r in rows} == {16} and best["trials"] == 16
+    assert json.loads((run / "config.json").read_text())["settings"]["select_trials"] == 16
+    assert train.main(args + ["--iterations", "1", "--resume", "--select-trials", "8"]) == 2
+    assert train.main(TINY + ["--select-trials", "8", "--run-dir", str(tmp_path / "no_select")]) == 2
+    assert not (tmp_path / "no_select").exists()
 
 
 def _scalar_steps(path, tag: str) -> list[int]:
@@ -1135,6 +1141,14 @@ def test_checkpoint_selector_keeps_the_first_best_across_calls(tmp_path):
     assert (tmp_path / "checkpoints" / "model_best.pt").read_text() == "3" and c.summary()["iteration"] == 6
     d = selector([])  # a later resume reads back the fresh choice, not the older rows' higher score
     assert d.best["iteration"] == 6 and d.best["successes"] == 1
+    # a run selected on another trial count before (a run from before --select-trials, resumed with other
+    # --eval-trials): success rates compare, not counts: 3 of 16 (0.19) does not beat 1 of 4 (0.25), 5 of 16 does
+    e = selector([])
+    e.evaluator = lambda act, it=iter([3, 5]): SimpleNamespace(successes=next(it), trials=16)
+    e(Runner(), None, 7, 70, test_res)
+    assert e.best["iteration"] == 6
+    e(Runner(), None, 8, 80, test_res)
+    assert e.best["iteration"] == 8 and (e.best["successes"], e.best["trials"]) == (5, 16)
 
 
 def test_paper_table_evaluates_the_chosen_checkpoint(tmp_path, monkeypatch):

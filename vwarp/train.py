@@ -131,6 +131,9 @@ class TrainSettings:
     # "val": the test recipe on another rock layout) and keep the checkpoint that did best there as
     # checkpoints/model_best.pt (selection.csv, summary.json "best"). None: off.
     select_on: str | None = None
+    # trials of each evaluation on select_on (start/goal pairs of seed 12345, as the periodic evaluation's). None: the
+    # run's eval_trials (runs from before the setting). The choice compares counts, so it is fixed for a run.
+    select_trials: int | None = None
 
     def _tile_spread(self) -> tuple[float, float]:
         """How far (m) an episode's layout may be shifted from the field's centre in x and y (0 for one tile)."""
@@ -225,7 +228,7 @@ BUDGET_PIECE = 10
 WARM_START_TEACHERS = {"stg": "straight-to-goal", "lookahead": "the lookahead planner"}
 
 #: Values of settings added after the first runs, for configs that lack them (those runs trained so).
-LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "height_scan_obs": False, "action_repeat": 1, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None}
+LEGACY_SETTINGS = {"world_size": None, "goal_bonus": None, "privileged_critic": False, "relief_obs": False, "height_scan_obs": False, "action_repeat": 1, "action_prior": None, "warm_start_teacher": "stg", "train_map": None, "eval_terrain": "test", "stuck_end": 0.0, "train_tiles": 1, "select_on": None, "select_trials": None}
 
 
 def parse_eval_terrain(spec: str) -> tuple[str, int | None]:
@@ -357,6 +360,9 @@ def parse_args(argv=None):
     ap.add_argument("--select-on", default=None, metavar="TERRAIN",
                     help="beyond the paper: also evaluate on this terrain at every periodic evaluation (val: the test terrain's recipe on "
                          "another rock layout; or test[:L], train[:L]) and keep the best checkpoint there as checkpoints/model_best.pt")
+    ap.add_argument("--select-trials", type=int, default=None, metavar="N",
+                    help="trials of each --select-on evaluation (default: 4 x --eval-trials, i.e. 200 on CUDA, 80 on CPU: a maximum over "
+                         "many noisy 50-trial scores mostly picks noise; on a GPU 200 trials take about as long as 50)")
     ap.add_argument("--vs-alpha", type=float, default=None, help="VertiSelector's staleness weight alpha of Eq. 3 (default 0.1)")
     ap.add_argument("--vs-beta", type=float, default=None, help="VertiSelector's rank exponent beta (default 0.1)")
     ap.add_argument("--vs-rank-form", default=None, choices=("temperature", "literal"), help="q_u proportional to rank^(-1/beta) (temperature, the authors' code and PLR; default) or rank^(-beta) as the paper prints it (literal)")
@@ -387,7 +393,7 @@ def parse_args(argv=None):
 #: Settings a resumed run keeps from its config.json (a flag of the same name must then give the run's value).
 RESUME_FIXED = (
     "sampler", "preset", "num_envs", "steps_per_env", "seed", "warm_start_steps", "warm_start_teacher", "goal_bonus",
-    "privileged_critic", "relief_obs", "height_scan_obs", "action_repeat", "stuck_end", "train_tiles", "select_on", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
+    "privileged_critic", "relief_obs", "height_scan_obs", "action_repeat", "stuck_end", "train_tiles", "select_on", "select_trials", "vs_alpha", "vs_beta", "vs_rank_form", "action_prior", "learning_rate", "lr_schedule",
     "desired_kl", "init_std", "encoder", "eval_terrain", "num_mini_batches", "num_learning_epochs",
 )
 #: Settings a resumed run may change (they do not change what is learnt).
@@ -729,13 +735,15 @@ def main(argv=None) -> int:
                 parse_eval_terrain(spec)
             except ValueError as e:
                 return _fail(f"{flag}: {e}")
+    if args.select_trials is not None and args.select_on is None and not args.resume:
+        return _fail("--select-trials sets the trials of the --select-on evaluations; name the terrain with --select-on (e.g. --select-on val)")
     if args.easy_level is not None:
         from .terrain import NAMED_TERRAINS
 
         n = NAMED_TERRAINS["train"].num_levels
         if not 0 <= args.easy_level < n:
             return _fail(f"--easy-level must be a training level in [0, {n - 1}], got {args.easy_level}")
-    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "easy_trials", "num_mini_batches", "num_learning_epochs"):
+    for name in ("num_envs", "iterations", "env_steps", "steps_per_env", "eval_every", "eval_trials", "select_trials", "easy_trials", "num_mini_batches", "num_learning_epochs"):
         v = getattr(args, name)
         if v is not None and v < 1:
             return _fail(f"--{name.replace('_', '-')} must be a positive integer, got {v}")
@@ -809,6 +817,8 @@ def main(argv=None) -> int:
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
         settings.device = device
+        if settings.select_on and settings.select_trials is None:  # a run from before the setting selected on eval_trials' count
+            settings.select_trials = settings.eval_trials
         for name in RESUME_FREE:
             if name in args.given:
                 v = getattr(args, name)
@@ -828,6 +838,7 @@ def main(argv=None) -> int:
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
             eval_trials=args.eval_trials or (50 if on_gpu else 20),
+            select_trials=(args.select_trials or 4 * (args.eval_trials or (50 if on_gpu else 20))) if args.select_on else None,
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
@@ -1039,7 +1050,7 @@ class CheckpointSelector:
         name, level = parse_eval_terrain(settings.select_on)
         self._rng_devices = [env.device.index or 0] if env.device.type == "cuda" else []  # torch.random.fork_rng's
         with torch.random.fork_rng(devices=self._rng_devices):  # building its encoder draws from torch's generator: training stays the same run
-            self.evaluator = Evaluator(settings, terrain_name=name, level=level, terrain=env.terrain if name == "train" else None)
+            self.evaluator = Evaluator(settings, terrain_name=name, level=level, trials=settings.select_trials, terrain=env.terrain if name == "train" else None)
         self.label = f"{settings.train_terrain_name() if name == 'train' else name}:{self.evaluator.level}"
         self.run_dir = run_dir
         self.path = run_dir / "selection.csv"
@@ -1052,7 +1063,7 @@ class CheckpointSelector:
             res = self.evaluator(act)
         final = self.run_dir / "checkpoints" / "model_best.pt"
         staged = None
-        if self.best is None or res.successes > self.best["successes"]:
+        if self.best is None or res.successes * self.best["trials"] > self.best["successes"] * res.trials:  # a higher success rate
             staged = final.with_name("model_best.pt.partial")  # in place once its row is written: file and record agree
             runner.save(str(staged))
             self.best = dict(iteration=iteration, env_steps=env_steps, successes=res.successes, trials=res.trials, test_successes=test_res.successes, test_trials=test_res.trials)
