@@ -468,8 +468,8 @@ def test_an_episode_ending_within_a_repeated_step_stops_there():
     assert bool(env3.timeout_buf.all()) and not bool(env3.success_buf.any() | env3.flipped_buf.any())
     assert torch.equal(env3.last_rpy, env1.last_rpy)
     for k in ("length_s", "return", "progress", "abs_roll_deg"):
-        assert torch.equal(x3["log"][f"/episode/{k}"], x1["log"][f"/episode/{k}"]), k
-    assert float(x3["log"]["/episode/length_s"]) == pytest.approx(env1.max_episode_length * env1.dt)
+        assert torch.equal(x3["log"][f"Episode/{k}"], x1["log"][f"Episode/{k}"]), k
+    assert float(x3["log"]["Episode/length_s"]) == pytest.approx(env1.max_episode_length * env1.dt)
     assert int(env3.episode_length_buf.max()) == 0  # new episodes (their draws follow the env's step count, not shown here)
 
 

@@ -23,7 +23,7 @@ Actions ``(N, 2)`` in [-1, 1]: [steering, speed]; steering x max_steer (rad, + =
 Out-of-range actions are clipped; non-finite actions raise ``ValueError`` naming the envs.
 
 ``extras``: ``"time_outs"`` (see :mod:`vwarp.env.task` for the timeout semantics), ``"log"`` (moving
-averages over finished episodes: success rate, progress, mean |roll|/|pitch|, episode length),
+averages over finished episodes, keyed ``"Episode/<name>"``: success rate, progress, mean |roll|/|pitch|, episode length),
 ``"episode_level"`` (level each env played in the step just taken), ``"success"``, ``"terminated"``. An episode
 ended as stuck (training's ``TaskConfig.reward.stuck_end_time``, see :mod:`vwarp.env.task`) is terminal, never a
 time-out to bootstrap over; :attr:`stuck_buf` marks it.
@@ -434,7 +434,7 @@ class TerrainNavEnv(_VecEnvBase):
         self.level_episodes.scatter_add_(0, idx, done.long())
         self.level_successes.scatter_add_(0, idx, (done & self.success_buf).long())
         time_outs = self.timeout_buf & done if not self.task_timeout_is_terminal else torch.zeros_like(done)
-        log = {f"/episode/{k}": v.clone() for k, v in self._ema.items()}
+        log = {f"Episode/{k}": v.clone() for k, v in self._ema.items()}  # TensorBoard's "Episode" group (rsl-rl logs keys with a "/" as they are)
         return {
             "time_outs": time_outs,
             "log": log,
