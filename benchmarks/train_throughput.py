@@ -34,7 +34,8 @@ every variant above. Encoder variants of ``tuned``:
   its compilation falls in the warm-up iteration).
 
 ``tuned_ordered`` is ``tuned`` with the simulator's ``spatial_order`` on (the envs sorted by level and position before
-each fused step; the same states).
+each fused step; the same states). ``tuned_patch_rows`` is ``tuned`` with the patch cutter's threads per patch row, as
+before session 30 (the default on a GPU is per column: coalesced stores; the same patches).
 
 ``--json`` prints ``{"device", "preset", "results": [{variant, envs, rollout_env_steps_per_s,
 train_env_steps_per_s, ...}], "phases": {"<variant>/<envs>": {phase: s}}}``; ``--out`` also writes it to a file.
@@ -62,6 +63,7 @@ VARIANTS = {
     "tuned_nchw": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="nchw"),
     "tuned_compiled": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, encoder="compiled"),
     "tuned_ordered": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, spatial_order=True),
+    "tuned_patch_rows": dict(patch_obs=False, encoder_precision="bf16", check_for_nan=False, patch_by_column=False),
 }
 
 
@@ -179,6 +181,8 @@ def measure(variant: str, num_envs: int, preset: str, device: str, iterations: i
         env.sim.cpu_threads = env.patches.cpu_threads = v["cpu_threads"]
     if v.get("spatial_order"):  # the simulator sorts the envs by level and position before each step (same states)
         env.sim.spatial_order = True
+    if "patch_by_column" in v:  # the patch cutter's loop order (the same patches)
+        env.patches.by_column = v["patch_by_column"]
     with contextlib.redirect_stdout(sink):
         runner.learn(num_learning_iterations=1)  # warm-up: compilation, autotuning, allocator
     steps_per_iter = num_envs * steps_per_env

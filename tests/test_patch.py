@@ -83,15 +83,19 @@ def _wp(a):
 
 @pytest.mark.parametrize("norm", ["none", "minmax", "relative"])
 @pytest.mark.parametrize("size,pixels", [(1.28, 64), (0.9, 32)])
-def test_patch_matches_numpy_reference(bumpy, rng, norm, size, pixels):
+@pytest.mark.parametrize("by_column", [False, True])  # a thread per row (the CPU's default) or per column (the GPU's)
+def test_patch_matches_numpy_reference(bumpy, rng, norm, size, pixels, by_column):
     n = 12
     x, y, yaw, w = _poses(rng, n, bumpy)
     z = rng.uniform(0.0, 0.6, n).astype(np.float32)
     use_z = norm == "relative" and pixels == 64  # the other relative case takes z from the terrain
     scale = 0.25 if norm == "relative" else 1.0
     out = allocate_patches(n, pixels, "cpu")
-    cut_patches(bumpy, _wp(x), _wp(y), _wp(yaw), _wp(w), out, size=size, normalisation=norm, z=_wp(z) if use_z else None, scale=scale)
+    cut_patches(bumpy, _wp(x), _wp(y), _wp(yaw), _wp(w), out, size=size, normalisation=norm, z=_wp(z) if use_z else None, scale=scale, by_column=by_column)
     got = out.numpy()
+    other = allocate_patches(n, pixels, "cpu")  # the other loop order gives the same patches, bit for bit
+    cut_patches(bumpy, _wp(x), _wp(y), _wp(yaw), _wp(w), other, size=size, normalisation=norm, z=_wp(z) if use_z else None, scale=scale, by_column=not by_column)
+    assert np.array_equal(other.numpy(), got)
     assert got.shape == (n, 1, pixels, pixels) and got.dtype == np.float32
     for k in range(n):
         ref = _ref_patch(bumpy, float(x[k]), float(y[k]), float(yaw[k]), float(w[k]), size, pixels, norm, float(z[k]) if use_z else None, scale)
@@ -121,9 +125,11 @@ def test_flat_patch_is_zeros(rng, height, w):
     x, y, yaw, _ = _poses(rng, n, ts)
     out = allocate_patches(n, device="cpu")
     out.fill_(123.0)
-    cut_patches(ts, _wp(x), _wp(y), _wp(yaw), _wp(np.full(n, w)), out, size="v4w", normalisation="minmax")
-    got = out.numpy()
-    assert np.all(np.isfinite(got)) and np.all(got == 0.0)
+    for by_column in (False, True):
+        out.fill_(123.0)
+        cut_patches(ts, _wp(x), _wp(y), _wp(yaw), _wp(np.full(n, w)), out, size="v4w", normalisation="minmax", by_column=by_column)
+        got = out.numpy()
+        assert np.all(np.isfinite(got)) and np.all(got == 0.0)
     # relative: a constant surface seen from its own height is 0, from 0.1 m above it is -0.1 / scale
     cut_patches(ts, _wp(x), _wp(y), _wp(yaw), _wp(np.full(n, w)), out, size="v4w", normalisation="relative", z=_wp(np.full(n, height * w + 0.1)), scale=0.5)
     np.testing.assert_allclose(out.numpy(), -0.2, atol=1e-5)

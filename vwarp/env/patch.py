@@ -117,8 +117,19 @@ def patch_point(x: float, y: float, yaw: float, u: float, v: float):
     return wp.vec2(x + c * u - s * v, y + s * u + c * v)
 
 
+@wp.func
+def patch_value(t: TerrainData, x: float, y: float, yaw: float, w: float, u: float, v: float, mode: int, zref: float, inv_scale: float):
+    """The patch's value at forward offset ``u`` and leftward offset ``v`` (m) of a robot at ``(x, y, yaw)`` on level
+    ``w``: the terrain height (m), relative to ``zref`` and scaled in ``mode`` 2 (``"relative"``)."""
+    p = patch_point(x, y, yaw, u, v)
+    h = terrain_height(t, w, p[0], p[1])
+    if mode == 2:
+        h = (h - zref) * inv_scale
+    return h
+
+
 @wp.kernel
-def _patch_rows_kernel(
+def _patch_lines_kernel(
     t: TerrainData,
     xs: wp.array(dtype=wp.float32),
     ys: wp.array(dtype=wp.float32),
@@ -130,12 +141,15 @@ def _patch_rows_kernel(
     half: float,
     pixel: float,
     inv_scale: float,
+    by_column: int,
     out: wp.array4d(dtype=wp.float32),
-    row_min: wp.array2d(dtype=wp.float32),
-    row_max: wp.array2d(dtype=wp.float32),
+    line_min: wp.array2d(dtype=wp.float32),
+    line_max: wp.array2d(dtype=wp.float32),
 ):
-    """One thread per (env, row): sample the row's pixels; relative mode normalises, minmax stores row extrema."""
-    b, r = wp.tid()
+    """One thread per (env, line of pixels): sample the line's pixels; relative mode normalises, minmax stores the line's
+    extrema. A line is a column with ``by_column`` 1 (on a GPU: a warp's threads store neighbouring pixels of a row,
+    coalesced) and a row with 0 (on the CPU: each thread's stores are contiguous). Every pixel gets the same value."""
+    b, line = wp.tid()
     n = out.shape[3]
     x = xs[b]
     y = ys[b]
@@ -147,47 +161,62 @@ def _patch_rows_kernel(
             zref = zs[b]
         else:
             zref = terrain_height(t, w, x, y)
-    u = (float(r) + 0.5) * pixel - half
+    across = (float(line) + 0.5) * pixel - half  # the line's offset: leftward (a column) or forward (a row)
     lo = float(1.0e30)
     hi = float(-1.0e30)
-    for c in range(n):
-        v = (float(c) + 0.5) * pixel - half
-        p = patch_point(x, y, yaw, u, v)
-        h = terrain_height(t, w, p[0], p[1])
-        if mode == 2:
-            h = (h - zref) * inv_scale
-        out[b, 0, r, c] = h
-        lo = wp.min(lo, h)
-        hi = wp.max(hi, h)
+    if by_column != 0:
+        for r in range(n):
+            h = patch_value(t, x, y, yaw, w, (float(r) + 0.5) * pixel - half, across, mode, zref, inv_scale)
+            out[b, 0, r, line] = h
+            lo = wp.min(lo, h)
+            hi = wp.max(hi, h)
+    else:
+        for c in range(n):
+            h = patch_value(t, x, y, yaw, w, across, (float(c) + 0.5) * pixel - half, mode, zref, inv_scale)
+            out[b, 0, line, c] = h
+            lo = wp.min(lo, h)
+            hi = wp.max(hi, h)
     if mode == 1:
-        row_min[b, r] = lo
-        row_max[b, r] = hi
+        line_min[b, line] = lo
+        line_max[b, line] = hi
+
+
+@wp.func
+def minmax_value(h: float, flat: bool, lo: float, k2: float):
+    """A pixel's height ``h`` mapped to [-1, 1] by the patch's minimum ``lo`` and ``k2 = 2 / range``; 0 on a flat patch."""
+    if flat:
+        return 0.0
+    return (h - lo) * k2 - 1.0
 
 
 @wp.kernel
 def _patch_minmax_kernel(
-    row_min: wp.array2d(dtype=wp.float32),
-    row_max: wp.array2d(dtype=wp.float32),
+    line_min: wp.array2d(dtype=wp.float32),
+    line_max: wp.array2d(dtype=wp.float32),
     flat_eps: float,
+    by_column: int,
     out: wp.array4d(dtype=wp.float32),
 ):
-    """One thread per (env, row): reduce the row extrema of the env's patch and map its row to [-1, 1]."""
-    b, r = wp.tid()
-    n = out.shape[2]
-    lo = row_min[b, 0]
-    hi = row_max[b, 0]
+    """One thread per (env, line): reduce the line extrema of the env's patch and map its line (a column with
+    ``by_column`` 1, else a row) to [-1, 1]."""
+    b, line = wp.tid()
+    n = out.shape[3]
+    lo = line_min[b, 0]
+    hi = line_max[b, 0]
     for k in range(1, n):
-        lo = wp.min(lo, row_min[b, k])
-        hi = wp.max(hi, row_max[b, k])
+        lo = wp.min(lo, line_min[b, k])
+        hi = wp.max(hi, line_max[b, k])
     rng = hi - lo
-    m = out.shape[3]
-    if rng <= flat_threshold(lo, hi, flat_eps):
-        for c in range(m):
-            out[b, 0, r, c] = 0.0
-    else:
+    flat = rng <= flat_threshold(lo, hi, flat_eps)  # every pixel becomes 0 (a NaN range is not flat: NaNs stay)
+    k2 = float(0.0)
+    if not flat:
         k2 = 2.0 / rng
-        for c in range(m):
-            out[b, 0, r, c] = (out[b, 0, r, c] - lo) * k2 - 1.0
+    if by_column != 0:
+        for r in range(n):
+            out[b, 0, r, line] = minmax_value(out[b, 0, r, line], flat, lo, k2)
+    else:
+        for c in range(n):
+            out[b, 0, line, c] = minmax_value(out[b, 0, line, c], flat, lo, k2)
 
 
 def _terrain_data(terrain) -> TerrainData:
@@ -213,8 +242,9 @@ def allocate_patches(num: int, pixels: int = PATCH_PIXELS, device=None) -> wp.ar
     return wp.zeros((num, 1, pixels, pixels), dtype=wp.float32, device=device)
 
 
-def allocate_row_stats(num: int, pixels: int = PATCH_PIXELS, device=None) -> tuple[wp.array, wp.array]:
-    """Scratch buffers ``(row_min, row_max)``, each ``(num, pixels)`` float32, for ``"minmax"`` patches."""
+def allocate_line_stats(num: int, pixels: int = PATCH_PIXELS, device=None) -> tuple[wp.array, wp.array]:
+    """Scratch buffers ``(line_min, line_max)``, each ``(num, pixels)`` float32: the extrema of each line of a patch (its
+    columns on a GPU, its rows on the CPU), for ``"minmax"`` patches."""
     return (wp.zeros((num, pixels), dtype=wp.float32, device=device), wp.zeros((num, pixels), dtype=wp.float32, device=device))
 
 
@@ -230,11 +260,12 @@ def cut_patches(
     z=None,
     scale: float = 1.0,
     flat_eps: float = FLAT_EPS,
-    row_stats: tuple | None = None,
+    line_stats: tuple | None = None,
+    by_column: bool | None = None,
 ):
     """Cut one heading-aligned patch per env from that env's level (the observation of the paper).
 
-    Launches one or two kernels on the terrain's device; allocates nothing when ``row_stats`` is given
+    Launches one or two kernels on the terrain's device; allocates nothing when ``line_stats`` is given
     (or the normalisation is not ``"minmax"``) and all inputs are wp.arrays. For repeated calls prefer
     :class:`PatchSampler`, which holds the buffers.
 
@@ -251,7 +282,9 @@ def cut_patches(
             terrain height under ``(x, y)``.
         scale: divisor (m) of ``"relative"`` patches.
         flat_eps: height range (m) at or below which a ``"minmax"`` patch becomes zeros.
-        row_stats: optional ``(row_min, row_max)`` scratch from :func:`allocate_row_stats`.
+        line_stats: optional ``(line_min, line_max)`` scratch from :func:`allocate_line_stats`.
+        by_column: one thread per patch column (True) or per row (False); the same patches either way. None (default):
+            per column on a GPU (a warp's stores then fall on neighbouring pixels), per row on the CPU.
 
     Returns:
         ``out``.
@@ -282,24 +315,25 @@ def cut_patches(
     else:
         zs = xs  # unused placeholder of the right type
     if mode == 1:
-        if row_stats is None:
-            row_stats = allocate_row_stats(B, P, device)
-        rmin, rmax = row_stats
+        if line_stats is None:
+            line_stats = allocate_line_stats(B, P, device)
+        rmin, rmax = line_stats
         if rmin.shape[0] < B or rmin.shape[1] != P or rmax.shape != rmin.shape:
-            raise ValueError(f"row_stats must be two ({B}, {P}) arrays, got {rmin.shape} and {rmax.shape}")
+            raise ValueError(f"line_stats must be two ({B}, {P}) arrays, got {rmin.shape} and {rmax.shape}")
     else:
         rmin = rmax = _dummy_stats(device)
     if B == 0:
         return out_t
+    by_column = int(device.is_cuda if by_column is None else bool(by_column))
     wp.launch(
-        _patch_rows_kernel,
+        _patch_lines_kernel,
         dim=(B, P),
-        inputs=[data, xs, ys, yaws, ws, zs, use_z, mode, 0.5 * L, L / P, 1.0 / scale],
+        inputs=[data, xs, ys, yaws, ws, zs, use_z, mode, 0.5 * L, L / P, 1.0 / scale, by_column],
         outputs=[out, rmin, rmax],
         device=device,
     )
     if mode == 1:
-        wp.launch(_patch_minmax_kernel, dim=(B, P), inputs=[rmin, rmax, float(flat_eps)], outputs=[out], device=device)
+        wp.launch(_patch_minmax_kernel, dim=(B, P), inputs=[rmin, rmax, float(flat_eps), by_column], outputs=[out], device=device)
     return out_t
 
 
@@ -340,10 +374,11 @@ class PatchSampler:
         self.scale = float(scale)
         self.flat_eps = float(flat_eps)
         self.out = allocate_patches(self.num_envs, self.pixels, self.device)
-        self.row_stats = allocate_row_stats(self.num_envs, self.pixels, self.device) if normalisation == "minmax" else None
+        self.line_stats = allocate_line_stats(self.num_envs, self.pixels, self.device) if normalisation == "minmax" else None
         self.cpu_threads = check_cpu_threads(cpu_threads)
+        self.by_column: bool | None = None  # cut_patches' loop order: None per device (columns on a GPU, rows on the CPU)
         self._torch = None
-        self._row_stats_torch = None
+        self._line_stats_torch = None
         self._launch_shards = ShardLauncher()
 
     @property
@@ -355,11 +390,11 @@ class PatchSampler:
 
     def height_range(self):
         """Height range (max - min, m) of each env's last patch before normalisation: a ``(num_envs,)`` torch
-        tensor on the device (from the row extrema for ``"minmax"``, else from :attr:`out` and the scale)."""
-        if self.row_stats is not None:
-            if self._row_stats_torch is None:
-                self._row_stats_torch = tuple(wp.to_torch(a) for a in self.row_stats)
-            lo, hi = self._row_stats_torch
+        tensor on the device (from the line extrema for ``"minmax"``, else from :attr:`out` and the scale)."""
+        if self.line_stats is not None:
+            if self._line_stats_torch is None:
+                self._line_stats_torch = tuple(wp.to_torch(a) for a in self.line_stats)
+            lo, hi = self._line_stats_torch
             return hi.amax(dim=1) - lo.amin(dim=1)
         flat = self.out_torch.flatten(1)
         return (flat.amax(dim=1) - flat.amin(dim=1)) * self.metres_per_unit()
@@ -380,10 +415,10 @@ class PatchSampler:
         """
         out = self.out if out is None else out
         if not sharding_applies(self.device, self.cpu_threads, self.num_envs):
-            return self._cut(x, y, yaw, w, z, out, self.row_stats)
+            return self._cut(x, y, yaw, w, z, out, self.line_stats)
         args = (x, y, yaw, w, z, _as_wp(out, "out"))
-        if self.row_stats is not None:
-            args += self.row_stats
+        if self.line_stats is not None:
+            args += self.line_stats
         if any(a is not None and a.shape[0] != self.num_envs for a in args):
             raise ValueError(f"x, y, yaw, w, z and out must all have {self.num_envs} rows (this sampler's num_envs)")
         shards = [tuple(None if a is None else a[lo:hi] for a in args) for lo, hi in shard_ranges(self.num_envs, self.cpu_threads)]
@@ -395,10 +430,10 @@ class PatchSampler:
         self._launch_shards(cut, shards)
         return out
 
-    def _cut(self, x, y, yaw, w, z, out, row_stats):
+    def _cut(self, x, y, yaw, w, z, out, line_stats):
         return cut_patches(
             self.data, x, y, yaw, w, out,
-            size=self.size, normalisation=self.normalisation, z=z, scale=self.scale, flat_eps=self.flat_eps, row_stats=row_stats,
+            size=self.size, normalisation=self.normalisation, z=z, scale=self.scale, flat_eps=self.flat_eps, line_stats=line_stats, by_column=self.by_column,
         )
 
 
