@@ -326,7 +326,7 @@ def _time_to_result(sampler):
     minutes = os.environ.get("VWARP_TTR_MINUTES", "4.5")
     tag = f"ttr_{sampler}{os.environ.get('VWARP_TTR_TAG', '')}"
     lease_out = os.environ.get("OUT", "/tmp")
-    # the run lives outside $OUT: its tensorboard files (one per learn() chunk) would use up the lease's
+    # the run lives outside $OUT: its tensorboard files (one per learn() chunk before session 30) would use up the lease's
     # file count and crowd out the summary (lease 4); the files that matter are copied to $OUT below
     out = os.path.join("/tmp/vwarp_ttr", tag)
     argv = ["--samplers", sampler, "--seeds", "0", "--preset", "hmmwv", "--iterations", "100000", "--eval-every", os.environ.get("VWARP_TTR_EVAL_EVERY", "5"),

@@ -85,7 +85,7 @@ def _run_settings(run: Path) -> dict:
 #: (The sampler leads the label; preset and env count must agree among the runs; the seed is the curve's spread.)
 UNLABELLED_SETTINGS = frozenset({"sampler", "preset", "num_envs", "iterations", "seed", "device", "eval_every", "eval_trials", "eval_terrain",
                                  "easy_level", "easy_trials", "save_interval", "encoder_precision", "check_for_nan", "world_size", "max_minutes",
-                                 "select_on"})
+                                 "select_on", "select_trials"})
 
 
 def run_label(settings: dict) -> str:
@@ -239,13 +239,13 @@ def draw_seed_curve(ax, table: dict, x: np.ndarray, label: str, scale: float = 1
 
 def straight_to_goal_reference(runs: dict) -> dict | None:
     """Straight-to-goal's successes (of 50) on the runs' own evaluation trials, from their ``summary.json`` (each run
-    scores it at its end on its device): ``{"successes": mean over the runs, "per_run": {run folder: successes of
+    scores it at its end on its device): ``{"successes": mean over the runs, "per_run": {run directory: successes of
     50}}``; None when no run has a summary."""
     per_run = {}
     for run in runs.values():
         try:
             stg = json.loads((Path(run) / "summary.json").read_text())["test"]["straight_to_goal"]
-            per_run[Path(run).name] = 50.0 * stg["successes"] / stg["trials"]
+            per_run[str(run)] = 50.0 * stg["successes"] / stg["trials"]
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
             continue
     return dict(successes=float(np.mean(list(per_run.values()))), per_run=per_run) if per_run else None

@@ -135,6 +135,20 @@ def test_flat_patch_is_zeros(rng, height, w):
     np.testing.assert_allclose(out.numpy(), -0.2, atol=1e-5)
 
 
+@pytest.mark.parametrize("by_column", [False, True])
+def test_nan_pose_gives_nan_patch_and_range(bumpy, rng, by_column):
+    """A NaN level weight (or pose) gives a NaN patch and a NaN height range, not a flat patch of zeros that would hide
+    it from a NaN check (wp.min/max skip NaN, so such a patch's extrema stay at their start values)."""
+    x, y, yaw, w = _poses(rng, 3, bumpy)
+    w[1] = np.nan
+    s = PatchSampler(bumpy, 3, size="v4w", normalisation="minmax")
+    s.by_column = by_column
+    s(_wp(x), _wp(y), _wp(yaw), _wp(w))
+    got, rngs = s.out.numpy(), s.height_range().numpy()
+    assert np.isnan(got[1]).all() and np.isnan(rngs[1])
+    assert np.isfinite(got[[0, 2]]).all() and np.isfinite(rngs[[0, 2]]).all() and (rngs[[0, 2]] > 0).all()
+
+
 def _rock_set(cx, cy, nx=321, ny=321, half=4.0, radius=0.08):
     xs = np.linspace(-half, half, nx)
     gx, gy = np.meshgrid(xs, xs, indexing="ij")

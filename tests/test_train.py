@@ -1,6 +1,8 @@
 """Training on the CPU: the paper's network, python -m vwarp.train, checkpoints, resume, export, safety."""
 
+import contextlib
 import csv
+import io
 import json
 import os
 from pathlib import Path
@@ -191,7 +193,7 @@ def test_train_efficiency_summarises_existing_runs(vs_run, tmp_path, monkeypatch
     assert (seed0["final_successes"], seed0["final_trials"]) == (int(row["test_successes"]), int(row["test_trials"]))
     assert (out / "curves.png").stat().st_size > 0 and len((out / "curves.csv").read_text().splitlines()) == 2
     stg = json.loads((vs_run / "summary.json").read_text())["test"]["straight_to_goal"]  # the run's own reference line
-    assert summary["straight_to_goal"] == {"successes": 50.0 * stg["successes"] / stg["trials"], "per_run": {"hmmwv_vs_s0": 50.0 * stg["successes"] / stg["trials"]}}
+    assert summary["straight_to_goal"] == {"successes": 50.0 * stg["successes"] / stg["trials"], "per_run": {str(root / "hmmwv_vs_s0"): 50.0 * stg["successes"] / stg["trials"]}}
     # a run stopped before its summary (a wall-time cap) counts with the evaluations it made (before: left out)
     stopped = root / "hmmwv_vs_s1"
     shutil.copytree(vs_run, stopped)
@@ -1090,6 +1092,55 @@ def test_select_on_keeps_the_best_checkpoint_on_the_selection_terrain(tmp_path):
     assert train.main(args + ["--iterations", "1", "--resume", "--select-trials", "8"]) == 2
     assert train.main(TINY + ["--select-trials", "8", "--run-dir", str(tmp_path / "no_select")]) == 2
     assert not (tmp_path / "no_select").exists()
+    # a run from before the setting selected on its --eval-trials (4 here): that is its value on resume
+    cfg = json.loads((run / "config.json").read_text())
+    del cfg["settings"]["select_trials"]
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert train.main(args + ["--iterations", "1", "--resume", "--select-trials", "16"]) == 2
+    assert train.main(args + ["--iterations", "1", "--resume", "--select-trials", "4"]) == 0
+    with (run / "selection.csv").open() as f:
+        assert int(list(csv.DictReader(f))[-1]["select_trials"]) == 4
+
+
+def test_runner_keeps_an_external_log_writer_open_across_chunks(tmp_path):
+    """rsl-rl finishes its writer at the end of every learn(): vwarp's runner keeps a W&B/Neptune-style LogWriter open
+    across learn() chunks, finishes it once in close_log_writer, and an interrupted learn() aborts and closes it."""
+    from rsl_rl.utils.log_writer import LogWriter
+
+    class Recorder(LogWriter):
+        def __init__(self):
+            self.calls = []
+
+        def add_scalar(self, tag, scalar_value, global_step):
+            self.calls.append(("scalar", global_step))
+
+        def stop(self):
+            self.calls.append(("stop", None))
+
+        def abort(self):
+            self.calls.append(("abort", None))
+
+        def close(self):
+            self.calls.append(("close", None))
+
+    settings = train.TrainSettings(preset="v4w", num_envs=8, steps_per_env=4, device="cpu", num_mini_batches=1, num_learning_epochs=1)
+    with contextlib.redirect_stdout(io.StringIO()):
+        env, runner = train.build(settings, tmp_path)
+        rec = runner.logger.writer = Recorder()
+        runner._log_writer_open = True
+        runner.learn(num_learning_iterations=1)
+        runner.learn(num_learning_iterations=1)
+    ends = [c for c, _ in rec.calls if c != "scalar"]
+    assert ends == [] and {s for c, s in rec.calls if c == "scalar"} == {0, 1}  # both chunks logged, nothing finished
+    runner.close_log_writer()
+    assert [c for c, _ in rec.calls if c != "scalar"] == ["stop", "close"] and runner.logger.writer is None
+    runner.close_log_writer()  # nothing open: nothing happens
+    rec2 = runner.logger.writer = Recorder()
+    runner._log_writer_open = True
+    env.step = lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt)  # interrupted inside the rollout
+    with pytest.raises(KeyboardInterrupt), contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(num_learning_iterations=1)
+    assert [c for c, _ in rec2.calls] == ["abort", "close"] and runner.logger.writer is None
 
 
 def _scalar_steps(path, tag: str) -> list[int]:

@@ -132,7 +132,7 @@ class TrainSettings:
     # checkpoints/model_best.pt (selection.csv, summary.json "best"). None: off.
     select_on: str | None = None
     # trials of each evaluation on select_on (start/goal pairs of seed 12345, as the periodic evaluation's). None: the
-    # run's eval_trials (runs from before the setting). The choice compares counts, so it is fixed for a run.
+    # run's eval_trials (runs from before the setting). Fixed for a run, so that its evaluations score the same trials.
     select_trials: int | None = None
 
     def _tile_spread(self) -> tuple[float, float]:
@@ -809,6 +809,8 @@ def main(argv=None) -> int:
             settings = TrainSettings(**{**LEGACY_SETTINGS, **saved["settings"]})
         except (ValueError, TypeError, KeyError) as e:  # JSONDecodeError is a ValueError; unknown or missing keys
             return _fail(f"--resume: {run_dir / 'config.json'} is not a readable vwarp run configuration ({type(e).__name__}: {e})")
+        if settings.select_on and settings.select_trials is None:  # a run from before the setting selected on eval_trials' count
+            settings.select_trials = settings.eval_trials
         conflicts = resume_conflicts(args, settings)
         if settings.world_size is None:  # a run from before it was recorded: what its metrics counted
             settings.world_size = _counted_world_size(run_dir, settings, world)
@@ -817,8 +819,6 @@ def main(argv=None) -> int:
         if conflicts:
             return _fail(f"--resume continues {run_dir} with its own settings; these flags differ from them: {'; '.join(conflicts)} (start a new run to change them)")
         settings.device = device
-        if settings.select_on and settings.select_trials is None:  # a run from before the setting selected on eval_trials' count
-            settings.select_trials = settings.eval_trials
         for name in RESUME_FREE:
             if name in args.given:
                 v = getattr(args, name)
@@ -1041,8 +1041,8 @@ def best_selection(run_dir: Path) -> dict | None:
 
 class CheckpointSelector:
     """``settings.select_on``: evaluate each periodic policy on the selection terrain too, append ``selection.csv`` and keep
-    the best one as ``checkpoints/model_best.pt`` (strictly more successes replace it; an earlier call's best counts, see
-    :func:`best_selection`)."""
+    the best one as ``checkpoints/model_best.pt`` (a strictly higher success rate replaces it; an earlier call's best counts,
+    see :func:`best_selection`)."""
 
     def __init__(self, settings: TrainSettings, env, run_dir: Path):
         import torch

@@ -207,7 +207,9 @@ def _patch_minmax_kernel(
         lo = wp.min(lo, line_min[b, k])
         hi = wp.max(hi, line_max[b, k])
     rng = hi - lo
-    flat = rng <= flat_threshold(lo, hi, flat_eps)  # every pixel becomes 0 (a NaN range is not flat: NaNs stay)
+    # flat: every pixel becomes 0. wp.min/max skip NaN, so a patch of NaN heights only (a NaN pose or level) has hi < lo
+    # here: not flat, its pixels stay NaN
+    flat = rng >= 0.0 and rng <= flat_threshold(lo, hi, flat_eps)
     k2 = float(0.0)
     if not flat:
         k2 = 2.0 / rng
@@ -395,7 +397,8 @@ class PatchSampler:
             if self._line_stats_torch is None:
                 self._line_stats_torch = tuple(wp.to_torch(a) for a in self.line_stats)
             lo, hi = self._line_stats_torch
-            return hi.amax(dim=1) - lo.amin(dim=1)
+            r = hi.amax(dim=1) - lo.amin(dim=1)
+            return r.masked_fill(r < 0, float("nan"))  # no finite height in the patch (NaN pose or level): NaN, not -2e30
         flat = self.out_torch.flatten(1)
         return (flat.amax(dim=1) - flat.amin(dim=1)) * self.metres_per_unit()
 

@@ -10,8 +10,9 @@
 
 rsl-rl opens a new TensorBoard writer in every ``learn()`` call and never closes the old one; ``vwarp.train`` learns in
 chunks (one per evaluation), so a run would leave one event file (and one writer thread) per chunk, and the last
-writer's unflushed scalars would be lost at exit. :class:`VwarpRunner` opens its writer once, in the first
-``learn()``, and :meth:`VwarpRunner.close_log_writer` flushes and closes it.
+writer's unflushed scalars would be lost at exit; rsl-rl's W&B/Neptune writers would also be finished after the first
+chunk. :class:`VwarpRunner` opens its writer once, in the first ``learn()``, keeps it open across chunks, and
+:meth:`VwarpRunner.close_log_writer` finishes, flushes and closes it (an interrupted ``learn()`` aborts and closes it).
 
 It also keeps an in-memory copy of the training state at the end of each completed iteration (an rsl-rl
 iteration callback), so that an interrupted run saves that state (:meth:`VwarpRunner.save_last_completed`),
@@ -42,8 +43,12 @@ class VwarpRunner(OnPolicyRunner):
         self._last_completed: dict | None = None
         self.iteration_callbacks.append(_keep_completed_state)
         self._open_log_writer = self.logger.init_logging_writer
+        self._stop_log_writer = self.logger.stop_logging_writer
+        self._abort_log_writer = self.logger.abort_logging_writer
         self._log_writer_open = False
         self.logger.init_logging_writer = self._open_log_writer_once
+        self.logger.stop_logging_writer = _keep_open  # learn() ends every chunk with it: the writer lives until close_log_writer
+        self.logger.abort_logging_writer = self._abort_and_close_log_writer
 
     # ------------------------------------------------------------------ TensorBoard
     def _open_log_writer_once(self) -> None:
@@ -54,12 +59,18 @@ class VwarpRunner(OnPolicyRunner):
             self._log_writer_open = True
 
     def close_log_writer(self) -> None:
-        """Flush and close the run's log writer (TensorBoard's, or rsl-rl's W&B/Neptune writers); the next
-        ``learn()`` opens a new one. Safe to call when none is open."""
+        """Finish, flush and close the run's log writer (TensorBoard's, or rsl-rl's W&B/Neptune writers, which finish
+        their run in ``stop``); the next ``learn()`` opens a new one. Safe to call when none is open."""
+        self._release_log_writer(self._stop_log_writer)
+
+    def _abort_and_close_log_writer(self) -> None:
+        """What rsl-rl's ``learn()`` calls when it is interrupted or fails: mark an external run aborted, then close."""
+        self._release_log_writer(self._abort_log_writer)
+
+    def _release_log_writer(self, finish) -> None:
         writer = getattr(self.logger, "writer", None)
         if writer is not None:
-            if hasattr(writer, "stop"):  # rsl-rl's LogWriter classes upload and finish there
-                self.logger.stop_logging_writer()
+            finish()  # LogWriter.stop / abort (a plain SummaryWriter: nothing)
             if hasattr(writer, "close"):
                 writer.close()
         self.logger.writer = None
@@ -216,6 +227,10 @@ def _detached_copy(x):
     if hasattr(x, "copy") and hasattr(x, "dtype"):  # numpy arrays and scalars
         return x.copy()
     return x
+
+
+def _keep_open() -> None:
+    """Stands in for rsl-rl's ``stop_logging_writer`` at the end of each ``learn()`` chunk (see the module docstring)."""
 
 
 def _keep_completed_state(runner: VwarpRunner, it: int, loss_dict: dict, stats_dict: dict) -> None:
