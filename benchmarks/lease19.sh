@@ -12,9 +12,14 @@
 # every step of their loops (32 memory sectors per store); per column they store 32 neighbouring pixels of a row. The
 # patches are bit-identical and the CPU keeps rows (columns were 4-9 % slower there); the GPU effect is what this measures.
 #
-# Then the controls of lease 18's run, one per lease (~22 min of training each, three calls of lease18.sh big):
-#   VWARP_BIG_ARGS="--train-tiles 16 --privileged-critic --seed 1" VWARP_BIG_MINUTES=7 bash benchmarks/lease18.sh big
-#   (then VWARP_BIG_RESUME=1 with the same VWARP_BIG_ARGS, twice), or "--privileged-critic" (one map), or "--train-tiles 16".
+# Then the controls of lease 18's run (65,536 envs, --train-tiles 16 --privileged-critic, 1.08 B env-steps alone on the
+# card), side by side on the card at the same env count, so that each reaches ~0.4-0.5 B env-steps in three calls, to be
+# read against lease 18's curve at the same env-steps (its test evaluations averaged ~20/50 from 0.23 B on):
+#   VWARP_SWEEP_MINUTES=7.5 VWARP_SWEEP_ENVS=65536 VWARP_SWEEP_EVAL=0 VWARP_SWEEP_ARGS="--select-on val --no-nan-check" \
+#     OUT=$OUT bash benchmarks/gpu_sweep.sh "t16pc_s1:--train-tiles 16 --privileged-critic --seed 1" \
+#     "pc_map:--privileged-critic" "t16:--train-tiles 16"
+#   then twice more with VWARP_SWEEP_RESUME=1 (the last with VWARP_SWEEP_EVAL=1); evaluate the checkpoints on the CPU
+#   with benchmarks/results/h200_lease18/eval_cpu/evalmany.sh (ten draws of test and val against OP).
 set -u
 case "${1:?section}" in
   patch)
