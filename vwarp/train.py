@@ -323,7 +323,7 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m vwarp.train", description="Train a VertiSelector navigation policy (rsl-rl PPO).", formatter_class=HelpFormatter)
     ap.add_argument("--sampler", default=None, help=f"level sampler: one of {', '.join(SAMPLER_CHOICES)} (VertiSelector, vanilla RL, manual curriculum) (default: vs)")
     ap.add_argument("--preset", default=None, help=f"vehicle and terrain preset: one of {', '.join(PRESET_CHOICES)} (default: hmmwv)")
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; with 65536 an H200 trains 1.2 M env-steps/s, 1.6x the rate at 16384)")
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel envs (default: 16384 on CUDA, 128 on CPU; with 65536 an H200 trains 1.2 M env-steps/s, 1.7x the rate at 16384)")
     ap.add_argument("--iterations", type=int, default=None, help=f"PPO iterations (default: 300 on CUDA, 150 on CPU within a {CPU_DEFAULT_MINUTES:g} min budget: ~8 min on 2 cores with the bf16 encoder; a 2-core fp32 machine stops earlier)")
     ap.add_argument("--env-steps", type=int, default=None, help="train for at least this many env-steps instead of --iterations (with --resume: this many more, as --iterations; under --distributed the env-steps of all processes)")
     ap.add_argument("--max-minutes", type=float, default=None, help=f"training wall-time budget (min): the last chunk of iterations is shortened so that training with its evaluations ends within it (default: none; on the CPU without --iterations/--env-steps {CPU_DEFAULT_MINUTES:g})")
