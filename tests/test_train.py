@@ -392,6 +392,28 @@ def test_exported_policy_agrees_with_in_process(vs_run):
     _check_export_agrees(vs_run, relief=False)
 
 
+def test_export_command_writes_any_checkpoint_s_deployment_files(vs_run, tmp_path, capsys):
+    """python -m vwarp.export: a run's latest checkpoint exported afresh acts as the run's own export does; an export
+    already in --out is refused without --overwrite; a file that is no checkpoint is a message, not a traceback."""
+    from vwarp import export
+
+    out = tmp_path / "exp"
+    assert export.main(["--policy", str(vs_run), "--out", str(out), "--no-onnx"]) == 0
+    assert json.loads((out / "policy.json").read_text()) == json.loads((vs_run / "export" / "policy.json").read_text())
+    assert not (out / "policy.onnx").exists()
+    ours, own = torch.jit.load(str(out / "policy.pt")), torch.jit.load(str(vs_run / "export" / "policy.pt"))
+    g = torch.Generator().manual_seed(0)
+    patch, he, speed = torch.rand(5, 1, 64, 64, generator=g) * 2 - 1, torch.rand(5, 1, generator=g) * 2 - 1, torch.rand(5, 1, generator=g)
+    np.testing.assert_allclose(ours(patch, he, speed).numpy(), own(patch, he, speed).numpy(), atol=1e-6)
+    assert export.main(["--policy", str(vs_run), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert export.main(["--policy", str(vs_run), "--out", str(out), "--overwrite"]) == 0 and (out / "policy.onnx").is_file()
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert export.main(["--policy", str(bad), "--out", str(tmp_path / "e2")]) == 2
+    assert "corrupt" in capsys.readouterr().err and not (tmp_path / "e2").exists()
+
+
 def test_height_scan_observation_reaches_actor_export_and_evaluation(tmp_path, capsys):
     """--height-scan-obs gives actor and critic the 8 x 8 metric height scan (64 inputs after the 18 of the paper's
     network); the exported models compute the same scan from the patch and its height range (their fourth input), so

@@ -223,6 +223,39 @@ def policy_settings(blob: dict, cfg: dict | None):
     return s
 
 
+def load_policy(policy, device: str | None = None):
+    """A policy to evaluate or export: ``(checkpoint file, config.json dict or None, checkpoint contents, TrainSettings,
+    frozen SWAE encoder on the torch side of ``device``)`` from ``RUN_DIR_OR_CHECKPOINT``; :class:`EvaluateError` for a
+    missing, corrupt or foreign checkpoint, a config.json of another run, or an encoder other than the policy's."""
+    import warp as wp
+
+    from .learn.checkpoint import CheckpointError, load_checkpoint
+
+    ckpt, cfg = resolve_policy(policy)
+    if not zipfile.is_zipfile(ckpt):  # torch.save writes zip archives; anything else is damaged or foreign
+        raise EvaluateError(f"cannot read checkpoint {ckpt}: the file is corrupt or truncated, or not a PyTorch checkpoint")
+    try:
+        blob = load_checkpoint(ckpt)
+    except CheckpointError as e:
+        raise EvaluateError(str(e)) from None
+    if "actor_state_dict" not in blob:
+        raise EvaluateError(f"{ckpt} holds no policy (no 'actor_state_dict'); is it a vwarp training checkpoint?")
+    settings = policy_settings(blob, cfg)
+    from .encoders.swae import other_encoder, policy_encoder
+
+    preset = settings.preset
+    dev_t = wp.device_to_torch(resolve_device(device))
+    try:
+        encoder = policy_encoder(preset, getattr(settings, "encoder", None), device=dev_t)
+    except (FileNotFoundError, ValueError) as e:
+        raise EvaluateError(f"the policy needs its SWAE encoder ({getattr(settings, 'encoder', None) or 'the shipped one of preset ' + repr(preset)}): {e}") from None
+    ids = other_encoder(blob, encoder)
+    if ids:
+        which = f"the encoder file {settings.encoder}" if getattr(settings, "encoder", None) else f"the shipped {preset} encoder"
+        raise EvaluateError(f"{ckpt} was trained with SWAE encoder {ids[0]}, but {which} is {ids[1]}; its observations would differ")
+    return ckpt, cfg, blob, settings, encoder
+
+
 def load_policy_actor(env, ckpt: Path, settings, blob: dict, from_config: bool = True):
     """Rebuild the actor with rsl-rl from ``settings`` on ``env`` and load the checkpoint's actor weights.
     ``from_config``: whether ``settings`` come from the run's config.json (else from the checkpoint's metadata, which
@@ -231,16 +264,33 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict, from_config: bool =
     Only ``actor_state_dict`` is loaded (``VwarpRunner.load`` would also restore the training sampler and
     score accumulator, whose shapes follow the training run's env count). Returns ``act(obs, env)``.
     """
+    from .eval.trials import policy_actor
+
+    runner = policy_runner(env, ckpt, settings, blob, from_config)
+    act = policy_actor(runner.get_inference_policy(device=str(env.device)), settings.action_repeat)
+    if not settings.height_scan_obs:
+        return act
+
+    def act_with_scan(obs, env):
+        if not env.height_scan_obs:  # another env than the one loaded on (e.g. the viewer's live env of another size)
+            env.height_scan_obs = True
+            obs = env.get_observations()
+        return act(obs, env)
+
+    return act_with_scan
+
+
+def policy_runner(env, ckpt: Path, settings, blob: dict, from_config: bool = True):
+    """An rsl-rl runner on ``env`` rebuilt from ``settings`` with the checkpoint's actor weights (see
+    :func:`load_policy_actor`); its critic is untrained."""
     import contextlib
     import io
 
-    from .eval.trials import policy_actor
     from .learn.runner import VwarpRunner
     from .train import rsl_rl_config
 
     cfg = rsl_rl_config(settings)
-    reads_scan = "height_scan" in cfg["obs_groups"]["actor"]
-    if reads_scan:
+    if "height_scan" in cfg["obs_groups"]["actor"]:
         env.height_scan_obs = True  # the env computes the group only for a policy that reads it
     with contextlib.redirect_stdout(io.StringIO()):
         runner = VwarpRunner(env, cfg, log_dir=None, device=str(env.device), meta={})
@@ -252,17 +302,7 @@ def load_policy_actor(env, ckpt: Path, settings, blob: dict, from_config: bool =
         hint = "" if from_config else (" (no config.json was found beside it, so the network was rebuilt from the checkpoint's metadata, which does not "
                                        "record observation options such as --relief-obs or --height-scan-obs: keep the checkpoint in its run directory)")
         raise EvaluateError(f"{ckpt} does not match the policy network of its configuration: {detail}{hint}") from None
-    act = policy_actor(runner.get_inference_policy(device=str(env.device)), settings.action_repeat)
-    if not reads_scan:
-        return act
-
-    def act_with_scan(obs, env):
-        if not env.height_scan_obs:  # another env than the one loaded on (e.g. the viewer's live env of another size)
-            env.height_scan_obs = True
-            obs = env.get_observations()
-        return act(obs, env)
-
-    return act_with_scan
+    return runner
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
@@ -347,30 +387,10 @@ def run_evaluation(
         name = method or key
         info["planner"] = plan
     else:
-        ckpt, cfg = resolve_policy(policy)
-        if not zipfile.is_zipfile(ckpt):  # torch.save writes zip archives; anything else is damaged or foreign
-            raise EvaluateError(f"cannot read checkpoint {ckpt}: the file is corrupt or truncated, or not a PyTorch checkpoint")
-        try:
-            blob = load_checkpoint(ckpt)
-        except CheckpointError as e:
-            raise EvaluateError(str(e)) from None
-        if "actor_state_dict" not in blob:
-            raise EvaluateError(f"{ckpt} holds no policy (no 'actor_state_dict'); is it a vwarp training checkpoint?")
-        settings = policy_settings(blob, cfg)
+        ckpt, cfg, blob, settings, encoder = load_policy(policy, device)
         if preset is not None and preset != settings.preset:
             raise EvaluateError(f"--preset {preset} differs from the policy's preset {settings.preset}")
         preset = settings.preset
-        from .encoders.swae import other_encoder, policy_encoder
-
-        dev_t = wp.device_to_torch(resolve_device(device))
-        try:
-            encoder = policy_encoder(preset, getattr(settings, "encoder", None), device=dev_t)
-        except (FileNotFoundError, ValueError) as e:
-            raise EvaluateError(f"the policy needs its SWAE encoder ({getattr(settings, 'encoder', None) or 'the shipped one of preset ' + repr(preset)}): {e}") from None
-        ids = other_encoder(blob, encoder)
-        if ids:
-            which = f"the encoder file {settings.encoder}" if getattr(settings, "encoder", None) else f"the shipped {preset} encoder"
-            raise EvaluateError(f"{ckpt} was trained with SWAE encoder {ids[0]}, but {which} is {ids[1]}; its observations would differ")
         name = method or f"policy ({settings.sampler})"
         info["checkpoint"] = str(ckpt)
     dev = resolve_device(device)

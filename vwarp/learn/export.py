@@ -116,6 +116,10 @@ def export_onnx(model: DeployedPolicy, path) -> Path:
     return path
 
 
+#: The files :func:`export_policy` writes (``policy.onnx`` unless ``onnx=False``).
+EXPORT_FILES = ("policy.pt", "policy.onnx", "policy.json")
+
+
 def export_policy(runner, encoder, out_dir, max_speed: float, max_steer: float, patch_size: float, onnx: bool = True, relief: bool = False,
                   height_scan: bool = False, decision_period: float = 0.1) -> dict:
     """Write ``policy.pt`` (TorchScript), optionally ``policy.onnx``, and ``policy.json`` (scales) to ``out_dir``.
