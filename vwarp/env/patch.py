@@ -110,18 +110,18 @@ def patch_offsets(size, pixels: int = PATCH_PIXELS) -> np.ndarray:
 
 
 @wp.func
-def patch_point(x: float, y: float, yaw: float, u: float, v: float):
-    """World point ``(x_w, y_w)`` (m) at forward offset ``u`` and leftward offset ``v`` (m) of a robot at ``(x, y, yaw)``."""
-    c = wp.cos(yaw)
-    s = wp.sin(yaw)
-    return wp.vec2(x + c * u - s * v, y + s * u + c * v)
+def patch_point(x: float, y: float, cos_yaw: float, sin_yaw: float, u: float, v: float):
+    """World point ``(x_w, y_w)`` (m) at forward offset ``u`` and leftward offset ``v`` (m) of a robot at ``(x, y)`` whose
+    heading has cosine ``cos_yaw`` and sine ``sin_yaw``."""
+    return wp.vec2(x + cos_yaw * u - sin_yaw * v, y + sin_yaw * u + cos_yaw * v)
 
 
 @wp.func
-def patch_value(t: TerrainData, x: float, y: float, yaw: float, w: float, u: float, v: float, mode: int, zref: float, inv_scale: float):
-    """The patch's value at forward offset ``u`` and leftward offset ``v`` (m) of a robot at ``(x, y, yaw)`` on level
-    ``w``: the terrain height (m), relative to ``zref`` and scaled in ``mode`` 2 (``"relative"``)."""
-    p = patch_point(x, y, yaw, u, v)
+def patch_value(t: TerrainData, x: float, y: float, cos_yaw: float, sin_yaw: float, w: float, u: float, v: float, mode: int, zref: float, inv_scale: float):
+    """The patch's value at forward offset ``u`` and leftward offset ``v`` (m) of a robot at ``(x, y)`` heading with
+    cosine ``cos_yaw`` and sine ``sin_yaw``, on level ``w``: the terrain height (m), relative to ``zref`` and scaled in
+    ``mode`` 2 (``"relative"``)."""
+    p = patch_point(x, y, cos_yaw, sin_yaw, u, v)
     h = terrain_height(t, w, p[0], p[1])
     if mode == 2:
         h = (h - zref) * inv_scale
@@ -153,7 +153,8 @@ def _patch_lines_kernel(
     n = out.shape[3]
     x = xs[b]
     y = ys[b]
-    yaw = yaws[b]
+    cy = wp.cos(yaws[b])  # once per thread, not per pixel
+    sy = wp.sin(yaws[b])
     w = ws[b]
     zref = float(0.0)
     if mode == 2:
@@ -166,13 +167,13 @@ def _patch_lines_kernel(
     hi = float(-1.0e30)
     if by_column != 0:
         for r in range(n):
-            h = patch_value(t, x, y, yaw, w, (float(r) + 0.5) * pixel - half, across, mode, zref, inv_scale)
+            h = patch_value(t, x, y, cy, sy, w, (float(r) + 0.5) * pixel - half, across, mode, zref, inv_scale)
             out[b, 0, r, line] = h
             lo = wp.min(lo, h)
             hi = wp.max(hi, h)
     else:
         for c in range(n):
-            h = patch_value(t, x, y, yaw, w, across, (float(c) + 0.5) * pixel - half, mode, zref, inv_scale)
+            h = patch_value(t, x, y, cy, sy, w, across, (float(c) + 0.5) * pixel - half, mode, zref, inv_scale)
             out[b, 0, line, c] = h
             lo = wp.min(lo, h)
             hi = wp.max(hi, h)
