@@ -828,6 +828,7 @@ def main(argv=None) -> int:
         if args.iterations:
             settings.iterations = args.iterations
     else:
+        eval_trials = args.eval_trials or (50 if on_gpu else 20)
         settings = TrainSettings(
             sampler=args.sampler,
             preset=args.preset,
@@ -837,8 +838,8 @@ def main(argv=None) -> int:
             seed=args.seed,
             device=device,
             eval_every=args.eval_every or (10 if on_gpu else 50),
-            eval_trials=args.eval_trials or (50 if on_gpu else 20),
-            select_trials=(args.select_trials or 4 * (args.eval_trials or (50 if on_gpu else 20))) if args.select_on else None,
+            eval_trials=eval_trials,
+            select_trials=(args.select_trials or 4 * eval_trials) if args.select_on else None,
             encoder_precision=resolve_precision(args.encoder_precision or "auto", device),  # the config records what "auto" chose
             check_for_nan=not args.no_nan_check,
             # flags left out keep the TrainSettings defaults
