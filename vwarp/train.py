@@ -1234,5 +1234,18 @@ def train_loop(settings: TrainSettings, env, runner, run_dir: Path, start_iter: 
     return 0
 
 
+def shutdown_process_group() -> None:
+    """Release torch.distributed's process group (a ``--distributed`` run) before the interpreter exits: left to the
+    interpreter's teardown, gloo's threads can abort a rank at exit ("terminate called without an active exception")."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        rc = main()
+    finally:
+        shutdown_process_group()
+    sys.exit(rc)
